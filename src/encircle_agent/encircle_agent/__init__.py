@@ -1,0 +1,1 @@
+"""One robot's mind: estimation, consensus, safe cell, planning and control (pure core), and the robot node."""

@@ -1,0 +1,145 @@
+"""The records that cross between the world and the robots, and between robots.
+
+Plain frozen dataclasses over numpy arrays, with no ROS in them: the world core produces
+them, the agent core consumes them, the in-process harness passes them directly and the ROS
+nodes carry them through the codecs in ``codecs.py``. Shapes are noted per field.
+
+Entity ids: robots are numbered from 1 (the scenario's ids); in the consensus state the
+target is entity ``TARGET_ID`` = 0. Punctual obstacles have their own ids (kind "obstacle").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+TARGET_ID = 0
+
+EntityKind = Literal["robot", "target", "obstacle"]
+DetectionFrame = Literal["map", "body"]
+Mode = Literal["search", "reach", "keep", "failed", "stopped"]
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """An absolute position fix of one robot at step ``step``."""
+
+    robot_id: int
+    step: int
+    stamp_s: float
+    position_m: np.ndarray  # (2,)
+    covariance_m2: np.ndarray  # (2, 2)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One camera detection: the relative position of an entity seen by a robot.
+
+    ``frame`` is ``map`` for linear robots (map-aligned axes, no heading) and ``body`` for
+    unicycles (x forward, y left, REP 103).
+    """
+
+    kind: EntityKind
+    entity_id: int
+    relative_position_m: np.ndarray  # (2,)
+    covariance_m2: np.ndarray  # (2, 2), in the same frame
+    frame: DetectionFrame
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Everything one robot's camera saw at one step."""
+
+    robot_id: int
+    step: int
+    stamp_s: float
+    items: tuple[Detection, ...] = ()
+
+
+@dataclass(frozen=True)
+class LinkTable:
+    """Who hears whom this step: directed pairs (sender, receiver) that deliver packets."""
+
+    step: int
+    stamp_s: float
+    robot_ids: tuple[int, ...]
+    links: frozenset[tuple[int, int]] = field(default_factory=frozenset)
+
+    def senders_to(self, receiver: int) -> tuple[int, ...]:
+        """Return the robots whose packets reach ``receiver`` this step, ascending."""
+        return tuple(sorted(s for (s, r) in self.links if r == receiver))
+
+    def degree(self, robot_id: int) -> int:
+        """Return how many robots ``robot_id`` hears this step."""
+        return len(self.senders_to(robot_id))
+
+
+@dataclass(frozen=True)
+class ConsensusPacket:
+    """One robot's consensus message for one round: block-diagonal information only.
+
+    Per entity j: the 2×2 information block F_j = C_j⁻¹ and the information vector
+    a_j = C_j⁻¹ z_j (paper eq. 4 in information form). ``degree`` is the sender's number of
+    linked neighbours this step (for Metropolis–Hastings weights).
+    """
+
+    sender_id: int
+    step: int
+    round: int
+    entity_ids: tuple[int, ...]  # (K,)
+    information: np.ndarray  # (K, 2, 2)
+    information_vector: np.ndarray  # (K, 2)
+    degree: int = 0
+    done: bool = False
+
+
+@dataclass(frozen=True)
+class Command:
+    """A robot's velocity command for one step, answering the inputs of step ``step``.
+
+    Linear robots: ``linear_mps`` is the map-frame velocity (vx, vy), ``angular_radps`` 0.
+    Unicycles: ``linear_mps`` = (v, 0) along the heading (signed), ``angular_radps`` = ω.
+    """
+
+    robot_id: int
+    step: int
+    stamp_s: float
+    linear_mps: np.ndarray  # (2,)
+    angular_radps: float = 0.0
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A robot's EKF self-estimate: position, heading (unicycles) and covariance."""
+
+    robot_id: int
+    step: int
+    stamp_s: float
+    position_m: np.ndarray  # (2,)
+    heading_rad: float | None
+    covariance: np.ndarray  # (2, 2) or (3, 3): [x, y(, θ)]
+
+
+@dataclass(frozen=True)
+class TargetEstimate:
+    """A robot's consensus estimate of the target."""
+
+    robot_id: int
+    step: int
+    stamp_s: float
+    position_m: np.ndarray  # (2,)
+    covariance_m2: np.ndarray  # (2, 2)
+
+
+@dataclass(frozen=True)
+class AgentReport:
+    """What a robot publishes for anyone to watch after a step (besides its command)."""
+
+    estimate: Estimate
+    target: TargetEstimate
+    cell_m: np.ndarray  # (V, 2) polygon exterior, not closed
+    goal_m: np.ndarray  # (2,)
+    mode: Mode
+    reason: str = ""

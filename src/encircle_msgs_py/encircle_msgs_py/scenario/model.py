@@ -1,0 +1,284 @@
+"""The scenario schema: every field a scenario file may hold, with the paper's defaults.
+
+A scenario is the contract shared by the world and every robot: the world reads it to build
+the truth, each robot reads it to know its own body, its sensors' noise and the team roster.
+That is why it lives in ``encircle_msgs_py`` (which both may import) and not in the world
+package: a robot must never depend on the package that owns the truth.
+
+Models are pydantic v2, frozen, and forbid unknown keys, so a typo in a file is an error that
+names the field. Units are in the field names (``_m``, ``_s``, ``_mps``, ``_rad``, ``_radps``).
+Cross-field rules (overlaps, polygons, ranges that depend on other fields) live in
+``validation.py``; loading and error formatting in ``loader.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field
+
+# Paper §II-A, §IV-A and REFERENCE_ALGORITHM.md §1.1.
+TARGET_SPEED_MPS = 20.0 / 3.6  # 5.556 m/s
+OBSTACLE_SPEED_MPS = 10.0 / 3.6  # 2.778 m/s
+
+Point = tuple[float, float]
+PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Strict(BaseModel):
+    """Base for every scenario model: frozen, no unknown keys, no NaN."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class MapSpec(Strict):
+    """The rectangular map; everything must stay inside it (REFERENCE §1.1: ±50 m)."""
+
+    x_min_m: FiniteFloat = -50.0
+    x_max_m: FiniteFloat = 50.0
+    y_min_m: FiniteFloat = -50.0
+    y_max_m: FiniteFloat = 50.0
+
+
+class EndSpec(Strict):
+    """When the run ends: at the end of the target's path, or after a fixed duration."""
+
+    kind: Literal["path_end", "duration"] = "path_end"
+    duration_s: PositiveFloat | None = None
+    """Required for ``duration``; for ``path_end`` an optional upper bound."""
+
+
+class NoiseSpec(Strict):
+    """Sensor and motion noise.
+
+    ``paper``: independent axes with the stated σ (σ_GPS 3 m, σ_model 0.5 m per step,
+    σ_CAM 0.3 m). ``reference``: the original code's random covariances A·Aᵀ with
+    A_ij ~ U(−0.5, 0.5)·σ/3, drawn per robot from the seed (REFERENCE §1.3, §13).
+    Any σ left unset takes the convention's value.
+    """
+
+    convention: Literal["paper", "reference"] = "paper"
+    gps_sigma_m: PositiveFloat = 3.0
+    model_sigma_m: NonNegativeFloat = 0.5
+    model_sigma_theta_rad: NonNegativeFloat = math.radians(5.0) / 3.0
+    """Heading process noise per step; the paper gives none, the reference uses (5°/3)·√U."""
+    camera_sigma_m: PositiveFloat = 0.3
+    heading_prior_sigma_rad: PositiveFloat = 1.0
+    """Prior σ of a unicycle's heading (P0 = I as in the paper §IV-A2)."""
+
+
+class RobotSpec(Strict):
+    """One robot as written in the file (paper §IV-A1)."""
+
+    id: Annotated[int, Field(ge=1, le=999)]
+    dynamics: Literal["linear", "unicycle"] = "linear"
+    position_m: Point
+    heading_rad: FiniteFloat = 0.0
+    radius_m: Annotated[float, Field(ge=0.2, le=0.4)] = 0.3
+    """Body radius δ in [0.2, 0.4] m."""
+    max_speed_mps: PositiveFloat = 2.0 * TARGET_SPEED_MPS
+    """v_max; validated against the target speed: 1 ≤ v_max / v_target ≤ 2.5 (eq. 7)."""
+    max_turn_rate_radps: PositiveFloat = 1.3
+    comm_range_m: PositiveFloat = 12.0
+    camera_range_m: PositiveFloat = 12.0
+
+
+class RobotGeneratorSpec(Strict):
+    """Robots drawn from the seed: positions uniform in a region, at least ``min_spacing_m`` apart."""
+
+    count: Annotated[int, Field(ge=1, le=200)]
+    region: tuple[float, float, float, float]
+    """(x_min, y_min, x_max, y_max) in metres."""
+    unicycle_share: Annotated[float, Field(ge=0.0, le=1.0)] = 0.3
+    radius_range_m: tuple[float, float] = (0.2, 0.4)
+    speed_ratio_range: tuple[float, float] = (1.0, 2.5)
+    """v_max / v_target drawn uniformly in this range."""
+    max_turn_rate_radps: PositiveFloat = 1.3
+    comm_range_m: PositiveFloat = 12.0
+    camera_range_m: PositiveFloat = 12.0
+    min_spacing_m: PositiveFloat = 1.5
+    first_id: Annotated[int, Field(ge=1)] = 1
+
+
+class WaypointPath(Strict):
+    """A polyline the target follows at constant speed."""
+
+    kind: Literal["waypoints"] = "waypoints"
+    waypoints_m: Annotated[list[Point], Field(min_length=2)]
+    loop: bool = False
+
+
+class ParametricPath(Strict):
+    """A closed or straight path given by a shape."""
+
+    kind: Literal["circle", "figure_eight", "line"]
+    center_m: Point = (0.0, 0.0)
+    radius_m: PositiveFloat = 10.0
+    """Circle radius, or the half-width of a figure-eight's lobes."""
+    heading_rad: FiniteFloat = 0.0
+    """Direction of a line; orientation of a figure-eight's long axis."""
+    length_m: PositiveFloat = 40.0
+    """Length of a line path."""
+    laps: PositiveFloat = 1.0
+    """How many times a circle or figure-eight is run before the path ends."""
+
+
+class TargetSpec(Strict):
+    """The moving target: a kinematic point that ignores obstacles (REFERENCE §10.1)."""
+
+    path: Annotated[Union[WaypointPath, ParametricPath], Field(discriminator="kind")]
+    speed_mps: PositiveFloat = TARGET_SPEED_MPS
+    start_delay_s: NonNegativeFloat = 0.0
+
+
+class PunctualObstacleSpec(Strict):
+    """A point obstacle: static, random walk (REFERENCE §10.2) or a scripted path."""
+
+    id: Annotated[int, Field(ge=1, le=9999)]
+    position_m: Point
+    motion: Literal["static", "random_walk", "path"] = "static"
+    speed_mps: NonNegativeFloat = OBSTACLE_SPEED_MPS
+    hold_steps: Annotated[int, Field(ge=1)] = 11
+    """A random walk keeps its heading this many steps."""
+    waypoints_m: list[Point] | None = None
+    """For ``path``: the polyline, run back and forth."""
+
+
+class ExtendedObstacleSpec(Strict):
+    """A polygon obstacle (wall, box, any simple shape)."""
+
+    id: Annotated[int, Field(ge=1, le=9999)]
+    name: str = ""
+    polygon_m: Annotated[list[Point], Field(min_length=3)]
+
+
+class FormationSpec(Strict):
+    """The encirclement circle (paper §IV-E3)."""
+
+    radius_m: PositiveFloat = 3.0
+    tolerance_m: PositiveFloat | None = None
+    """ε; None means R/2."""
+
+    @property
+    def tolerance(self) -> float:
+        return self.tolerance_m if self.tolerance_m is not None else self.radius_m / 2.0
+
+
+class ConsensusSpec(Strict):
+    """Distributed WLS consensus (paper §III-B, §IV-C; REFERENCE §5)."""
+
+    method: Literal["mdw", "metropolis"] = "mdw"
+    rounds: Annotated[int, Field(ge=0, le=1000)] = 50
+    covariance: Literal["corrected", "faithful"] = "corrected"
+    """``faithful`` keeps the average-information covariance (|G|× too large, REFERENCE §11.3)."""
+    warmup_rounds: Annotated[int, Field(ge=0, le=1000)] = 10
+    unseen_robot_inflation: Annotated[float, Field(ge=1.0)] = 5.0
+    unseen_target_inflation: Annotated[float, Field(ge=1.0)] = 10.0
+    saturation_m2: PositiveFloat = 1.0e6
+
+
+class CellSpec(Strict):
+    """Safe cell construction (paper §IV-D, eq. 10–14)."""
+
+    coverage_factor: NonNegativeFloat = 3.0
+    coverage_convention: Literal["paper", "reference"] = "reference"
+    """``paper``: λ = κ·√λmax (3σ); ``reference``: λ = √(κ·λmax) (REFERENCE §1.3)."""
+    compensate_moving_generators: bool = True
+    """Shift the target and dynamic obstacles by their largest one-step displacement (§11.8)."""
+    body_compensation: Literal["scalar", "faithful_vector"] = "scalar"
+    """``faithful_vector`` reproduces the unicycle v_max vector bug (REFERENCE §6.2c, §11.5)."""
+    closing_radius_m: PositiveFloat | None = None
+    """R_s; None means R_cam / 2."""
+
+
+class PlannerSpec(Strict):
+    """High-level planner (paper §IV-E, eq. 15–17, Algorithm 1)."""
+
+    xi: PositiveFloat = 10.0
+    beyond_weight: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0e-2
+    lost_threshold_m2: PositiveFloat = 1.0e3
+    """Search when λmax(C_T) exceeds this (REFERENCE §7.1 uses 1000 m² per axis)."""
+    found_threshold_m2: PositiveFloat = 1.0e2
+    """Leave search only once λmax(C_T) falls below this (hysteresis, §11.11)."""
+    search_hold_steps: Annotated[int, Field(ge=1)] = 21
+    search_sigma_m: PositiveFloat = 1.0 / math.sqrt(2.0)
+    search_near_max_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.95
+    spacing_sigma_m: PositiveFloat = 1.0 / math.sqrt(2.0)
+    neighbour_max_variance_m2: PositiveFloat = 4.0
+    """A robot counts as a spacing neighbour only if its block's λmax is below this."""
+    grid_resolution_m: PositiveFloat = 0.2
+
+
+class ControlSpec(Strict):
+    """Low-level control (paper §IV-F, eq. 18–22)."""
+
+    kp_per_s: PositiveFloat | None = None
+    """Proportional gain; None means 1/dt, the largest allowed (eq. 19)."""
+    unicycle_speed_weighting: Literal["cosine", "none"] = "cosine"
+    """eq. 21's cos γ (reversing allowed) or the unweighted variant of Fig. 7b."""
+
+
+class RadioSpec(Strict):
+    """The range-limited radio (paper §II-A)."""
+
+    packet_loss: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
+    """Probability that a link is down for a whole step, i.i.d. per directed link."""
+
+
+class CameraSpec(Strict):
+    """The stereo camera: a 360° sensor (REFERENCE §3)."""
+
+    occlusion: bool = True
+    """Hide detections behind extended obstacles (beyond the paper, ARCHITECTURE.md)."""
+
+
+class MetricsSpec(Strict):
+    """How the paper's metrics are computed (eq. 23; REFERENCE §9, §11.14)."""
+
+    pairing: Literal["same_time", "one_step_offset"] = "same_time"
+    distance_filter: Literal["in_range", "all"] = "in_range"
+    """``in_range``: μ_distance only while the target is within R_c (paper §V-E); ``all``: the tables' way."""
+    encircle_spacing_threshold_rad: PositiveFloat = 0.35
+
+
+class Scenario(Strict):
+    """A whole scenario file."""
+
+    name: str = "unnamed"
+    description: str = ""
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    dt_s: PositiveFloat = 0.1
+    end: EndSpec = EndSpec()
+    map: MapSpec = MapSpec()
+    noise: NoiseSpec = NoiseSpec()
+    robots: list[RobotSpec] = Field(default_factory=list)
+    robot_generator: RobotGeneratorSpec | None = None
+    target: TargetSpec
+    punctual_obstacles: list[PunctualObstacleSpec] = Field(default_factory=list)
+    extended_obstacles: list[ExtendedObstacleSpec] = Field(default_factory=list)
+    formation: FormationSpec = FormationSpec()
+    consensus: ConsensusSpec = ConsensusSpec()
+    cell: CellSpec = CellSpec()
+    planner: PlannerSpec = PlannerSpec()
+    control: ControlSpec = ControlSpec()
+    radio: RadioSpec = RadioSpec()
+    camera: CameraSpec = CameraSpec()
+    metrics: MetricsSpec = MetricsSpec()
+
+    @property
+    def robot_ids(self) -> tuple[int, ...]:
+        """The roster, in ascending id order (the order of every consensus vector)."""
+        return tuple(sorted(r.id for r in self.robots))
+
+    def robot(self, robot_id: int) -> RobotSpec:
+        for r in self.robots:
+            if r.id == robot_id:
+                return r
+        raise KeyError(f"no robot with id {robot_id} (roster: {list(self.robot_ids)})")
+
+    @property
+    def kp_per_s(self) -> float:
+        return self.control.kp_per_s if self.control.kp_per_s is not None else 1.0 / self.dt_s
