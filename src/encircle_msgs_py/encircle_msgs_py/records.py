@@ -49,18 +49,35 @@ class Detection:
 
 
 @dataclass(frozen=True)
+class ObstacleOutline:
+    """An extended obstacle seen by the camera: its polygon's vertices, relative to the robot.
+
+    Same frame convention as ``Detection``; each vertex carries the camera covariance.
+    """
+
+    entity_id: int
+    vertices_m: np.ndarray  # (V, 2), relative to the robot, in ``frame``
+    covariance_m2: np.ndarray  # (2, 2), per vertex, in ``frame``
+    frame: DetectionFrame
+
+
+@dataclass(frozen=True)
 class Detections:
-    """Everything one robot's camera saw at one step."""
+    """Everything one robot's camera saw at one step: point entities and obstacle outlines."""
 
     robot_id: int
     step: int
     stamp_s: float
     items: tuple[Detection, ...] = ()
+    outlines: tuple[ObstacleOutline, ...] = ()
 
 
 @dataclass(frozen=True)
 class LinkTable:
-    """Who hears whom this step: directed pairs (sender, receiver) that deliver packets."""
+    """Who hears whom this step: directed pairs (sender, receiver) that deliver packets.
+
+    ``robot_ids`` lists the robots that are live this step (failed robots are absent).
+    """
 
     step: int
     stamp_s: float
@@ -92,6 +109,7 @@ class ConsensusPacket:
     information: np.ndarray  # (K, 2, 2)
     information_vector: np.ndarray  # (K, 2)
     degree: int = 0
+    component_indicator: np.ndarray | None = None  # (N,) indicator consensus, for |G|
     done: bool = False
 
 
