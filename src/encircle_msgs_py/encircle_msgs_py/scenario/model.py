@@ -14,7 +14,7 @@ Cross-field rules (overlaps, polygons, ranges that depend on other fields) live 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -129,7 +129,7 @@ class ParametricPath(Strict):
 class TargetSpec(Strict):
     """The moving target: a kinematic point that ignores obstacles (REFERENCE §10.1)."""
 
-    path: Annotated[Union[WaypointPath, ParametricPath], Field(discriminator="kind")]
+    path: Annotated[WaypointPath | ParametricPath, Field(discriminator="kind")]
     speed_mps: PositiveFloat = TARGET_SPEED_MPS
     start_delay_s: NonNegativeFloat = 0.0
 
