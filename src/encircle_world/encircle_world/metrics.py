@@ -1,0 +1,222 @@
+"""The paper's metrics (§V-E, eq. 23; REFERENCE §9) plus safety figures, and ``metrics.json``.
+
+Per step k the world calls ``record`` once, after integrating, with the truth at t_{k+1}.
+Pairing (``scenario.metrics.pairing``): ``same_time`` scores the robots at t_{k+1} against the
+target at t_{k+1}; ``one_step_offset`` against the target at t_k, as the reference's tables
+did (REFERENCE §3 snapshot aliasing, §11.14), for comparing with Tables II/III. Only live
+robots are scored; a robot is no longer scored from the step it fails.
+
+Definitions (T the true target, R the formation radius, ε its tolerance):
+
+* err_dist_j = ‖x_j − T‖ − R (signed). μ/σ_distance over the steps with ‖x_j − T‖ ≤ R_c,j
+  (``distance_filter`` "in_range", the paper's text) or over every step ("all", the tables).
+* On-circle set S = {j : R − ε ≤ ‖x_j − T‖ ≤ R + ε} (eq. 17). If |S| ≥ 2, sort S by angle
+  about T (counter-clockwise, ties by roster order); err_angle_j = Δ⁺ − Δ⁻ = (β − α) − (α − η)
+  (eq. 23) with the counter-clockwise gaps to the successor and from the predecessor, each in
+  (0, 2π] (a zero gap counts 2π): the controller's convention (REFERENCE §7.4), not the
+  reference metric's shortest arcs (§11.14). With |S| = 2 both gaps are counter-clockwise, so
+  the error is 2·Δ⁺ − 2π, zero only for antipodal robots. μ/σ_angle over the steps where
+  j ∈ S and |S| ≥ 2.
+* σ is the sample standard deviation (ddof = 1); a statistic without enough samples is NaN
+  (JSON null), never a sentinel.
+* time_to_encircle_s: the first recorded t at which every live robot is in S and, if |S| ≥ 2,
+  max_j |err_angle_j| < ``encircle_spacing_threshold_rad``; null if never.
+* Clearances (``collisions.py``): the minima over all recorded steps. ``collisions`` counts
+  contact onsets: a contact (kind, robot, other) that persists over consecutive steps counts
+  once; each onset is listed in ``collision_events``.
+
+``metrics.json`` schema (schema_version 1; keys sorted, NaN/inf written as null)::
+
+    schema_version: 1
+    scenario: str                 # scenario name
+    seed: int
+    steps: int                    # recorded steps
+    duration_s: float             # sim time of the last recorded truth
+    noise_convention: "paper" | "reference"
+    pairing: "same_time" | "one_step_offset"
+    distance_filter: "in_range" | "all"
+    collisions: int               # contact onsets
+    collision_events: [{step, t_s, kind, robot_id, other_id, clearance_m}]
+        # kind: robot_robot | robot_target | robot_punctual | robot_extended;
+        # other_id: a robot id, 0 for the target, or an obstacle id
+    min_clearance_m: float|null   # robot to anything
+    min_robot_clearance_m: float|null
+    min_obstacle_clearance_m: float|null   # punctual or extended obstacles
+    time_to_encircle_s: float|null
+    failed_robots: [{robot_id, step}]
+    robots: {"<id>": {dynamics, mu_distance, sigma_distance, mu_angle, sigma_angle,
+                      steps_in_range, steps_on_circle}}
+        # steps_in_range: scored steps with ‖x − T‖ ≤ R_c; steps_on_circle: scored steps in S
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import numpy as np
+from encircle_msgs_py.scenario.model import Scenario
+
+from .collisions import Clearance
+
+SCHEMA_VERSION = 1
+_TWO_PI = 2.0 * math.pi
+
+
+def spacing_errors(positions_m: np.ndarray, center_m: np.ndarray, radius_m: float,
+                   tolerance_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return (on_circle (K,) bools, err_angle (K,) with NaN off the circle or when |S| < 2)."""
+    rel = np.asarray(positions_m, dtype=float).reshape(-1, 2) - np.asarray(center_m, dtype=float)
+    d = np.linalg.norm(rel, axis=1)
+    on = (d >= radius_m - tolerance_m) & (d <= radius_m + tolerance_m)  # eq. 17
+    err = np.full(len(rel), np.nan)
+    idx = np.flatnonzero(on)
+    if len(idx) >= 2:
+        angle = np.mod(np.arctan2(rel[idx, 1], rel[idx, 0]), _TWO_PI)
+        order = np.argsort(angle, kind="stable")
+        a = angle[order]
+        gap_plus = np.mod(np.roll(a, -1) - a, _TWO_PI)  # β − α, counter-clockwise
+        gap_minus = np.mod(a - np.roll(a, 1), _TWO_PI)  # α − η, counter-clockwise
+        gap_plus[gap_plus == 0.0] = _TWO_PI
+        gap_minus[gap_minus == 0.0] = _TWO_PI
+        err[idx[order]] = gap_plus - gap_minus  # eq. 23
+    return on, err
+
+
+def _mean(values: list[float]) -> float:
+    return float(np.mean(values)) if values else math.nan
+
+
+def _std(values: list[float]) -> float:
+    return float(np.std(values, ddof=1)) if len(values) >= 2 else math.nan
+
+
+def json_ready(obj):
+    """Return ``obj`` with numpy scalars as Python numbers, NaN/inf as None, keys as str."""
+    if isinstance(obj, Mapping):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(float(obj)) else None
+    return obj
+
+
+class MetricsRecorder:
+    """Accumulate the per-step metrics of one run and summarise them."""
+
+    def __init__(self, scenario: Scenario, initial_target_m: np.ndarray | None = None) -> None:
+        self.scenario = scenario
+        self.robot_ids = scenario.robot_ids
+        self._radius = float(scenario.formation.radius_m)
+        self._tolerance = float(scenario.formation.tolerance)
+        self._threshold = float(scenario.metrics.encircle_spacing_threshold_rad)
+        self._pairing = scenario.metrics.pairing
+        self._filter = scenario.metrics.distance_filter
+        self._specs = {i: scenario.robot(i) for i in self.robot_ids}
+        self._prev_target = None if initial_target_m is None else np.asarray(initial_target_m, float).copy()
+        self._dist = {i: [] for i in self.robot_ids}
+        self._angle = {i: [] for i in self.robot_ids}
+        self._in_range = dict.fromkeys(self.robot_ids, 0)
+        self._on_circle = dict.fromkeys(self.robot_ids, 0)
+        self._steps = 0
+        self._last_t_s = 0.0
+        self._time_to_encircle: float | None = None
+        self._min = {"all": math.inf, "robot": math.inf, "obstacle": math.inf}
+        self._active: set[tuple[str, int, int]] = set()
+        self._events: list[dict] = []
+        self._failed: list[dict] = []
+
+    def mark_failed(self, robot_id: int, step: int) -> None:
+        """Note that ``robot_id`` failed at ``step`` (listed in ``failed_robots``)."""
+        self._failed.append({"robot_id": int(robot_id), "step": int(step)})
+
+    def record(self, step: int, t_s: float, robot_positions: Mapping[int, np.ndarray], target_position: np.ndarray,
+               live_ids: Iterable[int], clearance: Clearance | None) -> None:
+        """Score step ``step``: robot truth and target at ``t_s`` (t_{k+1}), plus its clearances."""
+        target_now = np.asarray(target_position, dtype=float).copy()
+        target = target_now if self._pairing == "same_time" else self._prev_target
+        self._prev_target = target_now
+        self._steps += 1
+        self._last_t_s = float(t_s)
+        if target is not None:
+            self._score(float(t_s), robot_positions, target, live_ids)
+        if clearance is not None:
+            self._record_clearance(step, float(t_s), clearance)
+
+    def _score(self, t_s: float, robot_positions: Mapping[int, np.ndarray], target: np.ndarray,
+               live_ids: Iterable[int]) -> None:
+        ids = [i for i in sorted(set(live_ids)) if i in self._dist and i in robot_positions]
+        if not ids:
+            return
+        x = np.array([np.asarray(robot_positions[i], dtype=float).reshape(2) for i in ids])
+        d = np.linalg.norm(x - target, axis=1)
+        on, err_angle = spacing_errors(x, target, self._radius, self._tolerance)
+        for k, i in enumerate(ids):
+            in_range = d[k] <= self._specs[i].comm_range_m  # paper §V-E: target within R_c
+            self._in_range[i] += int(in_range)
+            if in_range or self._filter == "all":
+                self._dist[i].append(float(d[k] - self._radius))
+            if on[k]:
+                self._on_circle[i] += 1
+            if not math.isnan(err_angle[k]):
+                self._angle[i].append(float(err_angle[k]))
+        if self._time_to_encircle is None and on.all():
+            if on.sum() < 2 or float(np.max(np.abs(err_angle))) < self._threshold:
+                self._time_to_encircle = t_s
+
+    def _record_clearance(self, step: int, t_s: float, clearance: Clearance) -> None:
+        self._min["all"] = min(self._min["all"], clearance.min_clearance_m)
+        self._min["robot"] = min(self._min["robot"], clearance.min_robot_clearance_m)
+        self._min["obstacle"] = min(self._min["obstacle"], clearance.min_obstacle_clearance_m)
+        active = {e.key for e in clearance.events}
+        for e in clearance.events:
+            if e.key not in self._active:  # a new contact, not one that persists
+                self._events.append({"step": int(step), "t_s": t_s, "kind": e.kind, "robot_id": int(e.robot_id),
+                                     "other_id": int(e.other_id), "clearance_m": float(e.clearance_m)})
+        self._active = active
+
+    def summary(self) -> dict:
+        """Return the metrics.json content (schema in the module docstring)."""
+        s = self.scenario
+        robots = {
+            str(i): {
+                "dynamics": self._specs[i].dynamics,
+                "mu_distance": _mean(self._dist[i]),
+                "sigma_distance": _std(self._dist[i]),
+                "mu_angle": _mean(self._angle[i]),
+                "sigma_angle": _std(self._angle[i]),
+                "steps_in_range": self._in_range[i],
+                "steps_on_circle": self._on_circle[i],
+            }
+            for i in self.robot_ids
+        }
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "scenario": s.name,
+            "seed": int(s.seed),
+            "steps": self._steps,
+            "duration_s": self._last_t_s,
+            "noise_convention": s.noise.convention,
+            "pairing": self._pairing,
+            "distance_filter": self._filter,
+            "collisions": len(self._events),
+            "collision_events": list(self._events),
+            "min_clearance_m": self._min["all"],
+            "min_robot_clearance_m": self._min["robot"],
+            "min_obstacle_clearance_m": self._min["obstacle"],
+            "time_to_encircle_s": self._time_to_encircle,
+            "failed_robots": list(self._failed),
+            "robots": robots,
+        }
+
+    def write_json(self, path: str | Path) -> None:
+        """Write the summary to ``path`` (NaN/inf as null, sorted keys, indent 2)."""
+        text = json.dumps(json_ready(self.summary()), sort_keys=True, indent=2, allow_nan=False)
+        Path(path).write_text(text + "\n")
