@@ -1,0 +1,337 @@
+"""Distributed weighted least squares by average consensus in information form (paper §III-B).
+
+Every robot holds one 2×2 block per entity of the fixed roster (the robots in ascending id
+order, then the target, ``TARGET_ID``, last): its information F_j = C_j⁻¹ and information
+vector a_j = C_j⁻¹ z_j (eq. 4 in information form). Rounds of x_i ← x_i + Σ_j w_ij (x_j − x_i)
+with doubly stochastic weights (eq. 5) drive every robot of a connected component G to the
+averages (1/|G|)·ΣF and (1/|G|)·Σa, so Z = F⁻¹a is the centralised WLS estimate
+(REFERENCE §5.2). The blocks are independent, so each entity is fused on its own.
+
+The consensus output is kept in a ``Belief`` for the next step's unseen entities; nothing of
+it ever goes back into the EKF (paper §III-B: no correlated inputs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from encircle_msgs_py.records import TARGET_ID, ConsensusPacket
+from encircle_msgs_py.scenario.model import ConsensusSpec
+
+Measurement = tuple[np.ndarray, np.ndarray]  # z (2,), C (2, 2), in the map frame
+
+
+class Radio(Protocol):
+    """How a robot exchanges consensus packets with its linked neighbours.
+
+    The in-process harness provides one over an in-memory channel, the ROS robot node one over
+    the ``/radio/consensus`` topic; the consensus core only sees this interface.
+    """
+
+    def send(self, packet: ConsensusPacket) -> None:
+        """Broadcast this robot's packet of one round."""
+
+    def receive(self, step: int, round: int) -> Mapping[int, ConsensusPacket]:
+        """Return this round's packets from linked neighbours, keyed by sender.
+
+        May be incomplete when packets are lost or late.
+        """
+
+
+def entity_order(roster: Sequence[int]) -> tuple[int, ...]:
+    """Return the consensus layout: the robot ids ascending, then the target."""
+    ids = tuple(sorted(int(r) for r in roster))
+    if TARGET_ID in ids:
+        raise ValueError(f"robot ids must differ from the target's id {TARGET_ID}: {ids}")
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"robot ids must be unique: {ids}")
+    return ids + (TARGET_ID,)
+
+
+@dataclass(frozen=True)
+class Fused:
+    """One robot's consensus output: a position and covariance per entity."""
+
+    entity_ids: tuple[int, ...]  # (K,)
+    positions: np.ndarray  # (K, 2)
+    covariances: np.ndarray  # (K, 2, 2)
+    component_size_estimate: float  # ĝ, the estimate of |G|
+
+    def index(self, entity_id: int) -> int:
+        return self.entity_ids.index(entity_id)
+
+    def block(self, entity_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """Return (z (2,), C (2, 2)) of one entity."""
+        k = self.index(entity_id)
+        return self.positions[k], self.covariances[k]
+
+
+class Belief:
+    """A robot's memory of the last consensus output, and its local information (REFERENCE §5.1).
+
+    Starts "unknown": every position at the origin with covariance saturation·I (the reference
+    uses 1e6 for both; the position is irrelevant at that covariance and zero stays well
+    conditioned).
+
+    ``stale_share``: in ``corrected`` mode every robot that does not see an entity re-injects
+    the same stale block, which the corrected output would count |G| times, so a lost entity
+    would never grow uncertain (or would shrink once |G| > inflation). With ``stale_share`` the
+    stale information is divided by the last component-size estimate ĝ, so the team counts it
+    about once. Defaults to on for ``corrected`` and off for ``faithful`` (the reference).
+    """
+
+    def __init__(self, roster: Sequence[int], spec: ConsensusSpec,
+                 stale_share: bool | None = None) -> None:
+        self.spec = spec
+        self.entity_ids = entity_order(roster)
+        k = len(self.entity_ids)
+        self.stale_share = spec.covariance == "corrected" if stale_share is None else stale_share
+        self._positions = np.zeros((k, 2))
+        self._covariances = np.broadcast_to(spec.saturation_m2 * np.eye(2), (k, 2, 2)).copy()
+        self._component_size = 1.0
+        is_target = np.array([e == TARGET_ID for e in self.entity_ids])
+        self._inflation = np.where(is_target, spec.unseen_target_inflation, spec.unseen_robot_inflation)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """The last consensus positions (K, 2)."""
+        return self._positions.copy()
+
+    @property
+    def covariances(self) -> np.ndarray:
+        """The last consensus covariances (K, 2, 2)."""
+        return self._covariances.copy()
+
+    @property
+    def component_size_estimate(self) -> float:
+        return self._component_size
+
+    def index(self, entity_id: int) -> int:
+        return self.entity_ids.index(entity_id)
+
+    def stale(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the stored blocks inflated for one unseen step, saturated (REFERENCE §5.1)."""
+        C = self._covariances * self._inflation[:, None, None]  # ×5 robots, ×10 target
+        norms = np.linalg.norm(C, ord=2, axis=(1, 2))
+        saturated = ~(norms < self.spec.saturation_m2)  # also catches NaN
+        C[saturated] = self.spec.saturation_m2 * np.eye(2)
+        return self._positions.copy(), C
+
+    def local(self, own_id: int, own_position: np.ndarray, own_cov_xy: np.ndarray,
+              measurements: Mapping[int, Measurement | Sequence[Measurement]],
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """Return this robot's local information F (K, 2, 2), a (K, 2) before the consensus.
+
+        Own block: the EKF estimate. Measured entities: their projected measurements (several
+        of one entity are fused by adding information). Unseen: the inflated stale block.
+        Measurements of the robot itself or of ids outside the roster are ignored.
+        """
+        Z, C = self.stale()
+        F = np.linalg.inv(C)
+        a = np.einsum("kij,kj->ki", F, Z)
+        if self.stale_share:
+            share = 1.0 / max(self._component_size, 1.0)
+            F, a = F * share, a * share
+        index = {e: k for k, e in enumerate(self.entity_ids)}
+        for entity_id in sorted(measurements):
+            k = index.get(entity_id)
+            if k is None or entity_id == own_id:
+                continue
+            items = _as_list(measurements[entity_id])
+            if not items:
+                continue
+            zs = np.array([z for z, _ in items], dtype=float).reshape(-1, 2)
+            infos = np.linalg.inv(np.array([c for _, c in items], dtype=float).reshape(-1, 2, 2))
+            F[k] = infos.sum(axis=0)
+            a[k] = np.einsum("nij,nj->i", infos, zs)
+        k = index[own_id]
+        F[k] = np.linalg.inv(np.asarray(own_cov_xy, dtype=float))
+        a[k] = F[k] @ np.asarray(own_position, dtype=float)
+        return F, a
+
+    def store(self, fused: Fused) -> None:
+        """Keep a consensus output for the next step's unseen entities."""
+        if tuple(fused.entity_ids) != self.entity_ids:
+            raise ValueError(f"fused entities {fused.entity_ids} differ from the roster {self.entity_ids}")
+        self._positions = np.array(fused.positions, dtype=float)
+        self._covariances = np.array(fused.covariances, dtype=float)
+        self._component_size = float(fused.component_size_estimate)
+
+
+def _as_list(value: Measurement | Sequence[Measurement]) -> list[Measurement]:
+    # A single (z, C) pair starts with a point of shape (2,); a list of pairs with a pair.
+    try:
+        single = len(value) == 2 and np.asarray(value[0], dtype=float).shape == (2,)
+    except (ValueError, TypeError):
+        single = False
+    return [value] if single else list(value)  # type: ignore[list-item, arg-type]
+
+
+class WlsConsensus:
+    """One robot's side of the distributed WLS: synchronous rounds with its linked neighbours.
+
+    Weights (doubly stochastic on symmetric links, eq. 5):
+
+    * ``mdw``: maximum-degree weights with the bound every robot knows, w = 1/N with N the
+      team size from the roster: Δ ≤ N − 1 so 1/(1 + Δ) ≥ 1/N, and no global degree is needed
+      (REFERENCE §11.3);
+    * ``metropolis``: w_ij = 1/(1 + max(d_i, d_j)), with d_j from the neighbour's packet.
+
+    In parallel runs the indicator consensus e_own → 1/|G| on the component, whose inverse ĝ
+    is the distributed estimate of the component size used by the ``corrected`` covariance.
+    """
+
+    def __init__(self, own_id: int, roster: Sequence[int], spec: ConsensusSpec) -> None:
+        self.own_id = int(own_id)
+        self.spec = spec
+        self.entity_ids = entity_order(roster)
+        self.robot_ids = self.entity_ids[:-1]
+        if self.own_id not in self.robot_ids:
+            raise ValueError(f"robot {own_id} is not in the roster {self.robot_ids}")
+        self.team_size = len(self.robot_ids)
+        self._own_index = self.robot_ids.index(self.own_id)
+        k = len(self.entity_ids)
+        self.step = -1
+        self.neighbours: tuple[int, ...] = ()
+        self._F = np.broadcast_to(np.eye(2) / spec.saturation_m2, (k, 2, 2)).copy()
+        self._a = np.zeros((k, 2))
+        self._indicator = np.zeros(self.team_size)
+        self._indicator[self._own_index] = 1.0
+        self._rounds_total = 0
+        self._rounds_done = 0
+
+    def start(self, step: int, F: np.ndarray, a: np.ndarray, neighbours: Sequence[int],
+              rounds: int | None = None) -> None:
+        """Begin a step's consensus from the local information F (K, 2, 2), a (K, 2)."""
+        k = len(self.entity_ids)
+        F = np.array(F, dtype=float)
+        a = np.array(a, dtype=float)
+        if F.shape != (k, 2, 2) or a.shape != (k, 2):
+            raise ValueError(f"local information must be ({k}, 2, 2) and ({k}, 2), got {F.shape}, {a.shape}")
+        self.step = int(step)
+        self.neighbours = tuple(sorted({int(j) for j in neighbours} - {self.own_id}))
+        self._F, self._a = F, a
+        self._indicator = np.zeros(self.team_size)
+        self._indicator[self._own_index] = 1.0
+        self._rounds_total = int(self.spec.rounds if rounds is None else rounds)
+        self._rounds_done = 0
+
+    @property
+    def rounds_total(self) -> int:
+        return self._rounds_total
+
+    @property
+    def rounds_done(self) -> int:
+        return self._rounds_done
+
+    @property
+    def finished(self) -> bool:
+        return self._rounds_done >= self._rounds_total
+
+    @property
+    def degree(self) -> int:
+        return len(self.neighbours)
+
+    def packet(self) -> ConsensusPacket:
+        """Return the current iterate as this round's packet."""
+        return ConsensusPacket(
+            sender_id=self.own_id,
+            step=self.step,
+            round=self._rounds_done,
+            entity_ids=self.entity_ids,
+            information=self._F.copy(),
+            information_vector=self._a.copy(),
+            degree=self.degree,
+            component_indicator=self._indicator.copy(),
+            done=self.finished,
+        )
+
+    def _weight(self, packet: ConsensusPacket) -> float:
+        if self.spec.method == "mdw":
+            return 1.0 / self.team_size
+        return 1.0 / (1.0 + max(self.degree, int(packet.degree)))
+
+    def _accepts(self, packet: ConsensusPacket) -> bool:
+        return (packet.sender_id in self.neighbours and packet.step == self.step
+                and packet.round == self._rounds_done and tuple(packet.entity_ids) == self.entity_ids)
+
+    def absorb(self, packets: Mapping[int, ConsensusPacket]) -> None:
+        """Advance one round with the neighbours' packets of this step and round.
+
+        Packets from non-neighbours, of another step or round, or for another layout are
+        ignored; a missing neighbour contributes nothing this round. Senders are processed in
+        ascending id order, never in arrival order. After the last round this does nothing.
+        """
+        if self.finished:
+            return
+        accepted = {p.sender_id: p for p in packets.values() if self._accepts(p)}
+        dF = np.zeros_like(self._F)
+        da = np.zeros_like(self._a)
+        dind = np.zeros_like(self._indicator)
+        for sender in sorted(accepted):
+            p = accepted[sender]
+            w = self._weight(p)
+            dF += w * (np.asarray(p.information, dtype=float) - self._F)  # x_i += w_ij (x_j − x_i)
+            da += w * (np.asarray(p.information_vector, dtype=float) - self._a)
+            if p.component_indicator is not None:
+                dind += w * (np.asarray(p.component_indicator, dtype=float) - self._indicator)
+        self._F = self._F + dF
+        self._a = self._a + da
+        self._indicator = self._indicator + dind
+        self._rounds_done += 1
+
+    @property
+    def component_size_estimate(self) -> float:
+        """ĝ = 1/indicator[own], clipped to [1, N]."""
+        own = self._indicator[self._own_index]
+        if not own > 0.0:
+            return float(self.team_size)
+        return float(np.clip(1.0 / own, 1.0, self.team_size))
+
+    def result(self) -> Fused:
+        """Return Z = F⁻¹a per block and the covariance of the chosen convention (REFERENCE §11.3).
+
+        ``faithful``: F⁻¹, the inverse average information (|G|× the WLS covariance, Table I);
+        ``corrected``: (ĝ·F)⁻¹, the WLS covariance (ΣF)⁻¹ once converged.
+        """
+        g = self.component_size_estimate
+        positions = np.linalg.solve(self._F, self._a[..., None])[..., 0]  # Z = F⁻¹ a
+        covariances = np.linalg.inv(self._F)
+        if self.spec.covariance == "corrected":
+            covariances = covariances / g
+        covariances = 0.5 * (covariances + covariances.transpose(0, 2, 1))
+        return Fused(self.entity_ids, positions, covariances, g)
+
+
+def run_consensus(consensus: WlsConsensus, radio: Radio) -> Fused:
+    """Run the remaining rounds through a radio: send, receive, absorb; return the result.
+
+    For a radio whose ``receive`` waits for the round (threads, ROS); a single-threaded team
+    uses ``run_lockstep``.
+    """
+    while not consensus.finished:
+        radio.send(consensus.packet())
+        consensus.absorb(radio.receive(consensus.step, consensus.rounds_done))
+    return consensus.result()
+
+
+def run_lockstep(team: Sequence[WlsConsensus], radios: Mapping[int, Radio]) -> dict[int, Fused]:
+    """Run a whole team's rounds in lockstep (every robot sends, then every robot absorbs)."""
+    while not all(c.finished for c in team):
+        for c in team:
+            if not c.finished:
+                radios[c.own_id].send(c.packet())
+        for c in team:
+            if not c.finished:
+                c.absorb(radios[c.own_id].receive(c.step, c.rounds_done))
+    return {c.own_id: c.result() for c in team}
+
+
+def centralised_wls(F_list: Sequence[np.ndarray], a_list: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Return the centralised WLS Z = (ΣF)⁻¹Σa (K, 2) and covariance (ΣF)⁻¹ (K, 2, 2)."""
+    F = np.sum(np.asarray(F_list, dtype=float), axis=0)
+    a = np.sum(np.asarray(a_list, dtype=float), axis=0)
+    return np.linalg.solve(F, a[..., None])[..., 0], np.linalg.inv(F)
