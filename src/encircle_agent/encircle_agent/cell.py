@@ -1,0 +1,477 @@
+"""Build a robot's safe cell: a compensated Voronoi cell, closed by a disc, minus obstacles.
+
+Paper eq. 6 and 10–14 (§III-C, §IV-D); REFERENCE_ALGORITHM.md §6 and §11.5, §11.7, §11.8.
+
+Every generator (another robot, the target, a point obstacle) is pulled toward the robot
+along the ray from the robot's estimate x̂ to the generator's estimate ẑ, by amounts that
+account for its uncertainty, its motion, our own uncertainty and our body. The cell is the
+closing disc intersected with the half-planes on x̂'s side of the bisectors of [x̂, z], with
+the map bounds (shrunk by our body and uncertainty) and with the space that extended
+obstacles leave visible from x̂. The cell is therefore star-shaped from x̂.
+
+Coverage radius λ(M) of a covariance M, two conventions (``CellParams.coverage_convention``):
+
+* ``paper``: λ(M) = κ·√λmax(M), "three times the largest semi-axis" (3σ with κ = 3, §IV-D).
+* ``reference``: λ(M) = √(κ·λmax(M)), what the original code computes (√3·σ with κ = 3,
+  the χ²₂ = 3 ellipse; REFERENCE §1.3).
+
+Degenerate input never raises: the cell then falls back to a tiny disc around x̂ (see
+``build_cell``), flagged in ``CellResult.fallback`` with a reason for the caller to log.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import shapely
+from encircle_msgs_py.scenario.model import CellSpec, MapSpec, RobotSpec
+from shapely.geometry import LineString, MultiPolygon, Point, Polygon, box
+
+GeneratorKind = Literal["robot", "target", "obstacle"]
+
+GUARD_M = 1.0e-4
+"""A generator that passed the robot is put this far in front of it (REFERENCE §6.2d)."""
+DISC_QUAD_SEGS = 32
+"""Closing disc as a 128-gon inscribed in the circle (finer than the reference's 100-gon)."""
+INFLATION_FACTORS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0)
+"""Obstacle inflation tried at these fractions when x̂ lies inside it (REFERENCE §6.5 step 4.3)."""
+FALLBACK_RADIUS_M = 1.0e-3
+"""Largest radius of the fallback disc: at most this far in one step."""
+MIN_FALLBACK_RADIUS_M = 1.0e-6
+"""Smallest radius of the fallback disc, so that it stays a valid polygon."""
+CONTAINS_TOLERANCE_M = 1.0e-9
+
+
+@dataclass(frozen=True)
+class Generator:
+    """One Voronoi generator as robot i estimates it, in the map frame.
+
+    ``max_step_m`` is the largest one-step displacement of a non-cooperating mover (the
+    target: v_T·dt, a dynamic obstacle: v_o·dt); 0 for static obstacles and for robots,
+    which stay in their own cells.
+    """
+
+    position_m: np.ndarray  # (2,)
+    covariance_m2: np.ndarray  # (2, 2)
+    kind: GeneratorKind
+    max_step_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class ObstacleShape:
+    """An extended obstacle as measured: polygon vertices in the map frame, one covariance per vertex.
+
+    The caller decides what ``vertex_covariance_m2`` holds (the camera's C_cam as in the
+    paper, or C_cam + P_i as in the reference); its coverage radius is λ_CAM.
+    """
+
+    vertices_m: np.ndarray  # (V, 2)
+    vertex_covariance_m2: np.ndarray  # (2, 2)
+
+
+@dataclass(frozen=True)
+class CellParams:
+    """Everything the cell needs to know about the robot and the method.
+
+    ``body_compensation``: ``scalar`` compares with v_max·dt + δ (eq. 13); ``faithful_vector``
+    reproduces the reference bug for unicycles (REFERENCE §6.2c, §11.5) where the threshold
+    is min(v_max·dt, ω_max·dt) + δ; it needs ``max_turn_rate_radps`` (None: a linear robot,
+    for which the reference had no bug, so the scalar rule applies).
+    ``map_bounds``: (x_min, y_min, x_max, y_max) or None for an unbounded map.
+    """
+
+    coverage_factor: float = 3.0
+    coverage_convention: Literal["paper", "reference"] = "reference"
+    closing_radius_m: float = 6.0
+    body_radius_m: float = 0.3
+    max_speed_mps: float = 11.1
+    dt_s: float = 0.1
+    body_compensation: Literal["scalar", "faithful_vector"] = "scalar"
+    max_turn_rate_radps: float | None = None
+    compensate_moving_generators: bool = True
+    map_bounds: tuple[float, float, float, float] | None = None
+
+    @classmethod
+    def from_spec(
+        cls, cell: CellSpec, robot: RobotSpec, dt_s: float, map_spec: MapSpec | None = None
+    ) -> CellParams:
+        """Build the parameters of one robot from the scenario (R_s = R_cam / 2 unless set)."""
+        closing = cell.closing_radius_m if cell.closing_radius_m is not None else robot.camera_range_m / 2.0
+        bounds = (
+            None
+            if map_spec is None
+            else (map_spec.x_min_m, map_spec.y_min_m, map_spec.x_max_m, map_spec.y_max_m)
+        )
+        return cls(
+            coverage_factor=cell.coverage_factor,
+            coverage_convention=cell.coverage_convention,
+            closing_radius_m=closing,
+            body_radius_m=robot.radius_m,
+            max_speed_mps=robot.max_speed_mps,
+            dt_s=dt_s,
+            body_compensation=cell.body_compensation,
+            max_turn_rate_radps=robot.max_turn_rate_radps if robot.dynamics == "unicycle" else None,
+            compensate_moving_generators=cell.compensate_moving_generators,
+            map_bounds=bounds,
+        )
+
+
+@dataclass(frozen=True)
+class CellResult:
+    """The safe cell and the intermediate cells of Fig. 6.
+
+    ``raw``: the Voronoi cell of the uncompensated estimates ∩ the disc R_s (obstacles not
+    inflated). ``after_encumbrance``: the body compensation only (κ = 0). Both are None
+    when ``build_cell`` was asked not to compute them. ``compensated_generators`` (K, 2):
+    the z̃_j that bound ``polygon`` (NaN rows where they could not be computed).
+    """
+
+    polygon: Polygon
+    raw: Polygon | None
+    after_encumbrance: Polygon | None
+    compensated_generators: np.ndarray  # (K, 2)
+    fallback: bool
+    reason: str
+
+
+class _Degenerate(Exception):
+    """Raised inside the construction when the inputs admit no regular cell."""
+
+
+def coverage_radius(covariance: np.ndarray, factor: float, convention: str) -> np.ndarray:
+    """Return λ(M) for one (2, 2) or a stack (K, 2, 2) of covariances (see the module docstring)."""
+    c = np.asarray(covariance, dtype=float)
+    sym = 0.5 * (c + np.swapaxes(c, -1, -2))
+    lam_max = np.clip(np.linalg.eigvalsh(sym)[..., -1], 0.0, None)
+    if convention == "paper":
+        return factor * np.sqrt(lam_max)
+    if convention == "reference":
+        return np.sqrt(factor * lam_max)
+    raise ValueError(f"coverage_convention: expected 'paper' or 'reference', got {convention!r}")
+
+
+def encumbrance_threshold_m(params: CellParams) -> float:
+    """Return the half-distance below which the body compensation fires (eq. 13)."""
+    step = params.max_speed_mps * params.dt_s
+    if params.body_compensation == "faithful_vector" and params.max_turn_rate_radps is not None:
+        # REFERENCE §6.2c: a MATLAB `if` on [v_max, ω_max]·dt holds only if both elements hold.
+        step = min(step, params.max_turn_rate_radps * params.dt_s)
+    return step + params.body_radius_m
+
+
+def build_cell(
+    position_m: np.ndarray,
+    position_cov_m2: np.ndarray,
+    generators: Sequence[Generator],
+    obstacles: Sequence[ObstacleShape],
+    params: CellParams,
+    *,
+    with_diagnostics: bool = True,
+) -> CellResult:
+    """Build robot i's safe cell around its estimate ``position_m`` (eq. 6, 10–14).
+
+    Never raises on degenerate input (generators on top of the robot, NaN, an estimate
+    inside an obstacle, empty results): the cell is then a disc around x̂ of radius
+    clip(min_j ‖x̂ − z_j‖ / 2, 1e-6, 1e-3) m over the compensated z̃_j that could be computed
+    and the raw ẑ_j (so inside every such half-plane, and at most 1 mm wide), and
+    ``fallback`` is set with a reason. Degraded steps that still give a regular cell (an
+    obstacle inflation scaled down, an obstacle with no finite vertex ignored) set
+    ``fallback`` too, with their reasons.
+    A non-finite x̂ gives that disc at the NaN-zeroed position (a caller bug).
+    With ``with_diagnostics`` the raw and body-only cells are built too (Fig. 6).
+    """
+    x = np.asarray(position_m, dtype=float).reshape(2)
+    try:
+        polygon, z, notes = _construct(
+            x, position_cov_m2, generators, obstacles, params,
+            kappa=params.coverage_factor, delta=params.body_radius_m,
+            compensate_moving=params.compensate_moving_generators,
+        )
+        fallback = bool(notes)
+        reason = "; ".join(notes)
+    except Exception as exc:  # any geometry failure must still give a safe cell
+        z = _try_compensated(x, position_cov_m2, generators, params)
+        polygon = _fallback_disc(x, np.concatenate([z, _raw_positions(generators)]))
+        fallback = True
+        reason = f"fallback disc: {exc}" if isinstance(exc, _Degenerate) else f"fallback disc: {type(exc).__name__}: {exc}"
+    raw = after = None
+    if with_diagnostics:
+        raw = _diagnostic(x, position_cov_m2, generators, obstacles, params, delta=0.0)
+        after = _diagnostic(x, position_cov_m2, generators, obstacles, params, delta=params.body_radius_m)
+    return CellResult(polygon, raw, after, z, fallback, reason)
+
+
+def _diagnostic(x, cov, generators, obstacles, params, *, delta: float) -> Polygon:
+    """Build a cell with κ = 0 and no motion compensation (REFERENCE §6.5, note on Fig. 6)."""
+    try:
+        polygon, _, _ = _construct(x, cov, generators, obstacles, params, kappa=0.0, delta=delta, compensate_moving=False)
+    except Exception:
+        polygon = _fallback_disc(x, np.empty((0, 2)))
+    return polygon
+
+
+def _try_compensated(x, cov, generators, params) -> np.ndarray:
+    """Return the compensated generators where they can be computed, NaN rows elsewhere."""
+    z = np.full((len(generators), 2), np.nan)
+    try:
+        lam_p = float(coverage_radius(np.asarray(cov, dtype=float).reshape(2, 2), params.coverage_factor, params.coverage_convention))
+    except Exception:
+        return z
+    for k, g in enumerate(generators):
+        try:
+            zk, _ = _compensate(x, lam_p, [g], params, params.coverage_factor, params.body_radius_m, params.compensate_moving_generators)
+            z[k] = zk[0]
+        except Exception:
+            pass
+    return z
+
+
+def _raw_positions(generators: Sequence[Generator]) -> np.ndarray:
+    """Return the generators' estimates (K, 2), NaN rows for malformed ones."""
+    rows = []
+    for g in generators:
+        try:
+            rows.append(np.asarray(g.position_m, dtype=float).reshape(2))
+        except Exception:
+            rows.append(np.full(2, np.nan))
+    return np.array(rows).reshape(-1, 2)
+
+
+def _fallback_disc(x: np.ndarray, z: np.ndarray) -> Polygon:
+    """Return a tiny disc around x̂ within half the distance to every finite point of ``z``."""
+    centre = np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
+    radius = FALLBACK_RADIUS_M
+    if z.size and np.isfinite(x).all():
+        half = 0.5 * np.linalg.norm(z - centre, axis=1)
+        half = half[np.isfinite(half)]
+        if half.size:
+            radius = min(radius, float(half.min()))
+    radius = max(radius, MIN_FALLBACK_RADIUS_M)
+    return Point(centre).buffer(radius, quad_segs=4)
+
+
+def _compensate(
+    x: np.ndarray,
+    lam_p: float,
+    generators: Sequence[Generator],
+    params: CellParams,
+    kappa: float,
+    delta: float,
+    compensate_moving: bool,
+) -> tuple[np.ndarray, bool]:
+    """Pull every generator toward x̂ (eq. 10, 11, 13; §11.8); return z̃ (K, 2) and whether eq. 13 fired.
+
+    All pulls act along the fixed ray from ẑ to x̂ as one signed distance s, so a pull never
+    pushes a generator back across the robot; s ≤ 0 means it passed the robot (flip guard).
+    """
+    zhat = np.array([np.asarray(g.position_m, dtype=float).reshape(2) for g in generators])
+    cov = np.array([np.asarray(g.covariance_m2, dtype=float).reshape(2, 2) for g in generators])
+    step = np.array([float(g.max_step_m) for g in generators])
+    if not (np.isfinite(zhat).all() and np.isfinite(cov).all() and np.isfinite(step).all()):
+        bad = [k for k in range(len(generators)) if not (np.isfinite(zhat[k]).all() and np.isfinite(cov[k]).all() and np.isfinite(step[k]))]
+        raise _Degenerate(f"non-finite generator estimate or covariance (generators {bad})")
+    d = x - zhat
+    dist0 = np.linalg.norm(d, axis=1)
+    if (dist0 < 1e-12).any():
+        raise _Degenerate(f"generator {int(np.argmin(dist0))} on top of the robot's estimate")
+    toward = d / dist0[:, None]
+    lam_c = coverage_radius(cov, kappa, params.coverage_convention)
+    s = dist0 - lam_c  # eq. 10: uncertainty of j
+    if compensate_moving:
+        # §11.8: a mover may travel max_step toward us; a 2·max_step pull moves the bisector by
+        # max_step, so its worst next position is as far from our cell as a static one's.
+        s = s - 2.0 * np.clip(step, 0.0, None)
+    s = s - 2.0 * lam_p  # eq. 11: our own uncertainty moves the bisector by λ_P
+    fires = 0.5 * s < encumbrance_threshold_m(params) if delta > 0.0 else np.zeros(len(s), bool)
+    s = s - 2.0 * delta * fires  # eq. 13
+    # REFERENCE §6.2d flip guard (capped at half the raw distance so that two robots never overlap).
+    s = np.where(s <= 0.0, np.minimum(GUARD_M, 0.5 * dist0), s)
+    return x - s[:, None] * toward, bool(fires.any())
+
+
+def _construct(
+    x: np.ndarray,
+    position_cov_m2: np.ndarray,
+    generators: Sequence[Generator],
+    obstacles: Sequence[ObstacleShape],
+    params: CellParams,
+    *,
+    kappa: float,
+    delta: float,
+    compensate_moving: bool,
+) -> tuple[Polygon, np.ndarray, list[str]]:
+    """Build the cell; return it, z̃ (K, 2) and notes on degraded steps. Raise on degenerate input."""
+    if not np.isfinite(x).all():
+        raise _Degenerate("non-finite robot position estimate")
+    cov_p = np.asarray(position_cov_m2, dtype=float).reshape(2, 2)
+    if not np.isfinite(cov_p).all():
+        raise _Degenerate("non-finite robot covariance")
+    lam_p = float(coverage_radius(cov_p, kappa, params.coverage_convention))
+    radius = params.closing_radius_m - lam_p  # eq. 12
+    z = np.empty((0, 2))
+    fired = False
+    if generators:
+        z, fired = _compensate(x, lam_p, generators, params, kappa, delta, compensate_moving)
+    if delta > 0.0 and (fired or encumbrance_threshold_m(params) > radius):
+        radius -= delta  # eq. 13b, once
+    if not radius > 0.0:
+        raise _Degenerate(f"closing radius {radius:.3g} m ≤ 0 after compensation")
+    cell = _clip_half_planes(Point(x).buffer(radius, quad_segs=DISC_QUAD_SEGS), x, z, radius)
+    if params.map_bounds is not None:
+        cell = cell.intersection(_shrunk_bounds(x, params.map_bounds, delta + lam_p))
+    notes: list[str] = []
+    if obstacles and not cell.is_empty:
+        cell = _remove_obstacles(cell, x, obstacles, delta + lam_p, kappa, params, radius, notes)
+    return _piece_containing(cell, x), z, notes
+
+
+def _clip_half_planes(disc: Polygon, x: np.ndarray, z: np.ndarray, radius: float) -> Polygon:
+    """Intersect the disc with {q : (q − (x̂ + z)/2)·(z − x̂) ≤ 0} for every z (eq. 6)."""
+    if len(z) == 0:
+        return disc
+    d = z - x
+    s = np.linalg.norm(d, axis=1)
+    cuts = 0.5 * s < radius  # bisectors beyond the disc do not cut it
+    if not cuts.any():
+        return disc
+    n = d[cuts] / s[cuts, None]
+    t = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    m = 0.5 * (x + z[cuts])
+    width = radius + 1.0
+    depth = (0.5 * s[cuts] + radius + 1.0)[:, None]
+    corners = np.stack([m + width * t, m - width * t, m - width * t - depth * n, m + width * t - depth * n], axis=1)
+    return shapely.intersection_all(np.concatenate([[disc], shapely.polygons(corners)]))
+
+
+def _shrunk_bounds(x: np.ndarray, bounds: tuple[float, float, float, float], margin: float) -> Polygon:
+    """Return the map box shrunk by ``margin``; a side x̂ already crossed is kept just behind x̂."""
+    x_min, y_min, x_max, y_max = bounds
+    half_guard = 0.5 * GUARD_M
+    return box(
+        min(x_min + margin, x[0] - half_guard),
+        min(y_min + margin, x[1] - half_guard),
+        max(x_max - margin, x[0] + half_guard),
+        max(y_max - margin, x[1] + half_guard),
+    )
+
+
+def _obstacle_geometry(vertices: np.ndarray):
+    """Return the measured obstacle as a valid geometry, or None when it has no finite vertex."""
+    v = np.asarray(vertices, dtype=float).reshape(-1, 2)
+    v = v[np.isfinite(v).all(axis=1)]
+    if len(v) == 0:
+        return None
+    if len(v) == 1:
+        return Point(v[0])
+    if len(v) == 2:
+        return LineString(v)
+    poly = Polygon(v)
+    if poly.is_valid and poly.area > 0.0:
+        return poly
+    fixed = shapely.make_valid(poly)
+    if fixed.is_empty or fixed.area <= 0.0:
+        return shapely.MultiPoint(v).convex_hull
+    return fixed
+
+
+def _remove_obstacles(
+    cell: Polygon,
+    x: np.ndarray,
+    obstacles: Sequence[ObstacleShape],
+    margin_m: float,
+    kappa: float,
+    params: CellParams,
+    radius: float,
+    notes: list[str],
+) -> Polygon:
+    """Remove every inflated obstacle and its shadow from x̂: cell ← cell ∩ visibility polygon (§11.7)."""
+    robot = Point(x)
+    frame = box(*cell.bounds).buffer(1e-6, join_style="mitre")
+    reach = 4.0 * radius + 1.0  # far ends of the shadows, beyond the cell (which lies in the disc)
+    removals = []
+    for k, obstacle in enumerate(obstacles):
+        shape = _obstacle_geometry(obstacle.vertices_m)
+        if shape is None:
+            notes.append(f"obstacle {k} ignored: no finite vertex")
+            continue
+        lam_cam = float(coverage_radius(np.asarray(obstacle.vertex_covariance_m2, dtype=float).reshape(2, 2), kappa, params.coverage_convention))
+        inflation = margin_m + lam_cam  # δ + λ_P + λ_CAM (§IV-D)
+        if not np.isfinite(inflation):
+            raise _Degenerate(f"obstacle {k}: non-finite covariance")
+        for f in INFLATION_FACTORS:
+            inflated = shape
+            if f * inflation > 0.0:
+                with np.errstate(all="ignore"):  # GEOS flags subnormal coordinates; the result is checked below
+                    inflated = shape.buffer(f * inflation, join_style="mitre", mitre_limit=2.0)
+            if inflated.distance(robot) > CONTAINS_TOLERANCE_M:
+                break
+        else:
+            raise _Degenerate(f"robot's estimate inside obstacle {k}")
+        if f < 1.0 and inflation > 0.0:
+            notes.append(f"obstacle {k}: inflation scaled to {f:.1f} (estimate within the margin)")
+        local = inflated.intersection(frame)  # exact: the cell is star-shaped from x̂ (see module doc)
+        if local.is_empty or not local.intersects(cell):
+            continue
+        removals.append(_shadowed_region(local, x, reach))
+    if not removals:
+        return cell
+    return cell.difference(shapely.union_all(removals))
+
+
+def _shadowed_region(shape, x: np.ndarray, reach: float):
+    """Return ``shape`` with everything behind it as seen from x̂: the union of the shadows of all its edges.
+
+    A segment from x̂ that meets the shape first crosses one of its boundary edges (of an
+    exterior or, when x̂ sits in a hole such as a room closed by the inflation, an interior
+    ring), so the union is exactly {q : [x̂, q] meets the shape}.
+    """
+    rings = []
+    polygons = []
+    for part in shapely.get_parts(shape):
+        if isinstance(part, Polygon):
+            polygons.append(part)
+            rings += [np.asarray(part.exterior.coords)] + [np.asarray(r.coords) for r in part.interiors]
+        elif isinstance(part, LineString):
+            rings.append(np.asarray(part.coords))
+    segments = [np.stack([r[:-1], r[1:]], axis=1) for r in rings if len(r) >= 2]
+    if not segments:
+        return shapely.union_all(polygons) if polygons else Polygon()
+    seg = np.concatenate(segments)
+    a, b = seg[:, 0] - x, seg[:, 1] - x
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    keep = np.abs(cross) > 1e-15 * (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1) + 1e-300)
+    a, b = a[keep], b[keep]
+    ua = a / np.linalg.norm(a, axis=1, keepdims=True)
+    ub = b / np.linalg.norm(b, axis=1, keepdims=True)
+    mid = ua + ub
+    mid_norm = np.linalg.norm(mid, axis=1, keepdims=True)
+    # Edges seen at almost 180°: the cone's axis is the edge normal pointing away from x̂.
+    normal = np.stack([-(b - a)[:, 1], (b - a)[:, 0]], axis=1)
+    normal *= np.where(np.einsum("ij,ij->i", normal, a) < 0.0, -1.0, 1.0)[:, None]
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    mid = np.where(mid_norm > 1e-6, mid / np.maximum(mid_norm, 1e-300), normal)
+    # Far chain at distance `reach`; each of its two chords spans ≤ 90°, so it stays ≥ reach/√2 from x̂.
+    quads = np.stack([a, b, reach * ub, reach * mid, reach * ua], axis=1) + x
+    shadows = shapely.make_valid(shapely.polygons(quads))
+    return shapely.union_all(np.concatenate([shadows, np.asarray(polygons, dtype=object)]))
+
+
+def _piece_containing(geometry, x: np.ndarray) -> Polygon:
+    """Return the polygonal piece of ``geometry`` that contains (or is nearest to) x̂."""
+    if not geometry.is_valid:
+        geometry = shapely.make_valid(geometry)
+    pieces = [p for p in shapely.get_parts(geometry) if isinstance(p, Polygon) and not p.is_empty]
+    pieces += [q for p in shapely.get_parts(geometry) if isinstance(p, MultiPolygon) for q in p.geoms]
+    if not pieces:
+        raise _Degenerate("empty cell")
+    robot = Point(x)
+    best = min(pieces, key=lambda p: p.distance(robot))
+    if best.distance(robot) > CONTAINS_TOLERANCE_M:
+        raise _Degenerate(f"cell does not contain the robot (distance {best.distance(robot):.3g} m)")
+    if not math.isfinite(best.area) or best.area <= 0.0:
+        raise _Degenerate("cell of zero area")
+    return best

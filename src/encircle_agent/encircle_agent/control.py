@@ -1,0 +1,81 @@
+"""Low-level control: velocities that take the robot toward its goal (paper §IV-F, eq. 18–22).
+
+The world integrates them as the contract says: a linear robot moves by u·dt in the map
+frame; a unicycle by Euler with the old heading, x += v·dt·cos θ_k, y += v·dt·sin θ_k,
+θ += ω·dt. Gains are k_p ≤ 1/dt (eq. 19), so a step never overshoots the goal.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from shapely.geometry import LineString, Point, Polygon
+
+STEP_FACTORS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0)
+"""Forward-speed reductions tried by the unicycle's cell check; bounded and ending at exactly 0 (§11.6)."""
+CELL_TOLERANCE_M = 1.0e-9
+
+
+def wrap_to_pi(angle: float) -> float:
+    """Return the angle wrapped to (−π, π]."""
+    return math.pi - (math.pi - angle) % (2.0 * math.pi)
+
+
+def linear_velocity(position: np.ndarray, goal: np.ndarray, max_speed_mps: float, kp_per_s: float) -> np.ndarray:
+    """Return the map-frame velocity (2,): u = k_p(x_D − x̂) with ‖u‖ saturated at v_max (eq. 18–20, §1.3)."""
+    u = kp_per_s * (np.asarray(goal, dtype=float) - np.asarray(position, dtype=float))
+    speed = float(np.linalg.norm(u))
+    if speed > max_speed_mps:
+        u *= max_speed_mps / speed  # eq. 20: saturate the norm, keep the direction
+    return u
+
+
+def unicycle_velocity(
+    position: np.ndarray,
+    heading: float,
+    goal: np.ndarray,
+    max_speed_mps: float,
+    max_turn_rate_radps: float,
+    kp_per_s: float,
+    dt_s: float,
+    cell: Polygon | None = None,
+    weighting: Literal["cosine", "none"] = "cosine",
+) -> tuple[float, float]:
+    """Return (v, ω) toward ``goal`` (eq. 21–22, REFERENCE §8.2).
+
+    v = min(k_p‖x_D − x̂‖, v_max)·cos γ with γ = α − θ (``none``: without cos γ, Fig. 7b), so
+    the robot reverses when |γ| > 90°; ω turns the short way, ω = sign(e)·min(k_p|e|, ω_max)
+    with e = wrap(α − θ) ∈ (−π, π] (eq. 22). With a cell, v is scaled by the first factor of
+    ``STEP_FACTORS`` whose straight step along the old heading stays in the cell.
+    """
+    x = np.asarray(position, dtype=float)
+    d = np.asarray(goal, dtype=float) - x
+    distance = float(np.linalg.norm(d))
+    if distance == 0.0:
+        return 0.0, 0.0
+    alpha = math.atan2(d[1], d[0])
+    gamma = alpha - heading
+    v = min(kp_per_s * distance, max_speed_mps)  # eq. 21
+    if weighting == "cosine":
+        v *= math.cos(gamma)
+    error = wrap_to_pi(alpha - heading)  # eq. 22: the shortest rotation
+    omega = math.copysign(min(kp_per_s * abs(error), max_turn_rate_radps), error) if error != 0.0 else 0.0
+    if cell is None:
+        return v, omega
+    return v * _step_factor(cell, x, heading, v * dt_s), omega
+
+
+def _step_factor(cell: Polygon, x: np.ndarray, heading: float, step_m: float) -> float:
+    """Return the first factor whose segment x̂ → x̂ + f·step·[cos θ, sin θ] lies in the cell (§8.2 step 3)."""
+    tolerant = cell.buffer(CELL_TOLERANCE_M)
+    direction = np.array([math.cos(heading), math.sin(heading)])
+    for f in STEP_FACTORS:
+        if f == 0.0:
+            return 0.0
+        end = x + f * step_m * direction
+        segment = LineString([x, end]) if f * step_m != 0.0 else Point(x)
+        if tolerant.covers(segment):
+            return f
+    return 0.0

@@ -1,0 +1,251 @@
+"""High-level planner: choose the mode and the goal inside the safe cell (paper §IV-E).
+
+Modes (REFERENCE §7.1, with the single λmax test and hysteresis of §11.11):
+
+* ``search`` while the target is lost: a Gaussian at the cell's far side (§IV-E1, §11.12);
+* ``reach`` when the target is known but the robot is off the circle: eq. 16 as the code reads it;
+* ``keep`` when the robot is on the circle (eq. 17): Algorithm 1 (REFERENCE §7.4).
+
+The goal is the weighted centroid of eq. 15 over the cell, clipped back into the cell
+along the ray from x̂ when it falls outside (§11.6).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from encircle_msgs_py.scenario.model import FormationSpec, PlannerSpec
+from shapely.geometry import LineString, Point, Polygon
+
+from encircle_agent.centroid import weighted_centroid
+
+PlanMode = Literal["search", "reach", "keep"]
+
+TWO_PI = 2.0 * math.pi
+GOAL_TOLERANCE_M = 1.0e-9
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One planning result.
+
+    ``reference_m`` is the Gaussian's centre c (search: the chosen far point of the cell;
+    reach: T̂; keep: the spacing point, or T̂ without neighbours). ``alpha_new`` is
+    Algorithm 1's angle (keep mode with neighbours only). ``neighbours_on_circle`` lists the
+    spacing neighbours' ids in ascending (counter-clockwise) angle order.
+    """
+
+    mode: PlanMode
+    goal_m: np.ndarray  # (2,)
+    reference_m: np.ndarray  # (2,)
+    alpha_new: float | None = None
+    neighbours_on_circle: tuple[int, ...] = ()
+
+
+def largest_eigenvalue(covariance: np.ndarray) -> float:
+    """Return λmax of a symmetric 2×2 matrix; +inf when it is not finite."""
+    c = np.asarray(covariance, dtype=float).reshape(2, 2)
+    if not np.isfinite(c).all():
+        return math.inf
+    return float(np.linalg.eigvalsh(0.5 * (c + c.T))[-1])
+
+
+def unit(v: np.ndarray, default: np.ndarray | None = None) -> np.ndarray:
+    """Return v/‖v‖, or ``default`` (the x axis) for a zero vector."""
+    n = float(np.linalg.norm(v))
+    if n > 0.0 and math.isfinite(n):
+        return np.asarray(v, dtype=float) / n
+    return np.array([1.0, 0.0]) if default is None else default
+
+
+def spacing_angle(own_angle: float, neighbour_angles: list[float]) -> float:
+    """Return Algorithm 1's α_new: the midpoint of the ccw arc from the predecessor to the successor.
+
+    Angles in [0, 2π). Ties sort the robot after its neighbours, so a neighbour at the same
+    angle is its predecessor; a zero-length arc counts as the whole circle (one neighbour →
+    its antipode), fixing the reference's 2π gap for equal angles (§11.13).
+    """
+    ordered = sorted(neighbour_angles)
+    k = int(np.searchsorted(ordered, own_angle, side="right"))
+    eta = ordered[k - 1]  # k == 0 wraps to the last one
+    beta = ordered[k % len(ordered)]
+    arc = (beta - eta) % TWO_PI
+    if arc <= 1e-12:
+        arc = TWO_PI
+    return (eta + 0.5 * arc) % TWO_PI
+
+
+def ray_exit(cell: Polygon, origin: np.ndarray, direction: np.ndarray, length_m: float) -> np.ndarray:
+    """Return the last point of the cell on the ray from ``origin`` along ``direction`` (unit), continuously from it."""
+    end = origin + length_m * direction
+    return clip_to_cell(cell, origin, end)
+
+
+def clip_to_cell(cell: Polygon, origin: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Return ``point`` if the segment origin→point lies in the cell, else the last point inside along it."""
+    origin = np.asarray(origin, dtype=float)
+    point = np.asarray(point, dtype=float)
+    tolerant = cell.buffer(GOAL_TOLERANCE_M)
+    if np.allclose(origin, point) or tolerant.covers(LineString([origin, point])):
+        return point.copy() if tolerant.covers(Point(point)) else origin.copy()
+    if not tolerant.covers(Point(origin)):
+        return origin.copy()
+    inside = cell.intersection(LineString([origin, point]))
+    best = 0.0
+    total = float(np.linalg.norm(point - origin))
+    robot = Point(origin)
+    for piece in getattr(inside, "geoms", [inside]):
+        if isinstance(piece, LineString) and not piece.is_empty and piece.distance(robot) <= GOAL_TOLERANCE_M:
+            coords = np.asarray(piece.coords)
+            best = max(best, float(np.linalg.norm(coords - origin, axis=1).max()))
+    fraction = min(1.0, best / total) if total > 0.0 else 0.0
+    return origin + fraction * (point - origin)
+
+
+class Planner:
+    """The high-level planner of one robot; it keeps the search state between calls.
+
+    ``comm_range_m`` bounds the search ray (the reference looked R_c ahead, §7.2); the cell
+    lies within R_s ≤ R_cam/2 so a ray of that length always leaves it.
+    """
+
+    def __init__(self, spec: PlannerSpec, formation: FormationSpec, comm_range_m: float, rng: np.random.Generator):
+        self.spec = spec
+        self.formation = formation
+        self.comm_range_m = comm_range_m
+        self.rng = rng
+        self.lost = False
+        self.search_counter = 0
+        self.search_direction = np.array([1.0, 0.0])
+        self.mode: PlanMode | None = None
+
+    def select_mode(self, position_m: np.ndarray, target_position: np.ndarray, target_cov: np.ndarray) -> PlanMode:
+        """Return the mode: search while lost (λmax hysteresis, §11.11), keep on the circle (eq. 17), else reach."""
+        lam = largest_eigenvalue(target_cov)
+        if not np.isfinite(np.asarray(target_position, dtype=float)).all():
+            lam = math.inf
+        if lam > self.spec.lost_threshold_m2:
+            self.lost = True
+        elif self.lost and lam < self.spec.found_threshold_m2:
+            self.lost = False
+        if self.lost:
+            return "search"
+        distance = float(np.linalg.norm(np.asarray(position_m, dtype=float) - target_position))
+        if self.on_circle(distance):
+            return "keep"
+        return "reach"
+
+    def on_circle(self, distance_m: float) -> bool:
+        """Return whether a distance from the target lies in [R − ε, R + ε] (eq. 17)."""
+        r, eps = self.formation.radius_m, self.formation.tolerance
+        return r - eps <= distance_m <= r + eps
+
+    def plan(
+        self,
+        position_m: np.ndarray,
+        cell: Polygon,
+        target_position: np.ndarray,
+        target_cov: np.ndarray,
+        neighbours: Mapping[int, tuple[np.ndarray, np.ndarray]],
+    ) -> Plan:
+        """Choose the mode and the goal inside ``cell``.
+
+        ``neighbours`` maps other robots' ids to their consensus (position, covariance); the
+        caller has already left out failed and stale robots, this method gates by eq. 17 and
+        by ``neighbour_max_variance_m2``.
+        """
+        x = np.asarray(position_m, dtype=float).reshape(2)
+        target = np.asarray(target_position, dtype=float).reshape(2)
+        mode = self.select_mode(x, target, target_cov)
+        if mode == "search" and self.mode != "search":
+            self.search_counter = 0  # a new search starts (§11.12)
+        self.mode = mode
+        alpha_new: float | None = None
+        ids: tuple[int, ...] = ()
+        if mode == "search":
+            centre = self._search_point(x, cell)
+            log_weight = _gaussian(centre, self.spec.search_sigma_m)
+            reference = centre
+        elif mode == "keep":
+            ids, angles = self._circle_neighbours(target, neighbours)
+            if ids:
+                own = math.atan2(x[1] - target[1], x[0] - target[0]) % TWO_PI
+                alpha_new = spacing_angle(own, angles)
+                centre = target + self.formation.radius_m * np.array([math.cos(alpha_new), math.sin(alpha_new)])
+                log_weight = _gaussian(centre, self.spec.spacing_sigma_m)
+                reference = centre
+            else:
+                centre, log_weight, reference = self._reaching(x, target)
+        else:
+            centre, log_weight, reference = self._reaching(x, target)
+        goal = weighted_centroid(
+            cell, log_weight, self.spec.grid_resolution_m,
+            reference_point=reference, robot_position=x, beyond_weight=self.spec.beyond_weight,
+        )
+        goal = clip_to_cell(cell, x, goal)
+        return Plan(mode, goal, centre, alpha_new, ids)
+
+    def _reaching(self, x: np.ndarray, target: np.ndarray):
+        """Return (c, log φ, p*) of target reaching: eq. 16 as the reference reads it (§7.3)."""
+        r, xi = self.formation.radius_m, self.spec.xi
+
+        def log_weight(q: np.ndarray) -> np.ndarray:
+            return -(r / xi) * (np.linalg.norm(q - target, axis=1) - r) ** 2
+
+        nearest_on_circle = target + r * unit(x - target)  # p*, §7.5 step 2
+        return target.copy(), log_weight, nearest_on_circle
+
+    def _search_point(self, x: np.ndarray, cell: Polygon) -> np.ndarray:
+        """Return the far point of the cell in the held search direction (§IV-E1, §11.12)."""
+        if self.search_counter == 0 or self.search_counter >= self.spec.search_hold_steps:
+            self.search_counter = 0
+            self.search_direction = self._new_search_direction(x, cell)
+        self.search_counter += 1
+        length = max(self.comm_range_m, _extent(cell, x)) + 1.0
+        return ray_exit(cell, x, self.search_direction, length)
+
+    def _new_search_direction(self, x: np.ndarray, cell: Polygon) -> np.ndarray:
+        """Pick a random cell vertex among those at least ``search_near_max_fraction`` of the farthest."""
+        vertices = np.asarray(cell.exterior.coords)[:-1] if not cell.is_empty else np.empty((0, 2))
+        distances = np.linalg.norm(vertices - x, axis=1)
+        if len(vertices) == 0 or not distances.max() > 0.0:
+            angle = self.rng.uniform(0.0, TWO_PI)
+            return np.array([math.cos(angle), math.sin(angle)])
+        near_max = np.flatnonzero(distances >= self.spec.search_near_max_fraction * distances.max())
+        chosen = vertices[self.rng.choice(near_max)]
+        return unit(chosen - x)
+
+    def _circle_neighbours(self, target: np.ndarray, neighbours: Mapping[int, tuple[np.ndarray, np.ndarray]]):
+        """Return the spacing neighbours' ids and angles in [0, 2π), ascending (Algorithm 1, §11.13)."""
+        found = []
+        for robot_id, (position, covariance) in neighbours.items():
+            p = np.asarray(position, dtype=float).reshape(2)
+            if not np.isfinite(p).all() or largest_eigenvalue(covariance) > self.spec.neighbour_max_variance_m2:
+                continue
+            if self.on_circle(float(np.linalg.norm(p - target))):
+                found.append((math.atan2(p[1] - target[1], p[0] - target[0]) % TWO_PI, robot_id))
+        found.sort()
+        return tuple(i for _, i in found), [a for a, _ in found]
+
+
+def _gaussian(centre: np.ndarray, sigma_m: float):
+    """Return log φ(q) = −‖q − c‖² / (2σ²) (σ = 1/√2 gives the reference's exp(−‖q − c‖²))."""
+    scale = 1.0 / (2.0 * sigma_m**2)
+
+    def log_weight(q: np.ndarray) -> np.ndarray:
+        return -scale * np.sum((q - centre) ** 2, axis=1)
+
+    return log_weight
+
+
+def _extent(cell: Polygon, x: np.ndarray) -> float:
+    """Return the largest distance from x̂ to a corner of the cell's bounding box."""
+    if cell.is_empty:
+        return 0.0
+    x0, y0, x1, y1 = cell.bounds
+    corners = np.array([[x0, y0], [x0, y1], [x1, y0], [x1, y1]])
+    return float(np.linalg.norm(corners - x, axis=1).max())
