@@ -127,8 +127,8 @@ def test_generator_that_passes_the_robot_is_held_just_in_front():
 # --- §11.8 ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("compensate", "expected"), [(True, 1.5), (False, 2.0)])
-def test_moving_generator_is_pulled_by_twice_its_step(compensate, expected):
+@pytest.mark.parametrize(("compensate", "expected"), [(True, 1.75), (False, 2.0)])
+def test_moving_generator_is_shifted_by_its_largest_step(compensate, expected):
     target = robot(4.0, 0.0, kind="target", step=0.5)
     result = build_cell(ORIGIN, ZERO, [target], [], params(compensate_moving_generators=compensate))
     assert max_x(result.polygon) == pytest.approx(expected, abs=1e-9)

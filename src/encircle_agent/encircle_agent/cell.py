@@ -282,9 +282,11 @@ def _compensate(
     lam_c = coverage_radius(cov, kappa, params.coverage_convention)
     s = dist0 - lam_c  # eq. 10: uncertainty of j
     if compensate_moving:
-        # §11.8: a mover may travel max_step toward us; a 2·max_step pull moves the bisector by
-        # max_step, so its worst next position is as far from our cell as a static one's.
-        s = s - 2.0 * np.clip(step, 0.0, None)
+        # §11.8: shift a mover by its largest one-step displacement d. A point mover does not
+        # keep to its half-cell, but it has no body either: along the line of centres the gap
+        # after one step is (D − d + λ_j + 2λ_P + 2δ)/2 ≥ δ + λ_j + λ_P while D ≥ d + λ_j.
+        # A 2·d shift would be safe too but leaves the robot slower than the target it chases.
+        s = s - np.clip(step, 0.0, None)
     s = s - 2.0 * lam_p  # eq. 11: our own uncertainty moves the bisector by λ_P
     fires = 0.5 * s < encumbrance_threshold_m(params) if delta > 0.0 else np.zeros(len(s), bool)
     s = s - 2.0 * delta * fires  # eq. 13

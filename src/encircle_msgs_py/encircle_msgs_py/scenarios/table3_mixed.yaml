@@ -15,11 +15,11 @@ end: {kind: path_end}
 noise: {convention: reference}
 
 robots:
-  - {id: 1, dynamics: linear, position_m: [-30.0, -40.0], radius_m: 0.30, max_speed_mps: 6.667}   # ratio 1.2
-  - {id: 2, dynamics: linear, position_m: [-38.0, -28.0], radius_m: 0.25, max_speed_mps: 8.333}   # ratio 1.5
-  - {id: 3, dynamics: unicycle, position_m: [-42.0, -38.0], heading_rad: 1.0, radius_m: 0.35, max_speed_mps: 5.833}  # ratio 1.05
-  - {id: 4, dynamics: unicycle, position_m: [-28.0, -31.0], heading_rad: 3.9, radius_m: 0.20, max_speed_mps: 11.667}  # ratio 2.1
-  - {id: 5, dynamics: unicycle, position_m: [-33.0, -44.0], heading_rad: 5.2, radius_m: 0.40, max_speed_mps: 13.611}  # ratio 2.45
+  - {id: 1, dynamics: linear, position_m: [-30.7, -33.4], radius_m: 0.30, max_speed_mps: 6.667}   # ratio 1.2
+  - {id: 2, dynamics: linear, position_m: [-35.4, -30.0], radius_m: 0.25, max_speed_mps: 8.333}   # ratio 1.5
+  - {id: 3, dynamics: unicycle, position_m: [-39.3, -33.9], heading_rad: 1.0, radius_m: 0.35, max_speed_mps: 5.833}  # ratio 1.05
+  - {id: 4, dynamics: unicycle, position_m: [-38.0, -39.3], heading_rad: 3.9, radius_m: 0.20, max_speed_mps: 11.667}  # ratio 2.1
+  - {id: 5, dynamics: unicycle, position_m: [-32.2, -38.9], heading_rad: 5.2, radius_m: 0.40, max_speed_mps: 13.611}  # ratio 2.45
 
 target:
   path:

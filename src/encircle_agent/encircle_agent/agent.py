@@ -1,0 +1,256 @@
+"""One robot's mind through one lockstep step: EKF → consensus → safe cell → plan → command.
+
+The step is split in three calls so that the same object runs in the in-process harness
+(which drives every robot's consensus rounds in lockstep) and in the ROS robot node (which
+drives them from its subscriptions):
+
+1. ``begin_step`` — EKF predict with the last command and GPS update, project the camera's
+   detections into the map frame, form the local information and start the consensus;
+2. ``consensus_packet`` / ``consensus_absorb`` — once per round, until ``consensus_finished``;
+3. ``finish_step`` — safe cell, planner and controller; returns the command and a report.
+
+The agent sees only its own command, GPS fix, detections and what its radio delivered.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from encircle_msgs_py.records import (
+    TARGET_ID,
+    AgentReport,
+    Command,
+    ConsensusPacket,
+    Detections,
+    Estimate,
+    GpsFix,
+    LinkTable,
+    TargetEstimate,
+)
+from encircle_msgs_py.scenario import Scenario, entity_rng, robot_noise
+from shapely.geometry import Point
+
+from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell
+from .consensus import Belief, Fused, WlsConsensus
+from .control import linear_velocity, unicycle_velocity
+from .ekf import make_estimator
+from .planner import Planner
+from .relative import project_detection, project_points
+
+
+@dataclass(frozen=True)
+class StepDiagnostics:
+    """What the agent computed in a step, beyond its report (for plots and tests)."""
+
+    cell: CellResult
+    fused: Fused
+    measured_ids: tuple[int, ...]
+
+
+class Agent:
+    """The pure-core robot: owns its estimator, belief, consensus, planner and controller."""
+
+    def __init__(self, scenario: Scenario, robot_id: int) -> None:
+        self.scenario = scenario
+        self.robot_id = robot_id
+        self.spec = scenario.robot(robot_id)
+        self.roster = scenario.robot_ids
+        self.dt_s = scenario.dt_s
+        self.noise = robot_noise(scenario, robot_id)
+        self.unicycle = self.spec.dynamics == "unicycle"
+        self._consensus = WlsConsensus(robot_id, self.roster, scenario.consensus)
+        self._target_speed_mps = scenario.target.speed_mps
+        self._obstacle_speeds = {o.id: (o.speed_mps if o.motion != "static" else 0.0)
+                                 for o in scenario.punctual_obstacles}
+        m = scenario.map
+        closing = scenario.cell.closing_radius_m or self.spec.camera_range_m / 2.0
+        self._cell_params = CellParams(
+            coverage_factor=scenario.cell.coverage_factor,
+            coverage_convention=scenario.cell.coverage_convention,
+            closing_radius_m=closing,
+            body_radius_m=self.spec.radius_m,
+            max_speed_mps=self.spec.max_speed_mps,
+            dt_s=self.dt_s,
+            body_compensation=scenario.cell.body_compensation if self.unicycle else "scalar",
+            max_turn_rate_radps=self.spec.max_turn_rate_radps,
+            compensate_moving_generators=scenario.cell.compensate_moving_generators,
+            map_bounds=(m.x_min_m, m.y_min_m, m.x_max_m, m.y_max_m),
+        )
+        self.reset()
+
+    # -- life cycle -------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Start from the prior: the scenario pose with P0 = I, nothing known of the others."""
+        self.estimator = make_estimator(
+            self.spec.dynamics,
+            np.asarray(self.spec.position_m, dtype=float),
+            self.spec.heading_rad,
+            self.noise,
+            self.scenario.noise.heading_prior_sigma_rad,
+        )
+        self.belief = Belief(self.roster, self.scenario.consensus)
+        self.planner = Planner(
+            self.scenario.planner,
+            self.scenario.formation,
+            self.spec.comm_range_m,
+            entity_rng(self.scenario.seed, "agent", self.robot_id),
+        )
+        self.last_command: Command | None = None
+        self.step = -1
+        self.stamp_s = 0.0
+        self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._obstacle_generators: list[Generator] = []
+        self._obstacle_shapes: list[ObstacleShape] = []
+        self._links: LinkTable | None = None
+        self._started = False
+        self.diagnostics: StepDiagnostics | None = None
+
+    # -- 1. sensing and local information ----------------------------------------------------
+
+    def begin_step(self, step: int, stamp_s: float, gps: GpsFix | None,
+                   detections: Detections | None, links: LinkTable) -> None:
+        """Run the EKF, project the detections and start this step's consensus."""
+        if self._started and step <= self.step:
+            raise ValueError(f"robot {self.robot_id}: step {step} does not follow step {self.step}")
+        if self._started:
+            self.estimator.predict(self.last_command, self.dt_s)
+        if gps is not None:
+            self.estimator.update_gps(gps)
+        self.step, self.stamp_s = step, stamp_s
+        self._links = links
+        position = self.estimator.position
+        heading = self.estimator.heading
+        cov = self.estimator.covariance
+        self._measured = {}
+        self._obstacle_generators = []
+        self._obstacle_shapes = []
+        for det in detections.items if detections is not None else ():
+            z, c = project_detection(det, position, heading, cov)
+            if det.kind == "obstacle":
+                speed = self._obstacle_speeds.get(det.entity_id, 0.0)
+                self._obstacle_generators.append(
+                    Generator(z, c, "obstacle", max_step_m=speed * self.dt_s))
+            elif det.kind == "robot" and det.entity_id in self.roster and det.entity_id != self.robot_id:
+                self._measured[det.entity_id] = (z, c)
+            elif det.kind == "target":
+                self._measured[TARGET_ID] = (z, c)
+        for outline in detections.outlines if detections is not None else ():
+            points, _ = project_points(outline.vertices_m, outline.frame, position, heading, cov,
+                                       outline.covariance_m2)
+            cam = outline.covariance_m2
+            if outline.frame == "body" and heading is not None:
+                rot = _rotation(heading)
+                cam = rot @ cam @ rot.T
+            self._obstacle_shapes.append(ObstacleShape(points, cam))
+        F, a = self.belief.local(self.robot_id, position, self.estimator.position_covariance,
+                                 self._measured)
+        rounds = self.scenario.consensus.rounds
+        if not self._started:
+            # REFERENCE §3: a warm-up of consensus before the first motion; here as extra
+            # rounds of the first step's consensus.
+            rounds += self.scenario.consensus.warmup_rounds
+        self._consensus.start(step, F, a, links.senders_to(self.robot_id), rounds)
+        self._started = True
+
+    # -- 2. consensus rounds --------------------------------------------------------------------
+
+    @property
+    def consensus_finished(self) -> bool:
+        return self._consensus.finished
+
+    @property
+    def consensus_round(self) -> int:
+        return self._consensus.rounds_done
+
+    def consensus_packet(self) -> ConsensusPacket:
+        """Return this round's outgoing packet."""
+        return self._consensus.packet()
+
+    def consensus_absorb(self, packets: Mapping[int, ConsensusPacket]) -> None:
+        """Advance the consensus by one round with the neighbours' packets."""
+        self._consensus.absorb(packets)
+
+    @property
+    def neighbours(self) -> tuple[int, ...]:
+        return self._links.senders_to(self.robot_id) if self._links is not None else ()
+
+    # -- 3. cell, plan, command -------------------------------------------------------------
+
+    def finish_step(self) -> tuple[Command, AgentReport]:
+        """Build the safe cell, plan the goal and compute the command for this step."""
+        fused = self._consensus.result()
+        self.belief.store(fused)
+        position = self.estimator.position
+        heading = self.estimator.heading
+        pos_cov = self.estimator.position_covariance
+        index = {eid: k for k, eid in enumerate(fused.entity_ids)}
+        target_pos = fused.positions[index[TARGET_ID]]
+        target_cov = fused.covariances[index[TARGET_ID]]
+        live = set(self._links.robot_ids) if self._links is not None else set(self.roster)
+
+        generators = list(self._obstacle_generators)
+        visible_robots = set(self.neighbours) | {j for j in self._measured if j != TARGET_ID}
+        for j in sorted(visible_robots):
+            k = index[j]
+            generators.append(Generator(fused.positions[k], fused.covariances[k], "robot"))
+        if TARGET_ID in self._measured or _known(target_cov, self.scenario.planner.lost_threshold_m2):
+            if np.linalg.norm(target_pos - position) <= self.spec.comm_range_m:
+                generators.append(Generator(target_pos, target_cov, "target",
+                                            max_step_m=self._target_speed_mps * self.dt_s))
+        cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params)
+
+        spacing = {}
+        for j in self.roster:
+            if j == self.robot_id or j not in live:
+                continue
+            k = index[j]
+            spacing[j] = (fused.positions[k], fused.covariances[k])
+        reason = cell.reason if cell.fallback else ""
+        if not (self.estimator.is_finite() and np.all(np.isfinite(target_pos))
+                and np.all(np.isfinite(target_cov))):
+            mode, goal = "stopped", position.copy()
+            linear, angular = np.zeros(2), 0.0
+            reason = "non-finite estimate: stopping"
+        else:
+            plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing)
+            mode, goal = plan.mode, plan.goal_m
+            kp = self.scenario.kp_per_s
+            if self.unicycle:
+                v, w = unicycle_velocity(position, heading, goal, self.spec.max_speed_mps,
+                                         self.spec.max_turn_rate_radps, kp, self.dt_s, cell.polygon,
+                                         self.scenario.control.unicycle_speed_weighting)
+                linear, angular = np.array([v, 0.0]), float(w)
+            else:
+                linear = linear_velocity(position, goal, self.spec.max_speed_mps, kp)
+                angular = 0.0
+            if not (np.all(np.isfinite(linear)) and np.isfinite(angular)):
+                linear, angular, mode = np.zeros(2), 0.0, "stopped"
+                reason = "non-finite command: stopping"
+        command = Command(self.robot_id, self.step, self.stamp_s, np.asarray(linear, float), angular)
+        self.last_command = command
+        estimate = Estimate(self.robot_id, self.step, self.stamp_s, position.copy(), heading,
+                            self.estimator.covariance.copy())
+        target = TargetEstimate(self.robot_id, self.step, self.stamp_s, target_pos.copy(),
+                                target_cov.copy())
+        cell_xy = np.asarray(cell.polygon.exterior.coords, dtype=float)[:-1]
+        report = AgentReport(estimate, target, cell_xy, np.asarray(goal, float), mode, reason)
+        self.diagnostics = StepDiagnostics(cell, fused, tuple(sorted(self._measured)))
+        return command, report
+
+    def contains(self, point: np.ndarray) -> bool:
+        """Return whether ``point`` lies in the last cell (for tests)."""
+        if self.diagnostics is None:
+            return False
+        return bool(self.diagnostics.cell.polygon.buffer(1e-9).contains(Point(point)))
+
+
+def _known(cov: np.ndarray, threshold_m2: float) -> bool:
+    return bool(np.all(np.isfinite(cov)) and np.linalg.eigvalsh(cov).max() < threshold_m2)
+
+
+def _rotation(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s], [s, c]])

@@ -1,0 +1,88 @@
+"""A run's folder: the resolved scenario, the metrics and the trajectories.
+
+``runs/<UTC timestamp>-<scenario>-s<seed>/`` unless the user names one with ``--out``:
+``scenario.yaml`` (resolved, with its seed — it reloads to the same scenario),
+``metrics.json`` (schema in ``metrics.py``), ``metrics.md`` (a per-robot table) and
+``trajectories.npz`` (true and estimated paths, for plots).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from encircle_msgs_py.scenario import Scenario, resolved_yaml
+
+
+def default_run_dir(scenario: Scenario, root: Path = Path("runs")) -> Path:
+    """Return ``runs/<timestamp>-<scenario>-s<seed>``, made unique if it exists."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    base = root / f"{stamp}-{scenario.name}-s{scenario.seed}"
+    path, k = base, 1
+    while path.exists():
+        path, k = Path(f"{base}-{k}"), k + 1
+    return path
+
+
+def write_scenario(run_dir: Path, scenario: Scenario) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "scenario.yaml").write_text(resolved_yaml(scenario))
+
+
+def write_metrics(run_dir: Path, metrics: dict) -> None:
+    """Write ``metrics.json`` (NaN as null) and the ``metrics.md`` table."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "metrics.json").write_text(json.dumps(_nan_to_none(metrics), indent=2, sort_keys=True) + "\n")
+    (run_dir / "metrics.md").write_text(metrics_table(metrics) + "\n")
+
+
+def write_trajectories(run_dir: Path, **arrays: np.ndarray) -> None:
+    np.savez_compressed(run_dir / "trajectories.npz", **arrays)
+
+
+def metrics_table(metrics: dict) -> str:
+    """Return the per-robot table of the paper's Tables II/III plus the run's safety figures."""
+    robots = metrics.get("robots", {})
+    ids = sorted(robots, key=lambda k: int(k))
+    rows = [
+        ("dynamics", "dynamics", "{}"),
+        ("μ_distance [m]", "mu_distance", "{:+.3f}"),
+        ("σ_distance [m]", "sigma_distance", "{:.3f}"),
+        ("μ_angle [rad]", "mu_angle", "{:+.3f}"),
+        ("σ_angle [rad]", "sigma_angle", "{:.3f}"),
+    ]
+    lines = ["| | " + " | ".join(f"R{i}" for i in ids) + " |", "|---" * (len(ids) + 1) + "|"]
+    for label, key, fmt in rows:
+        cells = []
+        for i in ids:
+            v = robots[i].get(key)
+            cells.append("–" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    tte = metrics.get("time_to_encircle_s")
+    lines += [
+        "",
+        f"- scenario `{metrics.get('scenario')}`, seed {metrics.get('seed')}, {metrics.get('steps')} steps",
+        f"- collisions: {metrics.get('collisions')}",
+        f"- minimum clearance: {_fmt(metrics.get('min_clearance_m'))} m",
+        f"- time to encircle: {'never' if tte is None else f'{tte:.1f} s'}",
+    ]
+    return "\n".join(lines)
+
+
+def _fmt(v: float | None) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
+
+
+def _nan_to_none(obj):
+    if isinstance(obj, dict):
+        return {str(k): _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_nan_to_none(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return None if not math.isfinite(float(obj)) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
