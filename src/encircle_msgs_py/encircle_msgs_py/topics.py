@@ -1,0 +1,108 @@
+"""Topic names and frame ids of the encircle system (pure Python, no ROS import).
+
+Per-robot topics live under the namespace ``/robot_<id>``; shared topics under ``/radio``,
+``/world`` and ``/robots``. Frames follow REP 103/105: ``map`` for the world and
+``robot_<id>/base_link`` for a robot's body (x forward, y left). The message type of every
+topic is given in ``codecs.py`` and its QoS profile in ``qos.py``.
+"""
+
+from __future__ import annotations
+
+import re
+
+CLOCK = "/clock"
+RADIO_LINKS = "/radio/links"
+RADIO_CONSENSUS = "/radio/consensus"
+WORLD_TRUTH = "/world/truth"
+WORLD_MARKERS = "/world/markers"
+WORLD_METRICS = "/world/metrics"
+WORLD_STEP = "/world/step"  # the world's announcement that step k's inputs are published
+ROBOT_READY = "/robots/ready"  # each robot announces it is up
+ROBOTS_SHUTDOWN = "/robots/shutdown"  # the world's end-of-run order to the robots (latched)
+WORLD_SUMMARY = "/world/summary"  # the final metrics.json text (latched)
+
+MAP_FRAME = "map"
+
+ROBOT_PREFIX = "robot_"
+
+_ROBOT_TOPIC = re.compile(r"^/robot_([1-9][0-9]{0,8})(?:/|$)")
+_ROBOT_FRAME = re.compile(r"^robot_([1-9][0-9]{0,8})/base_link$")
+
+
+def _check_id(robot_id: int) -> int:
+    if isinstance(robot_id, bool) or not isinstance(robot_id, int) or robot_id < 1:
+        raise ValueError(f"robot id must be an integer ≥ 1, got {robot_id!r}")
+    return robot_id
+
+
+def robot_namespace(robot_id: int) -> str:
+    """Return the namespace of one robot, ``/robot_<id>``."""
+    return f"/{ROBOT_PREFIX}{_check_id(robot_id)}"
+
+
+def gps(robot_id: int) -> str:
+    """Return the robot's GPS fix topic (world → robot)."""
+    return f"{robot_namespace(robot_id)}/gps"
+
+
+def detections(robot_id: int) -> str:
+    """Return the robot's camera detections topic (world → robot)."""
+    return f"{robot_namespace(robot_id)}/detections"
+
+
+def cmd_vel(robot_id: int) -> str:
+    """Return the robot's velocity command topic (robot → world)."""
+    return f"{robot_namespace(robot_id)}/cmd_vel"
+
+
+def estimate(robot_id: int) -> str:
+    """Return the robot's self-estimate topic (robot → watchers)."""
+    return f"{robot_namespace(robot_id)}/estimate"
+
+
+def target_estimate(robot_id: int) -> str:
+    """Return the robot's target-estimate topic (robot → watchers)."""
+    return f"{robot_namespace(robot_id)}/target_estimate"
+
+
+def goal(robot_id: int) -> str:
+    """Return the robot's goal topic (robot → watchers)."""
+    return f"{robot_namespace(robot_id)}/goal"
+
+
+def cell(robot_id: int) -> str:
+    """Return the robot's safe-cell topic (robot → watchers)."""
+    return f"{robot_namespace(robot_id)}/cell"
+
+
+def mode(robot_id: int) -> str:
+    """Return the robot's mode topic (robot → watchers)."""
+    return f"{robot_namespace(robot_id)}/mode"
+
+
+def base_link(robot_id: int) -> str:
+    """Return the robot's body frame id, ``robot_<id>/base_link`` (REP 105)."""
+    return f"{ROBOT_PREFIX}{_check_id(robot_id)}/base_link"
+
+
+def robot_id_from_topic(topic: str) -> int | None:
+    """Return the robot id of a ``/robot_<id>/...`` topic, or None for any other name."""
+    match = _ROBOT_TOPIC.match(topic) if isinstance(topic, str) else None
+    return int(match.group(1)) if match else None
+
+
+def robot_id_from_frame(frame_id: str) -> int | None:
+    """Return the robot id of a ``robot_<id>/base_link`` frame, or None for any other frame."""
+    match = _ROBOT_FRAME.match(frame_id) if isinstance(frame_id, str) else None
+    return int(match.group(1)) if match else None
+
+
+def robot_topics(robot_id: int) -> dict[str, str]:
+    """Return every per-robot topic of one robot, keyed by its short name."""
+    return {
+        name: fn(robot_id)
+        for name, fn in (
+            ("gps", gps), ("detections", detections), ("cmd_vel", cmd_vel), ("estimate", estimate),
+            ("target_estimate", target_estimate), ("goal", goal), ("cell", cell), ("mode", mode),
+        )
+    }
