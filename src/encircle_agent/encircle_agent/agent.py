@@ -59,6 +59,8 @@ class Agent:
         self.roster = scenario.robot_ids
         self.dt_s = scenario.dt_s
         self.noise = robot_noise(scenario, robot_id)
+        # The raw and body-only cells (Fig. 6) cost two extra cell builds; off unless asked.
+        self.keep_cell_diagnostics = False
         self.unicycle = self.spec.dynamics == "unicycle"
         self._consensus = WlsConsensus(robot_id, self.roster, scenario.consensus)
         self._target_speed_mps = scenario.target.speed_mps
@@ -200,7 +202,8 @@ class Agent:
             if np.linalg.norm(target_pos - position) <= self.spec.comm_range_m:
                 generators.append(Generator(target_pos, target_cov, "target",
                                             max_step_m=self._target_speed_mps * self.dt_s))
-        cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params)
+        cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params,
+                          with_diagnostics=self.keep_cell_diagnostics)
 
         spacing = {}
         for j in self.roster:

@@ -242,10 +242,11 @@ class WlsConsensus:
             step=self.step,
             round=self._rounds_done,
             entity_ids=self.entity_ids,
-            information=self._F.copy(),
-            information_vector=self._a.copy(),
+            # The state arrays are replaced, never mutated, so the packet may share them.
+            information=self._F,
+            information_vector=self._a,
             degree=self.degree,
-            component_indicator=self._indicator.copy(),
+            component_indicator=self._indicator,
             done=self.finished,
         )
 
@@ -268,19 +269,21 @@ class WlsConsensus:
         if self.finished:
             return
         accepted = {p.sender_id: p for p in packets.values() if self._accepts(p)}
-        dF = np.zeros_like(self._F)
-        da = np.zeros_like(self._a)
-        dind = np.zeros_like(self._indicator)
-        for sender in sorted(accepted):
-            p = accepted[sender]
-            w = self._weight(p)
-            dF += w * (np.asarray(p.information, dtype=float) - self._F)  # x_i += w_ij (x_j − x_i)
-            da += w * (np.asarray(p.information_vector, dtype=float) - self._a)
-            if p.component_indicator is not None:
-                dind += w * (np.asarray(p.component_indicator, dtype=float) - self._indicator)
-        self._F = self._F + dF
-        self._a = self._a + da
-        self._indicator = self._indicator + dind
+        if accepted:
+            # x_i ← x_i + Σ_j w_ij (x_j − x_i) = (1 − Σ_j w_ij) x_i + Σ_j w_ij x_j, stacked over
+            # the senders in ascending id order: one vector operation per round, not per sender,
+            # because the per-round cost is what limits a 50-round step.
+            k = len(self.entity_ids)
+            senders = [accepted[j] for j in sorted(accepted)]
+            w = np.array([self._weight(p) for p in senders])
+            X = np.array([np.concatenate((p.information.reshape(-1), p.information_vector.reshape(-1),
+                                          p.component_indicator if p.component_indicator is not None
+                                          else self._indicator)) for p in senders], dtype=float)
+            x = np.concatenate((self._F.reshape(-1), self._a.reshape(-1), self._indicator))
+            x = (1.0 - w.sum()) * x + w @ X
+            self._F = x[: 4 * k].reshape(k, 2, 2)
+            self._a = x[4 * k: 6 * k].reshape(k, 2)
+            self._indicator = x[6 * k:]
         self._rounds_done += 1
 
     @property

@@ -11,6 +11,7 @@ target is entity ``TARGET_ID`` = 0. Punctual obstacles have their own ids (kind 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -84,9 +85,16 @@ class LinkTable:
     robot_ids: tuple[int, ...]
     links: frozenset[tuple[int, int]] = field(default_factory=frozenset)
 
+    @cached_property
+    def _senders(self) -> dict[int, tuple[int, ...]]:
+        table: dict[int, list[int]] = {}
+        for s, r in self.links:
+            table.setdefault(r, []).append(s)
+        return {r: tuple(sorted(ss)) for r, ss in table.items()}
+
     def senders_to(self, receiver: int) -> tuple[int, ...]:
         """Return the robots whose packets reach ``receiver`` this step, ascending."""
-        return tuple(sorted(s for (s, r) in self.links if r == receiver))
+        return self._senders.get(receiver, ())
 
     def degree(self, robot_id: int) -> int:
         """Return how many robots ``robot_id`` hears this step."""
