@@ -43,10 +43,12 @@ def test_colcon_builds_the_workspace_and_an_installed_entry_point_runs(tmp_path)
         assert (tmp_path / "install" / name / "share" / name / "package.xml").exists()
     assert (tmp_path / "install" / "encircle_msgs_py" / "share" / "encircle_msgs_py" / "scenarios"
             / "default.yaml").exists()
-    # Source the workspace and run an installed console script from a neutral directory.
+    # Source the workspace and run an installed console script from a neutral directory, the
+    # way `ros2 run encircle_msgs_py check_scenario` would (scripts live in lib/<package>/).
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
     script = (f"source {tmp_path / 'install' / 'setup.bash'} && "
-              "check_scenario default > /dev/null && "
+              "$COLCON_PREFIX_PATH/encircle_msgs_py/lib/encircle_msgs_py/check_scenario default"
+              " > /dev/null && "
               f"{sys.executable} -c 'import encircle_msgs_py; print(encircle_msgs_py.__file__)'")
     run = subprocess.run(["bash", "-c", script], cwd=tmp_path, env=env, capture_output=True,
                          text=True, timeout=120)

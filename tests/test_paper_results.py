@@ -1,0 +1,86 @@
+"""Whole-system runs through the harness that reproduce the paper's claims (issue §8).
+
+Every run is a shipped scenario with a fixed seed under the scenario's own noise convention
+(``reference`` for the tables, as the paper's figures were made with it). The runs are
+shared by the tests of this module and spread over the machine's cores.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+from encircle_msgs_py.scenario import available_scenarios, load_scenario
+
+pytestmark = pytest.mark.slow
+
+COLLISION_SEEDS = range(5)
+TABLE2_SEEDS = range(6)
+
+
+def _run(args: tuple[str, int]) -> dict:
+    from encircle_world.harness import run_harness
+
+    name, seed = args
+    scenario = load_scenario(name, seed=seed)
+    result = run_harness(scenario, keep_reports=name == "table3_mixed")
+    out = {"metrics": result.metrics, "min_clearance": float(np.nanmin(result.min_clearance_m))}
+    if name == "table3_mixed":
+        out["axis_error"] = np.abs(result.estimates_m - result.positions_m[:-1])  # (T, N, 2)
+        heading_err = {}
+        for k, rid in enumerate(result.robot_ids):
+            if scenario.robot(rid).dynamics == "unicycle":
+                est = np.array([reports[rid].estimate.heading_rad for reports in result.reports])
+                heading_err[rid] = np.abs(np.angle(np.exp(1j * (est - result.headings_rad[:-1, k]))))
+        out["heading_error"] = heading_err
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict[tuple[str, int], dict]:
+    jobs = [(name, seed) for name in available_scenarios() for seed in COLLISION_SEEDS]
+    jobs += [("table2_linear", s) for s in TABLE2_SEEDS if s not in COLLISION_SEEDS]
+    with ProcessPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
+        return dict(zip(jobs, pool.map(_run, jobs)))
+
+
+def test_every_shipped_scenario_runs_five_seeds_without_a_collision(runs):
+    for (name, seed), run in runs.items():
+        m = run["metrics"]
+        assert m["collisions"] == 0, f"{name} seed {seed}: {m['collision_events']}"
+        assert run["min_clearance"] > 0.0, f"{name} seed {seed}"
+
+
+def test_table2_linear_robots_stay_on_the_circle_at_equal_angles(runs):
+    # Paper Table II: |μ_distance| ≲ 0.1 m and |μ_angle| ≲ 0.03 rad for an all-linear team. Our
+    # per-robot means over six seeds must stay within 0.15 m and 0.05 rad (issue §8).
+    per_robot: dict[str, list[tuple[float, float]]] = {}
+    for seed in TABLE2_SEEDS:
+        for rid, r in runs[("table2_linear", seed)]["metrics"]["robots"].items():
+            assert r["dynamics"] == "linear"
+            per_robot.setdefault(rid, []).append((r["mu_distance"], r["mu_angle"]))
+    for rid, values in per_robot.items():
+        mu_d, mu_a = np.mean(values, axis=0)
+        assert abs(mu_d) <= 0.15, f"R{rid} μ_distance {mu_d:+.3f} m"
+        assert abs(mu_a) <= 0.05, f"R{rid} μ_angle {mu_a:+.3f} rad"
+
+
+def test_ekf_position_error_stays_within_the_papers_band(runs):
+    # Paper Fig. 4: x and y errors within about ±0.6 m. With the reference's random GPS
+    # covariances some robots draw a per-axis σ up to 0.7 m (the paper's ±0.6 m is one robot of
+    # one run), so the band must hold for 99.5 % of all robot-steps and 98 % of every robot's.
+    for seed in COLLISION_SEEDS:
+        err = runs[("table3_mixed", seed)]["axis_error"][1:]
+        inside = (err <= 0.6).all(axis=2)
+        assert inside.mean() >= 0.995, f"seed {seed}: share of robot-steps within ±0.6 m {inside.mean()}"
+        assert (inside.mean(axis=0) >= 0.98).all(), f"seed {seed}: per robot {inside.mean(axis=0)}"
+        assert err.max() < 1.0, f"seed {seed}: worst axis error {err.max():.2f} m"
+
+
+def test_unicycle_heading_stays_bounded_without_a_magnetometer(runs):
+    # Paper §IV-B and Fig. 4: θ is observable only through the x/y–θ correlation of eq. 9.
+    for seed in COLLISION_SEEDS:
+        for rid, err in runs[("table3_mixed", seed)]["heading_error"].items():
+            assert err[20:].max() < 0.5, f"seed {seed} R{rid}: heading error {err[20:].max():.2f} rad"
