@@ -129,13 +129,19 @@ def test_step_reduction_sequence_is_bounded_and_ends_at_exactly_zero():
     assert all(a > b for a, b in zip(STEP_FACTORS, STEP_FACTORS[1:], strict=False))
 
 
-def test_unicycle_blocked_by_the_cell_stops_but_may_still_turn():
+def test_unicycle_blocked_ahead_backs_away_inside_the_cell_and_still_turns():
     cell = box(-1.0, -1.0, 0.0, 1.0)  # the robot sits on the edge it faces
     v, omega = unicycle_velocity(np.zeros(2), 0.0, np.array([-0.5, 0.9]), 5.0, 1.3, KP, DT, cell)
     free_v, _ = unicycle_velocity(np.zeros(2), 0.0, np.array([-0.5, 0.9]), 5.0, 1.3, KP, DT, None)
     assert free_v < 0.0 and v == pytest.approx(free_v)  # reversing into the cell is allowed
     v, omega = unicycle_velocity(np.zeros(2), 0.0, np.array([0.5, 0.9]), 5.0, 1.3, KP, DT, cell)
-    assert v == 0.0 and omega > 0.0
+    assert v == pytest.approx(-5.0) and omega > 0.0  # forward leaves the cell: back off at v_max
+    slab = box(-0.1, -1.0, 0.0, 1.0)
+    v, _ = unicycle_velocity(np.zeros(2), 0.0, np.array([0.5, 0.9]), 5.0, 1.3, KP, DT, slab)
+    assert -v * DT <= 0.1 + 1e-9  # only as far as the cell allows
+    nowhere = box(-1e-6, -1e-6, 1e-6, 1e-6)
+    v, _ = unicycle_velocity(np.zeros(2), 0.0, np.array([0.5, 0.9]), 5.0, 1.3, KP, DT, nowhere)
+    assert v == 0.0
 
 
 def test_unicycle_step_is_shortened_to_fit_the_cell():

@@ -48,7 +48,8 @@ def unicycle_velocity(
     v = min(k_p‖x_D − x̂‖, v_max)·cos γ with γ = α − θ (``none``: without cos γ, Fig. 7b), so
     the robot reverses when |γ| > 90°; ω turns the short way, ω = sign(e)·min(k_p|e|, ω_max)
     with e = wrap(α − θ) ∈ (−π, π] (eq. 22). With a cell, v is scaled by the first factor of
-    ``STEP_FACTORS`` whose straight step along the old heading stays in the cell.
+    ``STEP_FACTORS`` whose straight step along the old heading stays in the cell; if none but
+    0 does, the robot backs away along its axis at up to v_max as far as the cell allows.
     """
     x = np.asarray(position, dtype=float)
     d = np.asarray(goal, dtype=float) - x
@@ -64,7 +65,14 @@ def unicycle_velocity(
     omega = math.copysign(min(kp_per_s * abs(error), max_turn_rate_radps), error) if error != 0.0 else 0.0
     if cell is None:
         return v, omega
-    return v * _step_factor(cell, x, heading, v * dt_s), omega
+    factor = _step_factor(cell, x, heading, v * dt_s)
+    if factor == 0.0 and v != 0.0:
+        # Blocked along the preferred sense: back away along the axis instead of standing still.
+        # Standing still is not safe beside a non-cooperative mover (the target turning a corner
+        # onto a robot that is side-on to it), and a unicycle cannot step sideways (eq. 3).
+        escape = -math.copysign(max_speed_mps, v)
+        return escape * _step_factor(cell, x, heading, escape * dt_s), omega
+    return v * factor, omega
 
 
 def _step_factor(cell: Polygon, x: np.ndarray, heading: float, step_m: float) -> float:

@@ -25,7 +25,7 @@ robots:
   - {id: 1, dynamics: linear, position_m: [-28.0, -34.0], radius_m: 0.25, max_speed_mps: 11.11}
   - {id: 2, dynamics: linear, position_m: [-30.0, -24.0], radius_m: 0.30, max_speed_mps: 10.0}
   - {id: 3, dynamics: unicycle, position_m: [-38.0, -22.0], heading_rad: 0.8, radius_m: 0.35, max_speed_mps: 8.89}
-  - {id: 4, dynamics: unicycle, position_m: [-42.0, -36.0], heading_rad: 2.5, radius_m: 0.30, max_speed_mps: 12.22}
+  - {id: 4, dynamics: unicycle, position_m: [-38.0, -36.0], heading_rad: 0.4, radius_m: 0.30, max_speed_mps: 12.22}
   - {id: 5, dynamics: linear, position_m: [-24.0, -21.0], radius_m: 0.40, max_speed_mps: 13.88}
 
 target:
