@@ -16,5 +16,5 @@ setup(
     maintainer_email="encircle@example.org",
     description="One encircle robot: EKF, consensus, safe cell, planner, controller and node.",
     license="MIT",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["robot_node = encircle_agent.robot_node:main"]},
 )

@@ -19,6 +19,7 @@ setup(
     entry_points={
         "console_scripts": [
             "encircle = encircle_world.cli:main",
+            "world_node = encircle_world.world_node:main",
         ],
     },
 )

@@ -1,8 +1,9 @@
 """``encircle``: the project's command line (``./scripts/encircle``).
 
-Sub-commands: ``run`` (the demo: a scenario through the harness or the ROS system) and
-``check-scenario`` (validate and print a resolved scenario). Exit codes: 0 success, 1 a run
-failed (collision, dead node), 2 bad input.
+Sub-commands: ``run`` (the demo: a scenario through the ROS 2 system or the in-process
+harness), ``check-scenario`` (validate and print a resolved scenario) and ``topic``
+(``list|echo|hz`` on live topics, see ``encircle_msgs_py.topic_tool``). Exit codes: 0
+success, 1 a run failed (collision, dead node), 2 bad input, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -30,17 +31,30 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--robots", type=int, help="keep only the first N robots")
     run.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     run.add_argument("--out", type=Path, help="run folder (default: runs/<time>-<scenario>-s<seed>)")
-    run.add_argument("--mode", choices=("harness", "ros"), default="harness",
-                     help="harness: in-process cores; ros: one ROS 2 node per robot")
+    run.add_argument("--mode", choices=("ros", "harness"), default="ros",
+                     help="ros (default): the world and every robot as ROS 2 nodes in their own "
+                          "processes; harness: every core in this process, no ROS")
+    run.add_argument("--robots-in-one-process", action="store_true",
+                     help="ros mode: host every robot node in one process and one executor")
+    run.add_argument("--realtime", action="store_true",
+                     help="ros mode: the world ticks on the wall clock; a late robot keeps its last command")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
 
     check = sub.add_parser("check-scenario", help="validate a scenario and print it resolved")
     check.add_argument("scenario", help="scenario name or path")
     check.add_argument("--seed", type=int)
+
+    topic = sub.add_parser("topic", add_help=False, help="list, echo or measure live topics (try: topic --help)")
+    topic.add_argument("topic_args", nargs=argparse.REMAINDER)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["topic"]:  # every later argument, options included, is the topic tool's
+        from encircle_msgs_py.topic_tool import main as topic_main
+
+        return topic_main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.command == "check-scenario":
         extra = ["--seed", str(args.seed)] if args.seed is not None else []
@@ -69,12 +83,14 @@ def _run(args: argparse.Namespace) -> int:
         for problem in err.problems:
             print(problem, file=sys.stderr)
         return 2
+    run_dir = args.out if args.out is not None else default_run_dir(scenario)
     if args.mode == "ros":
-        print("encircle: --mode ros is not available yet; use --mode harness", file=sys.stderr)
-        return 2
+        from .launcher import run_ros
+
+        return run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
+                       realtime=args.realtime, quiet=args.quiet)
     from .harness import run_harness
 
-    run_dir = args.out if args.out is not None else default_run_dir(scenario)
     write_scenario(run_dir, scenario)
     bar = None if args.quiet else progress_bar.ProgressBar(scenario)
 

@@ -1,0 +1,442 @@
+"""The robot node: one agent core behind its ROS 2 topics, in lockstep with the world.
+
+A thin adapter (ARCHITECTURE.md, "One time step k"): it buffers the world's inputs by step,
+drives ``Agent``'s consensus rounds from ``/radio/consensus`` and publishes the command and
+the watch topics. It is a state machine run by subscription callbacks and a 20 ms timer on
+the steady clock; no callback ever blocks.
+
+1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the world's first input)
+   once the consensus topic is matched with every robot (publishers and subscriptions) and
+   the world's topics are matched.
+2. Step k: once gps(k), detections(k) and links(k) are held, ``begin_step``; per round r,
+   send the own packet first, then absorb when the packets (k, r) of every linked sender
+   (``links.senders_to(me)``) are held; early packets of later rounds or of step k+1 are
+   buffered, packets of past steps dropped. A round still incomplete after ``round_timeout_s``
+   re-sends the own packet once; after a second timeout it absorbs what it has and stops
+   waiting for the missing senders for the rest of the step (as it does at once for a sender
+   already heard at a later step). A linked sender's re-send of an earlier round shows it is
+   alive but held up by its own neighbours, and restarts the timeout. Then ``finish_step`` and publish
+   ``cmd_vel`` (stamped t_k), estimate, target_estimate, goal, cell and mode.
+3. End: exit on the world's ``/robots/shutdown``, or after ``world_timeout_s`` without any
+   world input while idle (twice that before the first input).
+
+Run one robot: ``python -m encircle_agent.robot_node --ros-args -p robot_id:=1 -p
+scenario:=<path|name>`` (or ``ros2 run encircle_agent robot_node ...``); every robot of the
+scenario in one process and one executor: add ``--all``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from encircle_msgs_py.codecs import Rejection
+from encircle_msgs_py.records import TARGET_ID, ConsensusPacket, Detections, GpsFix, LinkTable
+from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
+from rclpy.utilities import remove_ros_args
+from std_msgs.msg import Float64MultiArray, Header, String
+
+from encircle_msgs_py import codecs, qos, topics
+
+from .agent import Agent
+
+ROUND_TIMEOUT_S = 2.0
+WORLD_TIMEOUT_S = 30.0
+TICK_S = 0.02
+READY_PERIOD_S = 0.5
+WARN_PERIOD_S = 5.0
+
+
+def make_executor(context: rclpy.context.Context | None = None) -> Executor:
+    """Return rclpy's EventsExecutor when this installation has one, else a SingleThreadedExecutor."""
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
+def spin_until(executor: Executor, done: Callable[[], bool], timeout_s: float | None = None) -> bool:
+    """Spin until ``done()`` holds; return False if ``timeout_s`` (wall clock) passed first."""
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while not done():
+        if deadline is not None and time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.05)
+    return True
+
+
+class StopRequest:
+    """Turn SIGINT and SIGTERM into a flag the spin loop polls, so no exception hits a callback.
+
+    A second signal raises ``KeyboardInterrupt`` (the impatient Ctrl-C). Use with
+    ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``.
+    """
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def install(self) -> StopRequest:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum: int, frame: object) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    @property
+    def requested(self) -> bool:
+        return self.signal is not None
+
+
+def publisher_count(node: Node, subscription: Subscription) -> int:
+    """Return how many publishers a subscription is matched with (graph count on older rclpy)."""
+    try:
+        return subscription.get_publisher_count()
+    except AttributeError:
+        return node.count_publishers(subscription.topic_name)
+
+
+def consensus_qos(scenario: Scenario) -> QoSProfile:
+    """Return ``qos.CONSENSUS(N)``, deep enough also for one sender's burst of a whole step.
+
+    A robot that hears nobody runs all its rounds at once; its readers must not lose the
+    early ones. Depth does not take part in QoS matching, so watchers may use the plain profile.
+    """
+    n = len(scenario.robot_ids)
+    profile = qos.CONSENSUS(n)
+    rounds = scenario.consensus.rounds + scenario.consensus.warmup_rounds
+    profile.depth = max(profile.depth, n * (rounds + 2))
+    return profile
+
+
+def declare_float(node: Node, name: str, default: float) -> float:
+    """Declare a float parameter that also accepts an integer value; return its value."""
+    value = node.declare_parameter(name, float(default), ParameterDescriptor(dynamic_typing=True)).value
+    return float(value)
+
+
+class RobotNode(Node):
+    """One robot: the ``Agent`` core driven by its subscriptions (module docstring)."""
+
+    def __init__(self, robot_id: int, scenario: Scenario | None = None, **node_kwargs) -> None:
+        super().__init__(f"{topics.ROBOT_PREFIX}{robot_id}", **node_kwargs)
+        self.robot_id = robot_id
+        self.declare_parameter("robot_id", robot_id)
+        path = self.declare_parameter("scenario", "default").value
+        seed = int(self.declare_parameter("seed", -1).value)
+        self.round_timeout_s = declare_float(self, "round_timeout_s", ROUND_TIMEOUT_S)
+        self.world_timeout_s = declare_float(self, "world_timeout_s", WORLD_TIMEOUT_S)
+        if scenario is None:
+            scenario = load_scenario(path, seed=None if seed < 0 else seed)
+        if robot_id not in scenario.robot_ids:
+            raise ValueError(f"robot_id {robot_id} is not in scenario {scenario.name!r} "
+                             f"(roster: {list(scenario.robot_ids)})")
+        self.scenario = scenario
+        self.roster = scenario.robot_ids
+        self.dt_s = float(scenario.dt_s)
+        self.dynamics = scenario.robot(robot_id).dynamics
+        self.agent = Agent(scenario, robot_id)
+        self._entities = frozenset(self.roster) | {TARGET_ID}
+
+        me = robot_id
+        self._consensus_pub = self.create_publisher(Float64MultiArray, topics.RADIO_CONSENSUS,
+                                                    consensus_qos(scenario))
+        self._cmd_pub = self.create_publisher(TwistStamped, topics.cmd_vel(me), qos.COMMAND)
+        self._estimate_pub = self.create_publisher(PoseWithCovarianceStamped, topics.estimate(me), qos.WATCH)
+        self._target_pub = self.create_publisher(PoseWithCovarianceStamped, topics.target_estimate(me), qos.WATCH)
+        self._goal_pub = self.create_publisher(PointStamped, topics.goal(me), qos.WATCH)
+        self._cell_pub = self.create_publisher(PolygonStamped, topics.cell(me), qos.WATCH)
+        self._mode_pub = self.create_publisher(String, topics.mode(me), qos.WATCH)
+        self._ready_pub = self.create_publisher(Header, topics.ROBOT_READY, qos.READY(len(self.roster)))
+        self._gps_sub = self.create_subscription(PoseWithCovarianceStamped, topics.gps(me), self._on_gps,
+                                                 qos.SENSOR)
+        self._detections_sub = self.create_subscription(DiagnosticArray, topics.detections(me),
+                                                        self._on_detections, qos.SENSOR)
+        self._links_sub = self.create_subscription(DiagnosticArray, topics.RADIO_LINKS, self._on_links, qos.SENSOR)
+        self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
+                                                       consensus_qos(scenario))
+        self._shutdown_sub = self.create_subscription(Header, topics.ROBOTS_SHUTDOWN, self._on_shutdown,
+                                                      qos.LATCHED)
+
+        self._gps: dict[int, GpsFix] = {}
+        self._detections: dict[int, Detections] = {}
+        self._links: dict[int, LinkTable] = {}
+        self._mail: dict[tuple[int, int], dict[int, ConsensusPacket]] = {}
+        self._step: int | None = None  # the step in progress; None while waiting for inputs
+        self._last_step = -1  # the last step commanded
+        self._senders: tuple[int, ...] = ()
+        self._lost: set[int] = set()
+        self._own_packet: Float64MultiArray | None = None
+        self._round_sent_s = 0.0
+        self._resent = False
+        self._heard_world = False
+        self._idle_since_s = time.monotonic()
+        self._last_ready_s = -float("inf")
+        self._announced = False
+        self.declared_failed = False
+        self.gave_up: Counter[int] = Counter()  # per sender: steps this robot went on without it
+        self.finished = False
+        self.exit_code = 0
+        self._timer = self.create_timer(TICK_S, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"robot {me} up: scenario {scenario.name!r}, seed {scenario.seed}, "
+                               f"{len(self.roster)} robots; waiting for peers and the world")
+
+    # -- inputs -----------------------------------------------------------------------------------
+
+    def _rejected(self, record: object, what: str) -> bool:
+        if isinstance(record, Rejection):
+            self.get_logger().warning(f"dropped a malformed {what} message: {record.reason}",
+                                      throttle_duration_sec=WARN_PERIOD_S)
+            return True
+        return False
+
+    def _world_input(self) -> None:
+        self._heard_world = True
+        self._idle_since_s = time.monotonic()
+
+    def _on_gps(self, msg: PoseWithCovarianceStamped) -> None:
+        fix = codecs.decode_gps_fix(msg, self.robot_id, self.dt_s)
+        if self._rejected(fix, "gps"):
+            return
+        self._world_input()
+        if fix.step > self._last_step and fix.step != self._step:
+            self._gps[fix.step] = fix
+            self._advance()
+
+    def _on_detections(self, msg: DiagnosticArray) -> None:
+        dets = codecs.decode_detections(msg, self.robot_id, self.dt_s, self.roster)
+        if self._rejected(dets, "detections"):
+            return
+        self._world_input()
+        if dets.step > self._last_step and dets.step != self._step:
+            self._detections[dets.step] = dets
+            self._advance()
+
+    def _on_links(self, msg: DiagnosticArray) -> None:
+        table = codecs.decode_link_table(msg, self.dt_s, self.roster)
+        if self._rejected(table, "link table"):
+            return
+        self._world_input()
+        if table.step <= self._last_step or table.step == self._step:
+            return
+        if self.robot_id not in table.robot_ids:
+            if not self.declared_failed:
+                self.declared_failed = True
+                self.get_logger().error(f"the world declared robot {self.robot_id} failed (absent from the "
+                                        f"link table of step {table.step}); idle until the end of the run")
+            return
+        self._links[table.step] = table
+        self._advance()
+
+    def _on_packet(self, msg: Float64MultiArray) -> None:
+        dims = msg.layout.dim
+        if dims and dims[0].label == "sender" and dims[0].size == self.robot_id:
+            return  # our own packet, echoed by the shared topic
+        packet = codecs.decode_consensus_packet(msg, self.roster, self._entities)
+        if self._rejected(packet, "consensus"):
+            return
+        floor = self._step if self._step is not None else self._last_step + 1
+        if packet.step < floor:
+            return  # a past step
+        if packet.step == self._step and packet.round < self.agent.consensus_round:
+            if packet.sender_id in self._senders:  # a re-send: alive but held up, so start waiting anew
+                self._round_sent_s = time.monotonic()
+                self._resent = False
+            return
+        self._mail.setdefault((packet.step, packet.round), {})[packet.sender_id] = packet
+        if self._step is not None and packet.step > self._step and packet.sender_id in self._senders:
+            self._lost.add(packet.sender_id)  # it has moved on (real time: skipped our step)
+        self._advance()
+
+    def _on_shutdown(self, msg: Header) -> None:
+        step = codecs.decode_step(msg, self.dt_s)
+        if self._rejected(step, "shutdown"):
+            return
+        if not self._heard_world:  # latched by a world of an earlier run on this domain
+            self.get_logger().warning(f"ignored a shutdown order (step {step}) received before this run began")
+            return
+        if not self.finished:
+            self.get_logger().info(f"the world ended the run at step {step}; robot {self.robot_id} exits")
+            self.finished = True
+
+    # -- the step state machine ---------------------------------------------------------------------
+
+    def _advance(self) -> None:
+        """Run the step as far as the held inputs and packets allow."""
+        while not self.finished:
+            if self._step is None:
+                step = self._complete_step()
+                if step is None:
+                    return
+                self._begin(step)
+            elif self.agent.consensus_finished:
+                self._finish()
+            else:
+                box = self._mail.get((self._step, self.agent.consensus_round), {})
+                if any(s not in box and s not in self._lost for s in self._senders):
+                    return
+                self._absorb(box)
+
+    def _complete_step(self) -> int | None:
+        """Return the newest step whose gps, detections and links are all held (a late robot skips)."""
+        complete = self._gps.keys() & self._detections.keys() & self._links.keys()
+        return max(complete) if complete else None
+
+    def _begin(self, step: int) -> None:
+        gps, dets, links = self._gps[step], self._detections[step], self._links[step]
+        for buffer in (self._gps, self._detections, self._links):
+            for k in [k for k in buffer if k <= step]:
+                del buffer[k]
+        for key in [key for key in self._mail if key[0] < step]:
+            del self._mail[key]
+        self.agent.begin_step(step, gps.stamp_s, gps, dets, links)
+        self._step = step
+        self._senders = links.senders_to(self.robot_id)
+        self._lost = set()
+        self._send_round()
+
+    def _send_round(self) -> None:
+        """Publish this round's own packet (before handling anyone else's)."""
+        if self.agent.consensus_finished:
+            return
+        self._own_packet = codecs.encode_consensus_packet(self.agent.consensus_packet())
+        self._consensus_pub.publish(self._own_packet)
+        self._round_sent_s = time.monotonic()
+        self._resent = False
+
+    def _absorb(self, box: dict[int, ConsensusPacket]) -> None:
+        self._mail.pop((self._step, self.agent.consensus_round), None)
+        self.agent.consensus_absorb({s: box[s] for s in self._senders if s in box})  # sender order
+        self._send_round()
+
+    def _finish(self) -> None:
+        command, report = self.agent.finish_step()
+        self._cmd_pub.publish(codecs.encode_command(command, self.dynamics))
+        watch = codecs.encode_report(report)
+        self._estimate_pub.publish(watch.estimate)
+        self._target_pub.publish(watch.target)
+        self._goal_pub.publish(watch.goal)
+        self._cell_pub.publish(watch.cell)
+        self._mode_pub.publish(watch.mode)
+        self._last_step, self._step = self._step, None
+        self._idle_since_s = time.monotonic()
+
+    # -- deadlines ---------------------------------------------------------------------------------
+
+    def _matched(self) -> bool:
+        n = len(self.roster)
+        return (self._consensus_pub.get_subscription_count() >= n
+                and publisher_count(self, self._consensus_sub) >= n
+                and self._cmd_pub.get_subscription_count() >= 1
+                and all(publisher_count(self, s) >= 1 for s in (self._gps_sub, self._detections_sub,
+                                                                 self._links_sub, self._shutdown_sub)))
+
+    def _on_tick(self) -> None:
+        if self.finished:
+            return
+        now = time.monotonic()
+        if not self._heard_world and now - self._last_ready_s >= READY_PERIOD_S and self._matched():
+            self._ready_pub.publish(codecs.encode_ready(self.robot_id))
+            self._last_ready_s = now
+            if not self._announced:
+                self._announced = True
+                self.get_logger().info(f"robot {self.robot_id}: matched {len(self.roster)} robots and the "
+                                       "world; ready")
+        if self._step is not None and not self.agent.consensus_finished:
+            if now - self._round_sent_s > self.round_timeout_s:
+                self._on_round_timeout(now)
+        elif self._step is None:
+            limit = self.world_timeout_s if self._heard_world else 2.0 * self.world_timeout_s
+            if now - self._idle_since_s > limit:
+                self.get_logger().error(f"robot {self.robot_id}: no input from the world for {limit:.0f} s; "
+                                        "exiting")
+                self.finished = True
+                self.exit_code = 1
+
+    def _on_round_timeout(self, now: float) -> None:
+        r = self.agent.consensus_round
+        if not self._resent:
+            self._consensus_pub.publish(self._own_packet)
+            self._resent = True
+            self._round_sent_s = now
+            return
+        box = self._mail.get((self._step, r), {})
+        missing = [s for s in self._senders if s not in box and s not in self._lost]
+        self.get_logger().warning(f"step {self._step} round {r}: no packet from {missing} after "
+                                  f"{2 * self.round_timeout_s:.1f} s; going on without them this step",
+                                  throttle_duration_sec=WARN_PERIOD_S)
+        self._lost.update(missing)
+        self.gave_up.update(missing)
+        self._advance()
+
+
+def _make_nodes(all_robots: bool) -> list[RobotNode]:
+    """Read robot_id / scenario / seed once, then create one node (or one per robot with --all)."""
+    boot = Node("robot_node", start_parameter_services=False, enable_rosout=False)
+    try:
+        robot_id = int(boot.declare_parameter("robot_id", 0).value)
+        path = boot.declare_parameter("scenario", "default").value
+        seed = int(boot.declare_parameter("seed", -1).value)
+    finally:
+        boot.destroy_node()
+    scenario = load_scenario(path, seed=None if seed < 0 else seed)
+    if all_robots:
+        ids = scenario.robot_ids
+    elif robot_id < 1:
+        raise ValueError("set the robot_id parameter (--ros-args -p robot_id:=<id>), or pass --all")
+    else:
+        ids = (robot_id,)
+    return [RobotNode(i, scenario) for i in ids]
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run one robot node, or every robot of the scenario in one executor with ``--all``."""
+    argv = sys.argv if args is None else args
+    parser = argparse.ArgumentParser(prog="robot_node", description=__doc__.splitlines()[0])
+    parser.add_argument("--all", action="store_true", help="host every robot of the scenario in this process")
+    options = parser.parse_args(remove_ros_args(argv)[1:])
+    stop = StopRequest().install()
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    nodes: list[RobotNode] = []
+    executor = None
+    code = 0
+    try:
+        nodes = _make_nodes(options.all)
+        executor = make_executor()
+        for node in nodes:
+            executor.add_node(node)
+        spin_until(executor, lambda: stop.requested or all(n.finished for n in nodes))
+        code = 0 if stop.requested else max(n.exit_code for n in nodes)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    except (ScenarioError, ValueError) as err:
+        print(f"robot_node: {err}", file=sys.stderr)
+        code = 2
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,235 @@
+"""The launcher behind ``encircle run --mode ros``: one world process and the robot processes.
+
+No rclpy here: it starts ``encircle_world.world_node`` and ``encircle_agent.robot_node`` (one
+process per robot, or every robot in one process) with ``sys.executable``, each in its own
+process group, on a private ``ROS_DOMAIN_ID`` (random in 100–199 unless set) with
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (unless set). It draws the progress bar from the
+progress lines the world prints on its stdout, writes every node's output to
+``<run>/logs/<node>.log``, and on Ctrl-C (or SIGTERM) sends SIGINT to every node's group, then
+SIGTERM after a grace period, then SIGKILL; the world writes ``metrics.json`` in any case.
+
+Exit status: 0 success; 1 a node died or failed, a collision happened or no metrics were
+written; 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from encircle_msgs_py.scenario import Scenario
+
+from . import progress as progress_bar
+from .run_folder import metrics_table, write_scenario
+
+PROGRESS_PREFIX = "ENCIRCLE_PROGRESS"
+DOMAIN_RANGE = (100, 199)
+INTERRUPT_GRACE_S = 5.0  # after SIGINT, before SIGTERM
+TERMINATE_GRACE_S = 3.0  # after SIGTERM, before SIGKILL
+ROBOT_EXIT_S = 10.0  # how long robots may take to obey the world's shutdown
+POLL_S = 0.1
+
+
+def format_progress(t_s: float, modes: Mapping[str, int], clearance_m: float) -> str:
+    """Return the world's progress line: ``ENCIRCLE_PROGRESS t_s=1.2 clearance_m=0.53 modes=keep:2``."""
+    mode_text = ",".join(f"{m}:{n}" for m, n in sorted(modes.items()))
+    return f"{PROGRESS_PREFIX} t_s={t_s!r} clearance_m={clearance_m!r} modes={mode_text}"
+
+
+def parse_progress(line: str) -> tuple[float, dict[str, int], float] | None:
+    """Return (t_s, modes, clearance_m) of a progress line, or None for any other line."""
+    if not line.startswith(PROGRESS_PREFIX + " "):
+        return None
+    try:
+        fields = dict(part.split("=", 1) for part in line.split()[1:])
+        modes = {}
+        for item in filter(None, fields.get("modes", "").split(",")):
+            name, count = item.split(":")
+            modes[name] = int(count)
+        return float(fields["t_s"]), modes, float(fields["clearance_m"])
+    except (KeyError, ValueError):
+        return None
+
+
+def ros_environment(base: Mapping[str, str] | None = None, rng: random.Random | None = None) -> dict[str, str]:
+    """Return the nodes' environment: a private domain and localhost-only discovery unless set."""
+    env = dict(os.environ if base is None else base)
+    if not env.get("ROS_DOMAIN_ID"):
+        env["ROS_DOMAIN_ID"] = str((rng or random.SystemRandom()).randint(*DOMAIN_RANGE))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def world_command(scenario_path: Path, run_dir: Path, realtime: bool = False) -> list[str]:
+    """Return the world node's command line."""
+    return [sys.executable, "-m", "encircle_world.world_node", "--ros-args",
+            "-p", f"scenario:={scenario_path}", "-p", f"out:={run_dir}", "-p", "use_sim_time:=true",
+            "-p", "progress:=true", "-p", f"realtime:={'true' if realtime else 'false'}"]
+
+
+def robot_command(scenario_path: Path, robot_id: int | None) -> list[str]:
+    """Return one robot node's command line, or (``robot_id`` None) that of every robot in one process."""
+    which = ["--all"] if robot_id is None else []
+    params = [] if robot_id is None else ["-p", f"robot_id:={robot_id}"]
+    return [sys.executable, "-m", "encircle_agent.robot_node", *which, "--ros-args", *params,
+            "-p", f"scenario:={scenario_path}", "-p", "use_sim_time:=true"]
+
+
+@dataclass
+class Child:
+    """One node process and its log."""
+
+    name: str
+    process: subprocess.Popen
+    log: IO[str]
+
+    @property
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+
+def _start(name: str, command: list[str], env: dict[str, str], logs: Path, pipe_stdout: bool = False) -> Child:
+    log = open(logs / f"{name}.log", "a", buffering=1)  # noqa: SIM115 — closed by _close
+    process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
+                               stdout=subprocess.PIPE if pipe_stdout else log,
+                               stderr=log, text=True, start_new_session=True)
+    return Child(name, process, log)
+
+
+def _signal(child: Child, sig: int) -> None:
+    if child.alive:
+        try:
+            os.killpg(child.process.pid, sig)  # the child leads its own group (start_new_session)
+        except ProcessLookupError:
+            pass
+
+
+def stop(children: list[Child], interrupt_grace_s: float = INTERRUPT_GRACE_S,
+         terminate_grace_s: float = TERMINATE_GRACE_S) -> None:
+    """Stop every child: SIGINT to its group, SIGTERM after a grace period, then SIGKILL."""
+    for sig, grace in ((signal.SIGINT, interrupt_grace_s), (signal.SIGTERM, terminate_grace_s),
+                       (signal.SIGKILL, None)):
+        alive = [c for c in children if c.alive]
+        if not alive:
+            return
+        for c in alive:
+            _signal(c, sig)
+        deadline = time.monotonic() + (grace if grace is not None else 5.0)
+        while any(c.alive for c in alive) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    for c in children:
+        if c.alive:
+            print(f"encircle: could not stop {c.name} (pid {c.process.pid})", file=sys.stderr)
+
+
+def _read_world(stdout: IO[str], log: IO[str], bar: progress_bar.ProgressBar | None) -> None:
+    for line in stdout:
+        parsed = parse_progress(line)
+        if parsed is None:
+            log.write(line)
+        elif bar is not None:
+            t_s, modes, clearance_m = parsed
+            bar.update(t_s, modes, clearance_m)
+
+
+class _Terminated(Exception):
+    """SIGTERM reached the launcher."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminated
+
+
+def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = False,
+            realtime: bool = False, quiet: bool = False) -> int:
+    """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status."""
+    run_dir = Path(run_dir).resolve()
+    write_scenario(run_dir, scenario)
+    scenario_path = run_dir / "scenario.yaml"
+    logs = run_dir / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    env = ros_environment()
+    env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
+    print(f"encircle: ROS 2 run on ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {len(scenario.robot_ids)} robots "
+          f"({'one process' if robots_in_one_process else 'one process each'}), "
+          f"{'real time' if realtime else 'lockstep'}; logs in {logs}", file=sys.stderr)
+    bar = None if quiet else progress_bar.ProgressBar(scenario)
+    children: list[Child] = []
+    reader = None
+    interrupted = False
+    previous_term = signal.signal(signal.SIGTERM, _on_sigterm)
+    # Ctrl-C must reach us even when started with SIGINT ignored (a shell's background job);
+    # the nodes then start with the default handlers too.
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        if robots_in_one_process:
+            children.append(_start("robots", robot_command(scenario_path, None), env, logs))
+        else:
+            children += [_start(f"robot_{i}", robot_command(scenario_path, i), env, logs)
+                         for i in scenario.robot_ids]
+        world = _start("world", world_command(scenario_path, run_dir, realtime), env, logs, pipe_stdout=True)
+        children.insert(0, world)
+        reader = threading.Thread(target=_read_world, args=(world.process.stdout, world.log, bar), daemon=True)
+        reader.start()
+        reported: set[str] = set()
+        while world.alive:
+            for c in children[1:]:
+                if not c.alive and c.name not in reported:
+                    reported.add(c.name)
+                    print(f"\nencircle: {c.name} exited early with status {c.process.returncode}",
+                          file=sys.stderr)
+            time.sleep(POLL_S)
+        deadline = time.monotonic() + ROBOT_EXIT_S
+        while any(c.alive for c in children) and time.monotonic() < deadline:
+            time.sleep(POLL_S)
+    except (KeyboardInterrupt, _Terminated):
+        interrupted = True
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # finish the clean-up first
+        stop(children)
+        signal.signal(signal.SIGINT, previous_int)
+        signal.signal(signal.SIGTERM, previous_term)
+        if reader is not None:
+            reader.join(timeout=2.0)
+        for c in children:
+            c.log.close()
+        if bar is not None:
+            bar.close()
+    return _outcome(run_dir, children, interrupted)
+
+
+def _outcome(run_dir: Path, children: list[Child], interrupted: bool) -> int:
+    metrics_path = run_dir / "metrics.json"
+    metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
+    if metrics is not None:
+        print(metrics_table(metrics))
+    print(f"run folder: {run_dir}")
+    if interrupted:
+        print("encircle: interrupted", file=sys.stderr)
+        return 130
+    status = 0
+    for c in children:
+        if c.process.returncode != 0:
+            print(f"encircle: {c.name} exited with status {c.process.returncode} (log: "
+                  f"{run_dir / 'logs' / (c.name + '.log')})", file=sys.stderr)
+            status = 1
+    if metrics is None:
+        print(f"encircle: the world wrote no {metrics_path}", file=sys.stderr)
+        return 1
+    if metrics.get("failed_robots"):
+        print(f"encircle: robots failed during the run: {metrics['failed_robots']}", file=sys.stderr)
+        status = 1
+    if metrics.get("collisions", 0):
+        status = 1
+    return status

@@ -1,0 +1,439 @@
+"""The world node: the ``World`` core behind ROS 2 topics, stepping in lockstep with the robots.
+
+A thin adapter (ARCHITECTURE.md, "One time step k"), a state machine run by subscription
+callbacks and a 20 ms timer on the steady clock; no callback ever blocks.
+
+1. Start-up: wait (``start_timeout_s``) until every robot announced ready on
+   ``/robots/ready`` and the world's own per-robot topics are matched.
+2. Step k: publish ``/clock`` = t_k, each live robot's gps and detections, the link table and
+   ``/world/step``, all stamped t_k; collect every live robot's ``cmd_vel`` stamped t_k. A
+   robot silent for ``command_timeout_s`` (from the publication of step k) is declared failed:
+   it stops and stays a body. Then ``World.apply``, publish ``/world/truth``,
+   ``/world/markers`` and ``/world/metrics`` (stamped t_{k+1}) and go on with step k+1.
+   With ``realtime`` the world ticks every dt on the wall clock instead, and a late robot
+   keeps its last command.
+3. End: publish the summary (``/world/summary``, latched) and the shutdown order
+   (``/robots/shutdown``, latched), then write ``metrics.json`` and ``trajectories.npz`` to
+   the run folder ``out``. Interrupted (Ctrl-C, SIGTERM), it writes them too, with
+   ``"interrupted": true``.
+
+Run: ``python -m encircle_world.world_node --ros-args -p scenario:=<path|name> -p out:=<dir>``
+(or ``ros2 run encircle_world world_node ...``).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from encircle_agent.robot_node import StopRequest, declare_float, make_executor, publisher_count, spin_until
+from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
+from encircle_msgs_py.records import Command
+from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from geometry_msgs.msg import PointStamped, PolygonStamped, PoseArray, PoseWithCovarianceStamped, TwistStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Header, String
+from visualization_msgs.msg import MarkerArray
+
+from encircle_msgs_py import codecs, qos, topics
+
+from . import markers
+from .launcher import format_progress
+from .metrics import json_ready
+from .run_folder import default_run_dir, write_metrics, write_scenario, write_trajectories
+from .world import World
+
+COMMAND_TIMEOUT_S = 10.0
+START_TIMEOUT_S = 60.0
+TICK_S = 0.02
+FINISH_LINGER_S = 2.0  # how long the world waits for the last step's watch messages
+STATIC_MARKER_STEPS = 50  # republish the static markers every this many steps
+WARN_PERIOD_S = 5.0
+EXIT_START_TIMEOUT = 3
+
+WAITING, RUNNING, FINISHING, DONE = "waiting", "running", "finishing", "done"
+
+
+class WorldNode(Node):
+    """The world of one run (module docstring)."""
+
+    def __init__(self, scenario: Scenario | None = None, **node_kwargs) -> None:
+        super().__init__("world", **node_kwargs)
+        path = self.declare_parameter("scenario", "default").value
+        seed = int(self.declare_parameter("seed", -1).value)
+        out = str(self.declare_parameter("out", "").value)
+        self.command_timeout_s = declare_float(self, "command_timeout_s", COMMAND_TIMEOUT_S)
+        self.start_timeout_s = declare_float(self, "start_timeout_s", START_TIMEOUT_S)
+        self.realtime = bool(self.declare_parameter("realtime", False).value)
+        self.progress = bool(self.declare_parameter("progress", False).value)
+        if scenario is None:
+            scenario = load_scenario(path, seed=None if seed < 0 else seed)
+        self.scenario = scenario
+        self.world = World(scenario)
+        self.ids = self.world.robot_ids
+        self.dt_s = self.world.dt_s
+        self.run_dir = Path(out) if out else default_run_dir(scenario)
+        if not (self.run_dir / "scenario.yaml").exists():
+            write_scenario(self.run_dir, scenario)
+        self._specs = {i: scenario.robot(i) for i in self.ids}
+        self._radii = {i: s.radius_m for i, s in self._specs.items()}
+        self._extended = {o.id: np.asarray(o.polygon_m, dtype=float) for o in scenario.extended_obstacles}
+        n = len(self.ids)
+
+        self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.SENSOR)
+        self._gps_pub = {i: self.create_publisher(PoseWithCovarianceStamped, topics.gps(i), qos.SENSOR)
+                         for i in self.ids}
+        self._detections_pub = {i: self.create_publisher(DiagnosticArray, topics.detections(i), qos.SENSOR)
+                                for i in self.ids}
+        self._links_pub = self.create_publisher(DiagnosticArray, topics.RADIO_LINKS, qos.SENSOR)
+        self._step_pub = self.create_publisher(Header, topics.WORLD_STEP, qos.STEP)
+        self._truth_pub = self.create_publisher(PoseArray, topics.WORLD_TRUTH, qos.WATCH)
+        self._markers_pub = self.create_publisher(MarkerArray, topics.WORLD_MARKERS, qos.LATCHED)
+        self._metrics_pub = self.create_publisher(DiagnosticArray, topics.WORLD_METRICS, qos.WATCH)
+        self._summary_pub = self.create_publisher(String, topics.WORLD_SUMMARY, qos.LATCHED)
+        self._shutdown_pub = self.create_publisher(Header, topics.ROBOTS_SHUTDOWN, qos.LATCHED)
+        self._ready_sub = self.create_subscription(Header, topics.ROBOT_READY, self._on_ready, qos.READY(n))
+        self._cmd_sub = {i: self.create_subscription(TwistStamped, topics.cmd_vel(i),
+                                                     lambda m, i=i: self._on_command(i, m), qos.COMMAND)
+                         for i in self.ids}
+        for i in self.ids:
+            self.create_subscription(PoseWithCovarianceStamped, topics.estimate(i),
+                                     lambda m, i=i: self._on_estimate(i, m), qos.WATCH)
+            self.create_subscription(PoseWithCovarianceStamped, topics.target_estimate(i),
+                                     lambda m, i=i: self._on_target_estimate(i, m), qos.WATCH)
+            self.create_subscription(PointStamped, topics.goal(i), lambda m, i=i: self._on_goal(i, m), qos.WATCH)
+            self.create_subscription(PolygonStamped, topics.cell(i), lambda m, i=i: self._on_cell(i, m), qos.WATCH)
+            self.create_subscription(String, topics.mode(i), lambda m, i=i: self._on_mode(i, m), qos.WATCH)
+
+        self._state = WAITING
+        self._ready: set[int] = set()
+        self._commands: dict[int, Command] = {}
+        self._latest: dict[int, tuple[Command, float]] = {}  # realtime: last command and its arrival
+        self._deadline_s = 0.0
+        self._started_s = time.monotonic()
+        self._run_started_s = self._started_s
+        self._written = False
+        self.finished = False
+        self.exit_code = 0
+        # What the robots published, for markers, progress and trajectories.npz.
+        self._modes: dict[int, str] = {}
+        self._cells: dict[int, np.ndarray] = {}
+        self._goals: dict[int, np.ndarray] = {}
+        self._estimates: dict[tuple[int, int], np.ndarray] = {}
+        self._target_estimates: dict[tuple[int, int], np.ndarray] = {}
+        self._goal_log: dict[tuple[int, int], np.ndarray] = {}
+        self._last_estimate_step: dict[int, int] = {}
+        truth = self.world.truth()
+        self._times = [self.world.t_s]
+        self._positions = [truth.robot_positions_m.copy()]
+        self._headings = [truth.robot_headings_rad.copy()]
+        self._target = [truth.target_m.copy()]
+        self._obstacles = [truth.obstacle_positions_m.copy()]
+        self._applied: list[np.ndarray] = []  # (N, 3) per step: linear x, linear y, angular z
+        self._clearance: list[float] = []
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = self.create_timer(TICK_S, self._on_tick, clock=steady)
+        self._steady = steady
+        self._tick_timer = None  # real time: the step timer, from the start of the run
+        self.get_logger().info(f"world up: scenario {scenario.name!r}, seed {scenario.seed}, {n} robots, "
+                               f"{'real time' if self.realtime else 'lockstep'}; run folder {self.run_dir}")
+
+    # -- start-up ----------------------------------------------------------------------------------
+
+    def _on_ready(self, msg: Header) -> None:
+        robot_id = codecs.decode_ready(msg, self.ids)
+        if self._rejected(robot_id, "ready"):
+            return
+        if robot_id not in self._ready:
+            self._ready.add(robot_id)
+            self.get_logger().info(f"robot {robot_id} ready ({len(self._ready)}/{len(self.ids)})")
+
+    def _unmatched(self) -> list[str]:
+        """Return what still keeps the run from starting (empty when every peer is matched)."""
+        missing = [f"robot {i} not ready" for i in self.ids if i not in self._ready]
+        for i in self.ids:
+            if self._gps_pub[i].get_subscription_count() < 1:
+                missing.append(f"{topics.gps(i)} has no subscriber")
+            if self._detections_pub[i].get_subscription_count() < 1:
+                missing.append(f"{topics.detections(i)} has no subscriber")
+            if publisher_count(self, self._cmd_sub[i]) < 1:
+                missing.append(f"{topics.cmd_vel(i)} has no publisher")
+        if self._links_pub.get_subscription_count() < len(self.ids):
+            missing.append(f"{topics.RADIO_LINKS} has fewer than {len(self.ids)} subscribers")
+        return missing
+
+    def _start(self) -> None:
+        self.get_logger().info(f"all {len(self.ids)} robots ready and matched: starting step 0")
+        self._state = RUNNING
+        self._run_started_s = time.monotonic()
+        self._publish_step()
+        if self.realtime:
+            self._tick_timer = self.create_timer(self.dt_s, self._on_realtime_tick, clock=self._steady)
+
+    # -- one step ----------------------------------------------------------------------------------
+
+    def _publish_step(self) -> None:
+        """Publish step k's clock, sensor readings, link table and announcement, all stamped t_k."""
+        k = self.world.step
+        stamp_s = codecs.sim_time_s(k, self.dt_s)
+        gps, detections, links = self.world.sense()
+        self._clock_pub.publish(codecs.encode_clock(stamp_s))
+        for i in self.ids:
+            if i in gps:
+                self._gps_pub[i].publish(codecs.encode_gps_fix(gps[i]))
+            if i in detections:
+                self._detections_pub[i].publish(codecs.encode_detections(detections[i]))
+        self._links_pub.publish(codecs.encode_link_table(links))
+        self._step_pub.publish(codecs.encode_step(k, self.dt_s))
+        self._commands = {}
+        self._deadline_s = time.monotonic() + self.command_timeout_s
+
+    def _on_command(self, robot_id: int, msg: TwistStamped) -> None:
+        command = codecs.decode_command(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
+        if self._rejected(command, f"cmd_vel of robot {robot_id}"):
+            return
+        if self._state != RUNNING or robot_id not in self.world.live_ids:
+            return
+        if self.realtime:
+            if command.step <= self.world.step:
+                self._latest[robot_id] = (command, time.monotonic())
+            return
+        if command.step != self.world.step:
+            self.get_logger().warning(f"dropped robot {robot_id}'s command for step {command.step} "
+                                      f"during step {self.world.step}", throttle_duration_sec=WARN_PERIOD_S)
+            return
+        self._commands[robot_id] = command
+        if len(self._commands) == len(self.world.live_ids):
+            self._advance()
+
+    def _advance(self) -> None:
+        """Integrate with the held commands, publish the truth and go on (or end the run)."""
+        live = self.world.live_ids
+        commands = {i: self._commands[i] for i in self.ids if i in live and i in self._commands}
+        self.world.apply(commands)
+        self._record(commands)
+        self._publish_watch()
+        if self.world.done:
+            self._end_run()
+        else:
+            self._publish_step()
+
+    def _on_tick(self) -> None:
+        now = time.monotonic()
+        if self._state == WAITING:
+            missing = self._unmatched()
+            if not missing:
+                self._start()
+            elif now - self._started_s > self.start_timeout_s:
+                self.get_logger().error(f"the run did not start within {self.start_timeout_s:.0f} s: "
+                                        + "; ".join(missing))
+                self.exit_code = EXIT_START_TIMEOUT
+                self.finished = True
+                self._state = DONE
+        elif self._state == RUNNING and not self.realtime:
+            live = self.world.live_ids
+            if len(self._commands) >= len(live):
+                self._advance()  # nobody left to wait for
+            elif now > self._deadline_s:
+                for i in sorted(live - self._commands.keys()):
+                    self._declare_failed(i, f"sent no command for step {self.world.step} within "
+                                            f"{self.command_timeout_s:.1f} s")
+                self._advance()
+        elif self._state == FINISHING:
+            last = self.world.step - 1
+            heard = all(self._last_estimate_step.get(i, -1) >= last for i in self.world.live_ids)
+            if heard or now > self._deadline_s:
+                self.write_outputs()
+                self._state = DONE
+                self.finished = True
+
+    def _on_realtime_tick(self) -> None:
+        if self._state != RUNNING:
+            return
+        now = time.monotonic()
+        for i in sorted(self.world.live_ids):
+            last_s = self._latest[i][1] if i in self._latest else self._run_started_s
+            if now - last_s > self.command_timeout_s:
+                self._declare_failed(i, f"sent no command for {self.command_timeout_s:.1f} s")
+        self._commands = {i: c for i, (c, _) in self._latest.items() if i in self.world.live_ids}
+        self._advance()
+
+    def _declare_failed(self, robot_id: int, why: str) -> None:
+        self.world.fail(robot_id)  # also marks it failed in the metrics
+        self._latest.pop(robot_id, None)
+        self.get_logger().error(f"robot {robot_id} {why}: declared failed at step {self.world.step}; "
+                                "it stops and stays an obstacle")
+
+    # -- what the world publishes after a step ------------------------------------------------------
+
+    def _record(self, commands: dict[int, Command]) -> None:
+        truth = self.world.truth()
+        self._times.append(self.world.t_s)
+        self._positions.append(truth.robot_positions_m.copy())
+        self._headings.append(truth.robot_headings_rad.copy())
+        self._target.append(truth.target_m.copy())
+        self._obstacles.append(truth.obstacle_positions_m.copy())
+        applied = np.zeros((len(self.ids), 3))
+        for n, i in enumerate(self.ids):
+            if i in commands:
+                c = commands[i]
+                applied[n] = (c.linear_mps[0], c.linear_mps[1], c.angular_radps)
+        self._applied.append(applied)
+        self._clearance.append(float(self.world.last_clearance.min_clearance_m))
+
+    def _publish_watch(self) -> None:
+        truth = self.world.truth()
+        stamp = codecs.stamp_from_seconds(codecs.sim_time_s(self.world.step, self.dt_s))
+        self._truth_pub.publish(markers.truth_poses(truth, stamp))
+        static = self._extended if (self.world.step - 1) % STATIC_MARKER_STEPS == 0 else None
+        self._markers_pub.publish(markers.world_markers(truth, self._radii, self.scenario.formation.radius_m,
+                                                        self._cells, self._goals, stamp, static))
+        clearance = self.world.last_clearance
+        summary = self.world.metrics.summary()
+        modes = self.mode_counts()
+        values: dict[str, object] = {
+            "step": self.world.step, "t_s": self.world.t_s,
+            "min_clearance_m": float(clearance.min_clearance_m),
+            "run_min_clearance_m": float(summary["min_clearance_m"]),
+            "contacts": len(clearance.events), "collisions": summary["collisions"],
+            "live": len(truth.live_ids), "failed": len(self.ids) - len(truth.live_ids),
+        }
+        values.update({f"mode/{m}": c for m, c in sorted(modes.items())})
+        self._metrics_pub.publish(markers.metrics_status(stamp, values, warn=bool(clearance.events)))
+        if self.progress:
+            print(format_progress(self.world.t_s, modes, float(clearance.min_clearance_m)), flush=True)
+
+    def mode_counts(self) -> Counter:
+        """Return the robots per mode, as last reported (``failed`` for robots the world failed)."""
+        live = self.world.live_ids
+        return Counter(self._modes.get(i, "search") if i in live else "failed" for i in self.ids)
+
+    def _end_run(self) -> None:
+        summary = json_ready(self.world.metrics.summary())
+        self._summary_pub.publish(String(data=json.dumps(summary, sort_keys=True)))
+        self._shutdown_pub.publish(codecs.encode_step(self.world.step, self.dt_s))
+        self.get_logger().info(f"run ended at t = {self.world.t_s:.2f} s ({self.world.step} steps): "
+                               f"{summary['collisions']} collisions, min clearance {summary['min_clearance_m']}")
+        self._state = FINISHING
+        self._deadline_s = time.monotonic() + FINISH_LINGER_S
+
+    # -- the robots' watch topics -------------------------------------------------------------------
+
+    def _rejected(self, record: object, what: str) -> bool:
+        if isinstance(record, Rejection):
+            self.get_logger().warning(f"dropped a malformed {what} message: {record.reason}",
+                                      throttle_duration_sec=WARN_PERIOD_S)
+            return True
+        return False
+
+    def _on_estimate(self, robot_id: int, msg: PoseWithCovarianceStamped) -> None:
+        estimate = codecs.decode_estimate(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
+        if not self._rejected(estimate, f"estimate of robot {robot_id}"):
+            self._estimates[(estimate.step, robot_id)] = estimate.position_m
+            self._last_estimate_step[robot_id] = max(estimate.step, self._last_estimate_step.get(robot_id, -1))
+
+    def _on_target_estimate(self, robot_id: int, msg: PoseWithCovarianceStamped) -> None:
+        target = codecs.decode_target_estimate(msg, robot_id, self.dt_s)
+        if not self._rejected(target, f"target estimate of robot {robot_id}"):
+            self._target_estimates[(target.step, robot_id)] = target.position_m
+
+    def _on_goal(self, robot_id: int, msg: PointStamped) -> None:
+        goal = codecs.decode_goal(msg, robot_id, self.dt_s)
+        if not self._rejected(goal, f"goal of robot {robot_id}"):
+            assert isinstance(goal, GoalPoint)
+            self._goals[robot_id] = goal.position_m
+            self._goal_log[(goal.step, robot_id)] = goal.position_m
+
+    def _on_cell(self, robot_id: int, msg: PolygonStamped) -> None:
+        cell = codecs.decode_cell(msg, robot_id, self.dt_s)
+        if not self._rejected(cell, f"cell of robot {robot_id}"):
+            assert isinstance(cell, CellPolygon)
+            self._cells[robot_id] = cell.vertices_m
+
+    def _on_mode(self, robot_id: int, msg: String) -> None:
+        status = codecs.decode_mode(msg)
+        if not self._rejected(status, f"mode of robot {robot_id}"):
+            self._modes[robot_id] = status.mode
+
+    # -- the run folder ------------------------------------------------------------------------------
+
+    def trajectories(self) -> dict[str, np.ndarray]:
+        """Return the run so far: the truth per step (T+1), the applied commands and estimates (T)."""
+        n, steps = len(self.ids), len(self._applied)
+
+        def per_step(log: dict[tuple[int, int], np.ndarray]) -> np.ndarray:
+            out = np.full((steps, n, 2), np.nan)
+            for (k, i), xy in log.items():
+                if 0 <= k < steps:
+                    out[k, self.ids.index(i)] = xy
+            return out
+
+        return {
+            "times_s": np.asarray(self._times),
+            "positions_m": np.asarray(self._positions).reshape(-1, n, 2),
+            "headings_rad": np.asarray(self._headings).reshape(-1, n),
+            "target_m": np.asarray(self._target).reshape(-1, 2),
+            "obstacles_m": np.asarray(self._obstacles).reshape(len(self._obstacles), -1, 2),
+            "commands": np.asarray(self._applied).reshape(steps, n, 3),
+            "min_clearance_m": np.asarray(self._clearance),
+            "estimates_m": per_step(self._estimates),
+            "target_estimates_m": per_step(self._target_estimates),
+            "goals_m": per_step(self._goal_log),
+        }
+
+    def write_outputs(self, interrupted: bool = False) -> Path:
+        """Write ``metrics.json`` (+ ``metrics.md``) and ``trajectories.npz`` once; return the folder."""
+        if not self._written:
+            self._written = True
+            summary = self.world.metrics.summary()
+            if interrupted and not self.world.done:
+                summary["interrupted"] = True
+            write_metrics(self.run_dir, summary)
+            write_trajectories(self.run_dir, **self.trajectories())
+        return self.run_dir
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the world node until the run ends; exit 0, 2 on a bad scenario, 3 if the run never started."""
+    stop = StopRequest().install()
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    node: WorldNode | None = None
+    executor = None
+    code = 0
+    try:
+        node = WorldNode()
+        executor = make_executor()
+        executor.add_node(node)
+        spin_until(executor, lambda: stop.requested or node.finished)
+        if stop.requested:
+            raise KeyboardInterrupt
+        code = node.exit_code
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if node is not None:
+            folder = node.write_outputs(interrupted=True)
+            print(f"world: interrupted at step {node.world.step}; wrote {folder / 'metrics.json'}",
+                  file=sys.stderr)
+    except (ScenarioError, ValueError) as err:
+        print(f"world_node: {err}", file=sys.stderr)
+        code = 2
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

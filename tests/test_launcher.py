@@ -1,0 +1,142 @@
+"""End to end: ``encircle run --mode ros`` runs the world and the robots as separate processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
+from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
+from encircle_world.harness import run_harness  # noqa: E402
+from encircle_world.launcher import format_progress, parse_progress, ros_environment  # noqa: E402
+
+from encircle_world import cli  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parent.parent
+RUN_TIMEOUT_S = 120.0
+STOP_TIMEOUT_S = 15.0
+SCHEMA_KEYS = {"schema_version", "scenario", "seed", "steps", "duration_s", "noise_convention", "pairing",
+               "distance_filter", "collisions", "collision_events", "min_clearance_m", "min_robot_clearance_m",
+               "min_obstacle_clearance_m", "time_to_encircle_s", "failed_robots", "robots"}
+
+
+def tiny_scenario(duration_s: float):
+    overrides = {"consensus": {"rounds": 3, "warmup_rounds": 0}, "end": {"kind": "duration", "duration_s": duration_s}}
+    return with_robot_count(load_scenario("default", overrides=overrides), 3)
+
+
+def launcher_command(tmp_path: Path, duration_s: float, *extra: str) -> tuple[list[str], Path]:
+    scenario_path = tmp_path / "tiny.yaml"
+    scenario_path.write_text(resolved_yaml(tiny_scenario(duration_s)))
+    out = tmp_path / "run"
+    return [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--scenario", str(scenario_path),
+            "--out", str(out), "--quiet", *extra], out
+
+
+def launcher_env() -> dict[str, str]:
+    """The test session's environment, without its domain: the launcher picks a private one."""
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+def children_of(pid: int) -> list[int]:
+    """Return the pids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.fixture(scope="module")
+def harness_positions():
+    return run_harness(tiny_scenario(1.0)).positions_m
+
+
+@pytest.mark.parametrize("extra", [(), ("--robots-in-one-process",)], ids=["process_per_robot", "one_process"])
+def test_the_launcher_runs_the_system_and_writes_the_run_folder(tmp_path, extra, harness_positions):
+    command, out = launcher_command(tmp_path, 1.0, *extra)
+    result = subprocess.run(command, env=launcher_env(), capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert load_scenario(out / "scenario.yaml") == tiny_scenario(1.0)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert SCHEMA_KEYS <= set(metrics)
+    assert metrics["steps"] == 10 and metrics["failed_robots"] == [] and "interrupted" not in metrics
+    logs = {p.name for p in (out / "logs").glob("*.log")}
+    assert logs == ({"world.log", "robots.log"} if extra else {"world.log", "robot_1.log", "robot_2.log",
+                                                               "robot_3.log"})
+    assert "starting step 0" in (out / "logs" / "world.log").read_text()
+    assert "ROS_DOMAIN_ID=1" in result.stderr  # a private domain in 100–199
+    # Separate processes, same lockstep: the harness's trajectories.
+    positions = np.load(out / "trajectories.npz")["positions_m"]
+    np.testing.assert_allclose(positions, harness_positions, rtol=0, atol=1e-9)
+
+
+def test_ctrl_c_stops_every_process_and_keeps_the_metrics(tmp_path):
+    command, out = launcher_command(tmp_path, 60.0)
+    launcher = subprocess.Popen(command, env=launcher_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, start_new_session=True)
+    try:
+        world_log = out / "logs" / "world.log"
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        while not (world_log.exists() and "starting step 0" in world_log.read_text()):
+            assert launcher.poll() is None, launcher.communicate()[1][-3000:]
+            assert time.monotonic() < deadline, "the lockstep never started"
+            time.sleep(0.1)
+        time.sleep(0.5)
+        nodes = children_of(launcher.pid)
+        assert len(nodes) == 4  # the world and three robots
+        launcher.send_signal(signal.SIGINT)
+        _, stderr = launcher.communicate(timeout=STOP_TIMEOUT_S)
+    finally:
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+    assert launcher.returncode == 130, stderr[-3000:]
+    assert not [pid for pid in nodes if alive(pid)]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["interrupted"] is True
+    assert 1 <= metrics["steps"] < 600
+
+
+def test_the_progress_line_round_trips():
+    line = format_progress(1.2, {"keep": 2, "search": 1}, 0.53)
+    assert parse_progress(line) == (1.2, {"keep": 2, "search": 1}, 0.53)
+    assert parse_progress("[INFO] [world]: something else") is None
+
+
+def test_the_launcher_keeps_a_domain_the_user_set_and_picks_a_private_one_otherwise():
+    assert ros_environment({"ROS_DOMAIN_ID": "7"})["ROS_DOMAIN_ID"] == "7"
+    env = ros_environment({})
+    assert 100 <= int(env["ROS_DOMAIN_ID"]) <= 199 and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert ros_environment({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+
+
+def test_the_cli_hands_topic_to_the_topic_tool(capsys):
+    assert cli.main(["topic", "--help"]) == 0
+    assert "echo" in capsys.readouterr().out

@@ -1,0 +1,332 @@
+"""The ROS 2 system in one process: the world node and three robot nodes on one executor.
+
+One module-scoped run of a tiny scenario (3 robots, 3 consensus rounds, 1 s) with a probe
+node that records every topic and keeps injecting malformed messages; the tests then check
+the message flow, the stamps, the lockstep, the robots' blindness to the truth and that the
+run reproduces the in-process harness to 1e-9 m.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from encircle_agent.robot_node import RobotNode, make_executor, spin_until  # noqa: E402
+from encircle_msgs_py.scenario import load_scenario  # noqa: E402
+from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
+from encircle_world.harness import run_harness  # noqa: E402
+from encircle_world.world_node import WorldNode  # noqa: E402
+from geometry_msgs.msg import (  # noqa: E402
+    PointStamped,
+    PolygonStamped,
+    PoseArray,
+    PoseWithCovarianceStamped,
+    TwistStamped,
+)
+from rclpy.context import Context  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout, String  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
+from encircle_msgs_py import codecs, qos, topics  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+TINY = {"consensus": {"rounds": 3, "warmup_rounds": 0}, "end": {"kind": "duration", "duration_s": 1.0}}
+RUN_TIMEOUT_S = 60.0
+NS = 1_000_000_000
+OFF_GRID_NS = 123  # the stamp of every malformed message the probe sends
+
+
+def tiny_scenario(n_robots: int = 3, **overrides):
+    return with_robot_count(load_scenario("default", overrides={**TINY, **overrides}), n_robots)
+
+
+def _probe_qos(durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=durability)
+
+
+def _stamp_ns(msg) -> int | None:
+    if isinstance(msg, Clock):
+        return codecs.nanoseconds_from_stamp(msg.clock)
+    if isinstance(msg, Header):
+        return codecs.nanoseconds_from_stamp(msg.stamp)
+    header = getattr(msg, "header", None)
+    return codecs.nanoseconds_from_stamp(header.stamp) if header is not None else None
+
+
+class Probe(Node):
+    """Records every topic of the system, and publishes malformed messages to the nodes."""
+
+    def __init__(self, robot_ids, **kwargs) -> None:
+        super().__init__("probe", **kwargs)
+        self.stamps: dict[str, list[int | None]] = defaultdict(list)
+        self.messages: dict[str, list] = defaultdict(list)
+        latched = _probe_qos(DurabilityPolicy.TRANSIENT_LOCAL)
+        specs = [(Clock, topics.CLOCK, _probe_qos()), (DiagnosticArray, topics.RADIO_LINKS, _probe_qos()),
+                 (Float64MultiArray, topics.RADIO_CONSENSUS, _probe_qos()), (Header, topics.WORLD_STEP, _probe_qos()),
+                 (PoseArray, topics.WORLD_TRUTH, _probe_qos()), (MarkerArray, topics.WORLD_MARKERS, latched),
+                 (DiagnosticArray, topics.WORLD_METRICS, _probe_qos()), (String, topics.WORLD_SUMMARY, latched),
+                 (Header, topics.ROBOTS_SHUTDOWN, latched), (Header, topics.ROBOT_READY, latched)]
+        for i in robot_ids:
+            specs += [(PoseWithCovarianceStamped, topics.gps(i), _probe_qos()),
+                      (DiagnosticArray, topics.detections(i), _probe_qos()),
+                      (TwistStamped, topics.cmd_vel(i), _probe_qos()),
+                      (PoseWithCovarianceStamped, topics.estimate(i), _probe_qos()),
+                      (PoseWithCovarianceStamped, topics.target_estimate(i), _probe_qos()),
+                      (PointStamped, topics.goal(i), _probe_qos()), (PolygonStamped, topics.cell(i), _probe_qos()),
+                      (String, topics.mode(i), _probe_qos())]
+        self.subs = [self.create_subscription(t, name, lambda m, name=name: self._record(name, m), q)
+                     for t, name, q in specs]
+        first = robot_ids[0]
+        self._junk_packet = self.create_publisher(Float64MultiArray, topics.RADIO_CONSENSUS, _probe_qos())
+        self._junk_cmd = self.create_publisher(TwistStamped, topics.cmd_vel(first), qos.COMMAND)
+        self._junk_links = self.create_publisher(DiagnosticArray, topics.RADIO_LINKS, qos.SENSOR)
+        self._junk_gps = self.create_publisher(PoseWithCovarianceStamped, topics.gps(first), qos.SENSOR)
+        self.junk_sent = 0
+
+    def _record(self, name: str, msg) -> None:
+        self.stamps[name].append(_stamp_ns(msg))
+        self.messages[name].append(msg)
+
+    def matched(self) -> bool:
+        return all(s.get_publisher_count() >= 1 for s in self.subs)
+
+    def send_junk(self) -> None:
+        """Publish one malformed message of each kind the nodes decode."""
+        dims = [MultiArrayDimension(label="bogus", size=2, stride=0)]
+        self._junk_packet.publish(Float64MultiArray(layout=MultiArrayLayout(dim=dims), data=[float("nan")] * 2))
+        bad = TwistStamped()
+        bad.header.frame_id = "somewhere"
+        bad.header.stamp.nanosec = OFF_GRID_NS
+        bad.twist.linear.x = float("inf")
+        self._junk_cmd.publish(bad)
+        status = DiagnosticStatus(name="links", values=[KeyValue(key="live", value="1,1")])
+        links = DiagnosticArray(status=[status])
+        links.header.stamp.nanosec = OFF_GRID_NS
+        self._junk_links.publish(links)
+        fix = PoseWithCovarianceStamped()
+        fix.header.frame_id = "map"
+        fix.header.stamp.nanosec = OFF_GRID_NS
+        self._junk_gps.publish(fix)
+        self.junk_sent += 1
+
+
+@dataclass
+class SystemRun:
+    scenario: object
+    world: WorldNode
+    robots: list[RobotNode]
+    probe: Probe
+    subscriptions: dict[str, set[str]] = field(default_factory=dict)  # robot node → topics, from the graph
+    own_subscriptions: dict[str, set[str]] = field(default_factory=dict)  # robot node → topics, from the node
+    finished: bool = False
+
+
+def run_system(scenario, out, context, with_probe: bool = True, round_timeout_s: float = 2.0,
+               command_timeout_s: float = 10.0, stop_robot_at_step: int | None = None) -> SystemRun:
+    """Run the world and one node per robot on one executor until the world is done."""
+    sim = Parameter("use_sim_time", value=True)
+    world = WorldNode(scenario, context=context, parameter_overrides=[
+        sim, Parameter("out", value=str(out)), Parameter("command_timeout_s", value=command_timeout_s)])
+    robots = [RobotNode(i, scenario, context=context, parameter_overrides=[
+        sim, Parameter("round_timeout_s", value=round_timeout_s)]) for i in scenario.robot_ids]
+    probe = Probe(scenario.robot_ids, context=context) if with_probe else None
+    executor = make_executor(context=context)
+    run = SystemRun(scenario, world, robots, probe)
+    try:
+        for node in robots + ([probe] if probe else []):
+            executor.add_node(node)
+        if probe is not None:  # the probe must hear step 0: match it before the world spins
+            assert spin_until(executor, probe.matched, 20.0), "the probe never matched the system"
+            junk = probe.create_timer(0.05, probe.send_junk)
+        executor.add_node(world)
+        if stop_robot_at_step is not None:
+            assert spin_until(executor, lambda: world.world.step >= stop_robot_at_step, RUN_TIMEOUT_S)
+            executor.remove_node(robots[-1])  # it goes silent mid-run
+        done = spin_until(executor, lambda: world.finished and all(
+            r.finished for r in robots if stop_robot_at_step is None or r is not robots[-1]), RUN_TIMEOUT_S)
+        run.finished = done
+        if probe is not None:
+            junk.cancel()
+            for r in robots:
+                run.subscriptions[r.get_name()] = {
+                    name for name, _ in probe.get_subscriber_names_and_types_by_node(r.get_name(), "/")}
+                run.own_subscriptions[r.get_name()] = {s.topic_name for s in r.subscriptions}
+            spin_until(executor, lambda: False, 0.2)  # let the latched summary reach the probe
+    finally:
+        executor.shutdown()
+    return run
+
+
+@pytest.fixture(scope="module")
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture(scope="module")
+def system(context, tmp_path_factory):
+    scenario = tiny_scenario()
+    run = run_system(scenario, tmp_path_factory.mktemp("ros_run"), context)
+    yield run
+    for node in [run.world, *run.robots, run.probe]:
+        node.destroy_node()
+
+
+@pytest.fixture(scope="module")
+def harness(system):
+    return run_harness(system.scenario)
+
+
+def _on_grid(system, name: str) -> list[int | None]:
+    """Return a topic's stamps, without the probe's malformed messages (mode has no stamp)."""
+    return [s for s in system.probe.stamps[name] if s != OFF_GRID_NS]
+
+
+def _steps(system) -> int:
+    return len(system.world.trajectories()["commands"])
+
+
+def test_the_run_ends_and_every_node_finishes(system):
+    assert system.finished
+    assert system.world.world.done and system.world.exit_code == 0
+    assert all(r.finished and r.exit_code == 0 for r in system.robots)
+    assert _steps(system) == 10
+
+
+def test_every_topic_carries_one_message_per_step(system):
+    steps = _steps(system)
+    ids = system.scenario.robot_ids
+    per_step = [topics.CLOCK, topics.WORLD_STEP, topics.WORLD_TRUTH, topics.WORLD_METRICS]
+    for i in ids:
+        per_step += [topics.gps(i), topics.detections(i), topics.cmd_vel(i), topics.estimate(i),
+                     topics.target_estimate(i), topics.goal(i), topics.cell(i), topics.mode(i)]
+    for name in per_step:
+        assert len(_on_grid(system, name)) == steps, name
+    links = [m for m in system.probe.messages[topics.RADIO_LINKS]
+             if not isinstance(codecs.decode_link_table(m, system.scenario.dt_s), codecs.Rejection)]
+    assert len(links) == steps
+    rounds = system.scenario.consensus.rounds
+    packets = [codecs.decode_consensus_packet(m) for m in system.probe.messages[topics.RADIO_CONSENSUS]]
+    good = {(p.sender_id, p.step, p.round) for p in packets if not isinstance(p, codecs.Rejection)}
+    assert good == {(i, k, r) for i in ids for k in range(steps) for r in range(rounds)}
+    assert system.probe.messages[topics.WORLD_MARKERS]
+    assert len(system.probe.messages[topics.ROBOTS_SHUTDOWN]) == 1
+    assert {codecs.decode_ready(m) for m in system.probe.messages[topics.ROBOT_READY]} == set(ids)
+
+
+def test_the_summary_is_the_metrics_json_of_the_run_folder(system):
+    summary = json.loads(system.probe.messages[topics.WORLD_SUMMARY][-1].data)
+    on_disk = json.loads((system.world.run_dir / "metrics.json").read_text())
+    assert summary == on_disk
+    assert "interrupted" not in on_disk
+    assert (system.world.run_dir / "trajectories.npz").exists()
+
+
+def test_world_inputs_are_stamped_t_k_and_outputs_t_k_plus_1(system):
+    dt_ns = round(system.scenario.dt_s * NS)
+    steps = _steps(system)
+    inputs = [k * dt_ns for k in range(steps)]
+    for name in [topics.CLOCK, topics.WORLD_STEP, topics.gps(2), topics.detections(3)]:
+        assert system.probe.stamps[name] == inputs, name
+    outputs = [(k + 1) * dt_ns for k in range(steps)]
+    assert system.probe.stamps[topics.WORLD_TRUTH] == outputs
+    assert system.probe.stamps[topics.WORLD_METRICS] == outputs
+
+
+def test_every_command_answers_the_step_it_was_computed_for(system, harness):
+    dt_ns = round(system.scenario.dt_s * NS)
+    steps = _steps(system)
+    for i in system.scenario.robot_ids:
+        assert _on_grid(system, topics.cmd_vel(i)) == [k * dt_ns for k in range(steps)], i
+        for name in (topics.estimate(i), topics.cell(i), topics.goal(i)):
+            assert system.probe.stamps[name] == [k * dt_ns for k in range(steps)], name
+    # The world applied, at step k, exactly the command the harness computes at step k.
+    np.testing.assert_array_equal(system.world.trajectories()["commands"], harness.commands)
+
+
+def test_no_robot_node_subscribes_to_a_world_topic(system):
+    allowed = {topics.RADIO_LINKS, topics.RADIO_CONSENSUS, topics.ROBOTS_SHUTDOWN, topics.CLOCK,
+               "/parameter_events"}
+    for robot in system.robots:
+        name = robot.get_name()
+        for subscribed in (system.subscriptions[name], system.own_subscriptions[name]):
+            assert not any(t.startswith("/world/") for t in subscribed), (name, subscribed)
+            own = {topics.gps(robot.robot_id), topics.detections(robot.robot_id)}
+            assert subscribed <= allowed | own, (name, subscribed - allowed - own)
+        assert system.subscriptions[name] >= own | {topics.RADIO_CONSENSUS, topics.RADIO_LINKS}
+
+
+def test_the_ros_run_reproduces_the_harness_trajectories(system, harness):
+    ros = system.world.trajectories()
+    assert ros["positions_m"].shape == harness.positions_m.shape
+    np.testing.assert_allclose(ros["positions_m"], harness.positions_m, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ros["target_m"], harness.target_m, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ros["headings_rad"], harness.headings_rad, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ros["estimates_m"], harness.estimates_m, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ros["goals_m"], harness.goals_m, rtol=0, atol=1e-9)
+    assert json.loads((system.world.run_dir / "metrics.json").read_text())["steps"] == harness.metrics["steps"]
+
+
+def test_malformed_messages_are_dropped_without_harm(system):
+    assert system.probe.junk_sent >= 1
+    assert system.finished  # and the trajectories still equal the harness's (test above)
+
+
+@pytest.fixture
+def other_domain():
+    """A context on another domain, so that the module's finished run cannot meet this one."""
+    ctx = Context()
+    domain = 1 + (int(os.environ.get("ROS_DOMAIN_ID", "0")) + 100) % 200
+    rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def test_a_silent_robot_is_declared_failed_and_the_others_go_on(other_domain, tmp_path):
+    scenario = tiny_scenario(end={"kind": "duration", "duration_s": 0.6})
+    run = run_system(scenario, tmp_path, other_domain, with_probe=False, round_timeout_s=0.1,
+                     command_timeout_s=1.0, stop_robot_at_step=2)
+    try:
+        assert run.finished
+        silent = scenario.robot_ids[-1]
+        metrics = json.loads((tmp_path / "metrics.json").read_text())
+        assert [f["robot_id"] for f in metrics["failed_robots"]] == [silent]
+        assert silent not in run.world.world.live_ids
+        for robot in run.robots[:-1]:  # nobody gave up on a live neighbour held up by the silent one
+            assert set(robot.gave_up) <= {silent}, robot.gave_up
+        assert metrics["steps"] == 6
+        # The silent robot stopped where it was: it stays a body.
+        positions = run.world.trajectories()["positions_m"][:, -1]
+        assert np.all(positions[-1] == positions[-3])
+    finally:
+        for node in [run.world, *run.robots]:
+            node.destroy_node()
+
+
+def test_the_markers_draw_bodies_target_formation_obstacles_cells_and_goals(system):
+    arrays = system.probe.messages[topics.WORLD_MARKERS]
+    namespaces = {m.ns for a in arrays for m in a.markers}
+    assert namespaces == {"robots", "headings", "target", "formation", "obstacles", "extended", "cells", "goals"}
+    first = {m.ns for m in arrays[0].markers}
+    assert "extended" in first  # the static obstacles come with the first array
+    bodies = [m for m in arrays[-1].markers if m.ns == "robots"]
+    assert sorted(m.id for m in bodies) == list(system.scenario.robot_ids)
+    assert all(m.scale.x == 2 * system.scenario.robot(m.id).radius_m for m in bodies)
+    assert all(m.header.frame_id == topics.MAP_FRAME for a in arrays for m in a.markers)
