@@ -43,7 +43,7 @@ def runs() -> dict[tuple[str, int], dict]:
     jobs = [(name, seed) for name in available_scenarios() for seed in COLLISION_SEEDS]
     jobs += [("table2_linear", s) for s in TABLE2_SEEDS if s not in COLLISION_SEEDS]
     with ProcessPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
-        return dict(zip(jobs, pool.map(_run, jobs)))
+        return dict(zip(jobs, pool.map(_run, jobs), strict=True))
 
 
 def test_every_shipped_scenario_runs_five_seeds_without_a_collision(runs):
