@@ -43,6 +43,10 @@ def test_colcon_builds_the_workspace_and_an_installed_entry_point_runs(tmp_path)
         assert (tmp_path / "install" / name / "share" / name / "package.xml").exists()
     assert (tmp_path / "install" / "encircle_msgs_py" / "share" / "encircle_msgs_py" / "scenarios"
             / "default.yaml").exists()
+    assert (tmp_path / "install" / "encircle_world" / "share" / "encircle_world" / "rviz"
+            / "encircle.rviz").exists()
+    for package, script in (("encircle_agent", "robot_node"), ("encircle_world", "world_node")):
+        assert (tmp_path / "install" / package / "lib" / package / script).exists(), script
     # Source the workspace and run an installed console script from a neutral directory, the
     # way `ros2 run encircle_msgs_py check_scenario` would (scripts live in lib/<package>/).
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}

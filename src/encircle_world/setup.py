@@ -9,6 +9,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/rviz", ["rviz/encircle.rviz"]),
     ],
     install_requires=["setuptools", "numpy", "shapely>=2", "pyyaml", "encircle_msgs_py", "encircle_agent"],
     zip_safe=True,
