@@ -72,7 +72,10 @@ def _load(args: argparse.Namespace):
     if args.robots is not None:
         from encircle_msgs_py.scenario.loader import with_robot_count
 
-        scenario = with_robot_count(scenario, args.robots)
+        try:
+            scenario = with_robot_count(scenario, args.robots)
+        except ValueError as err:
+            raise ScenarioError([f"--robots: {err}"]) from None
     return scenario
 
 

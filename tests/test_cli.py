@@ -1,0 +1,29 @@
+"""The command line answers bad input with a message and exit code 2, never a traceback."""
+
+import json
+
+from encircle_world import cli
+
+
+def test_run_with_too_many_robots_is_refused_with_the_allowed_range(capsys):
+    assert cli.main(["run", "--mode", "harness", "--robots", "30", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--robots" in err and "allowed: 1 ≤ n ≤ 5" in err
+
+
+def test_run_with_an_unknown_scenario_lists_the_shipped_ones(capsys):
+    assert cli.main(["run", "--mode", "harness", "--scenario", "nope"]) == 2
+    assert "table2_linear" in capsys.readouterr().err
+
+
+def test_harness_run_writes_the_run_folder_and_prints_the_table(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = cli.main(["run", "--mode", "harness", "--duration", "1.0", "--robots", "3", "--quiet",
+                   "--out", str(out)])
+    assert rc == 0
+    assert "μ_distance" in capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("scenario", "seed", "steps", "collisions", "min_clearance_m", "time_to_encircle_s", "robots"):
+        assert key in metrics
+    assert metrics["steps"] == 10 and sorted(metrics["robots"]) == ["1", "2", "3"]
+    assert (out / "scenario.yaml").exists() and (out / "metrics.md").exists()
