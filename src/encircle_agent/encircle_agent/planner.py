@@ -186,6 +186,11 @@ class Planner:
             cell, log_weight, self.spec.grid_resolution_m,
             reference_point=reference, robot_position=x, beyond_weight=self.spec.beyond_weight,
         )
+        if mode != "search" and float(np.linalg.norm(x - target)) < self.spec.evade_radius_m:
+            # Beyond the paper: the target ignores the robots, and a robot barely faster than it
+            # (eq. 7 allows v_max = v_target) cannot escape by stepping to a centroid a few
+            # decimetres away; it must run straight off. Take the cell's point farthest from T̂.
+            goal = _farthest_point(cell, target)
         goal = clip_to_cell(cell, x, goal)
         return Plan(mode, goal, centre, alpha_new, ids)
 
@@ -249,3 +254,9 @@ def _extent(cell: Polygon, x: np.ndarray) -> float:
     x0, y0, x1, y1 = cell.bounds
     corners = np.array([[x0, y0], [x0, y1], [x1, y0], [x1, y1]])
     return float(np.linalg.norm(corners - x, axis=1).max())
+
+
+def _farthest_point(cell: Polygon, point: np.ndarray) -> np.ndarray:
+    """Return the vertex of ``cell`` farthest from ``point`` (the farthest point of a polygon is a vertex)."""
+    xy = np.asarray(cell.exterior.coords, dtype=float)[:-1]
+    return xy[int(np.argmax(np.linalg.norm(xy - point, axis=1)))].copy()

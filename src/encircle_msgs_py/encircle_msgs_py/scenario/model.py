@@ -210,6 +210,7 @@ class PlannerSpec(Strict):
     neighbour_max_variance_m2: PositiveFloat = 4.0
     """A robot counts as a spacing neighbour only if its block's λmax is below this."""
     grid_resolution_m: PositiveFloat = 0.2
+    evade_radius_m: NonNegativeFloat = 1.2
 
 
 class ControlSpec(Strict):
