@@ -5,20 +5,47 @@ that opens in Foxglove, PlotJuggler and ``ros2 bag``. Messages are the same stan
 messages the nodes publish: they are serialised to CDR with rclpy and written as raw bytes
 with the Jazzy type definitions of rosbags' typestore, so the harness (which has no topics)
 and the world node produce identical files. The report is made from this recording alone.
+
+Recorded topics (``recorded_topics``), every message stamped with its step's sim time:
+``/world/truth``, ``/world/markers``, ``/world/metrics`` (t_{k+1}, after step k) and
+``/world/summary`` (once, at the end); per robot ``estimate``, ``target_estimate``, ``cell``,
+``goal``, ``mode`` and ``cmd_vel`` (t_k, one per step) and ``cell_stages`` (t_k, every
+``CELL_STAGE_STEPS`` steps, Fig. 6). The world node records what it publishes and what it
+receives from the robots; the harness records the same messages built with the same codecs
+(``HarnessRecording``, ``run_recorded``). A recorder is closed on Ctrl-C too, so an
+interrupted run's recording is complete up to its last step.
 """
 
 from __future__ import annotations
 
+import json
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from encircle_agent.agent import Agent
+from encircle_msgs_py.codecs import CELL_STAGE_STEPS, encode_cell_stages, encode_command, encode_report
+from encircle_msgs_py.records import AgentReport, Command
+from encircle_msgs_py.scenario import Scenario
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
+from std_msgs.msg import String
+
+from encircle_msgs_py import codecs, topics
+
+from . import markers
+from .harness import HarnessObserver, HarnessResult, run_harness
+from .metrics import json_ready
+from .run_folder import write_metrics, write_scenario, write_trajectories
+from .world import World
 
 RECORDING_DIR = "recording"
+STATIC_MARKER_STEPS = 50  # the static markers (extended obstacles) ride along every this many steps
+ROBOT_OUTPUTS = ("estimate", "target_estimate", "cell", "goal", "mode", "cmd_vel")
+WORLD_TOPICS = (topics.WORLD_TRUTH, topics.WORLD_MARKERS, topics.WORLD_METRICS)
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -83,3 +110,140 @@ def message_counts(run_dir: Path) -> dict[str, int]:
         path = path / RECORDING_DIR
     with Reader(path) as reader:
         return {c.topic: c.msgcount for c in reader.connections}
+
+
+def recorded_topics(robot_ids: tuple[int, ...]) -> list[str]:
+    """Return every topic a run records (``cell_stages`` included, ``/world/summary`` last)."""
+    per_robot = [getattr(topics, name)(i) for i in robot_ids for name in (*ROBOT_OUTPUTS, "cell_stages")]
+    return [*WORLD_TOPICS, *per_robot, topics.WORLD_SUMMARY]
+
+
+def stamp_ns_of(msg: Any) -> int:
+    """Return a stamped message's header stamp in nanoseconds."""
+    return codecs.nanoseconds_from_stamp(msg.header.stamp)
+
+
+def step_stamp_ns(step: int, dt_s: float) -> int:
+    """Return the stamp of step k, t_k = k·dt, in nanoseconds (as the codecs write it)."""
+    return codecs.nanoseconds_from_stamp(codecs.stamp_from_seconds(codecs.sim_time_s(step, dt_s)))
+
+
+def world_watch(world: World, radii_m: Mapping[int, float], formation_radius_m: float,
+                cells_m: Mapping[int, np.ndarray], goals_m: Mapping[int, np.ndarray],
+                modes: Mapping[str, int], extended_m: Mapping[int, np.ndarray]) -> dict[str, Any]:
+    """Return the world's watch messages after a step: truth, markers and metrics, stamped t_{k+1}.
+
+    The extended obstacles join the markers every ``STATIC_MARKER_STEPS`` steps from the first.
+    """
+    truth = world.truth()
+    stamp = codecs.stamp_from_seconds(codecs.sim_time_s(world.step, world.dt_s))
+    static = extended_m if (world.step - 1) % STATIC_MARKER_STEPS == 0 else None
+    clearance = world.last_clearance
+    summary = world.metrics.summary()
+    values: dict[str, object] = {
+        "step": world.step, "t_s": world.t_s,
+        "min_clearance_m": float(clearance.min_clearance_m),
+        "run_min_clearance_m": float(summary["min_clearance_m"]),
+        "contacts": len(clearance.events), "collisions": summary["collisions"],
+        "live": len(truth.live_ids), "failed": len(world.robot_ids) - len(truth.live_ids),
+    }
+    values.update({f"mode/{m}": c for m, c in sorted(modes.items())})
+    return {
+        topics.WORLD_TRUTH: markers.truth_poses(truth, stamp),
+        topics.WORLD_MARKERS: markers.world_markers(truth, radii_m, formation_radius_m, cells_m, goals_m, stamp,
+                                                    static),
+        topics.WORLD_METRICS: markers.metrics_status(stamp, values, warn=bool(clearance.events)),
+    }
+
+
+def summary_message(summary: Mapping) -> String:
+    """Return the ``/world/summary`` message: the metrics.json text."""
+    return String(data=json.dumps(json_ready(summary), sort_keys=True))
+
+
+def wants_cell_stages(step: int, every_steps: int) -> bool:
+    """Return whether step k records the cell stages (every ``every_steps`` steps; 0: never)."""
+    return every_steps > 0 and step % every_steps == 0
+
+
+class HarnessRecording(HarnessObserver):
+    """Record a harness run as the world node records a ROS run (pass as ``run_harness(observer=)``)."""
+
+    def __init__(self, run_dir: Path, scenario: Scenario, cell_stage_steps: int = CELL_STAGE_STEPS) -> None:
+        self.recorder = Recorder(run_dir)
+        self.scenario = scenario
+        self.cell_stage_steps = int(cell_stage_steps)
+        self._radii = {r.id: r.radius_m for r in scenario.robots}
+        self._dynamics = {r.id: r.dynamics for r in scenario.robots}
+        self._extended = {o.id: np.asarray(o.polygon_m, dtype=float) for o in scenario.extended_obstacles}
+        self.world: World | None = None
+        self._agents: Mapping[int, Agent] = {}
+
+    def start(self, world: World, agents: Mapping[int, Agent]) -> None:
+        self.world, self._agents = world, agents
+
+    def consensus_started(self, world: World, agents: Mapping[int, Agent]) -> None:
+        stages = wants_cell_stages(world.step, self.cell_stage_steps)
+        for agent in agents.values():
+            agent.keep_cell_diagnostics = stages  # the raw and body-only cells cost two extra builds
+
+    def step_done(self, world: World, reports: Mapping[int, AgentReport], commands: Mapping[int, Command]) -> None:
+        write = self.recorder.write
+        for i in sorted(reports):
+            watch = encode_report(reports[i])
+            stamp = stamp_ns_of(watch.estimate)
+            write(topics.cmd_vel(i), encode_command(commands[i], self._dynamics[i]), stamp)
+            write(topics.estimate(i), watch.estimate, stamp)
+            write(topics.target_estimate(i), watch.target, stamp)
+            write(topics.goal(i), watch.goal, stamp)
+            write(topics.cell(i), watch.cell, stamp)
+            write(topics.mode(i), watch.mode, stamp)
+            diagnostics = self._agents[i].diagnostics if i in self._agents else None
+            if self._agents[i].keep_cell_diagnostics and diagnostics is not None:
+                cell = diagnostics.cell
+                e = reports[i].estimate
+                write(topics.cell_stages(i), encode_cell_stages(i, e.step, e.stamp_s, raw=cell.raw,
+                                                                encumbrance=cell.after_encumbrance,
+                                                                final=cell.polygon), stamp)
+        modes = Counter(reports[i].mode if i in reports else "failed" for i in world.robot_ids)
+        cells = {i: r.cell_m for i, r in reports.items()}
+        goals = {i: r.goal_m for i, r in reports.items()}
+        stamp = step_stamp_ns(world.step, world.dt_s)
+        for topic, msg in world_watch(world, self._radii, self.scenario.formation.radius_m, cells, goals, modes,
+                                      self._extended).items():
+            write(topic, msg, stamp)
+
+    def finish(self, summary: Mapping) -> None:
+        """Record ``/world/summary`` at the last step's stamp and close the recording."""
+        if self.world is not None and not self.recorder.closed:
+            stamp = step_stamp_ns(self.world.step, self.world.dt_s)
+            self.recorder.write(topics.WORLD_SUMMARY, summary_message(summary), stamp)
+        self.recorder.close()
+
+
+def run_recorded(scenario: Scenario, run_dir: Path, progress: Callable[[World, Mapping[int, str]], None] | None = None,
+                 cell_stage_steps: int = CELL_STAGE_STEPS) -> HarnessResult:
+    """Run ``scenario`` in the harness and write its whole run folder, recording included.
+
+    Interrupted (``KeyboardInterrupt``), it still closes the recording and writes
+    ``metrics.json`` with ``"interrupted": true``, then re-raises.
+    """
+    run_dir = Path(run_dir)
+    write_scenario(run_dir, scenario)
+    recording = HarnessRecording(run_dir, scenario, cell_stage_steps)
+    try:
+        result = run_harness(scenario, progress=progress, observer=recording)
+    except BaseException as exc:
+        summary = recording.world.metrics.summary() if recording.world is not None else {}
+        summary["interrupted"] = True
+        recording.finish(summary)
+        if isinstance(exc, KeyboardInterrupt):
+            write_metrics(run_dir, summary)
+        raise
+    recording.finish(result.metrics)
+    write_metrics(run_dir, result.metrics)
+    write_trajectories(run_dir, times_s=result.times_s, positions_m=result.positions_m,
+                       headings_rad=result.headings_rad, target_m=result.target_m,
+                       estimates_m=result.estimates_m, target_estimates_m=result.target_estimates_m,
+                       goals_m=result.goals_m, commands=result.commands, min_clearance_m=result.min_clearance_m)
+    return result
