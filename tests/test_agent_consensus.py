@@ -475,3 +475,28 @@ def test_packet_carries_degree_indicator_and_round():
     assert c.finished and c.packet().done
     c.absorb({})  # after the last round: nothing happens
     assert c.rounds_done == 2
+
+
+@pytest.mark.parametrize("method", ["mdw", "metropolis"])
+def test_team_rounds_give_the_per_robot_rounds_bit_for_bit(method):
+    from encircle_agent.consensus import run_team_rounds
+
+    rng = np.random.default_rng(21)
+    roster = (1, 2, 3, 4, 5, 6)
+    edges = [(1, 2), (2, 3), (3, 1), (3, 4), (5, 6)]
+    F, a = _random_blocks(rng, len(roster), len(roster) + 1)
+    spec = ConsensusSpec(method=method, rounds=17)
+    teams = []
+    for _ in range(2):
+        team = [WlsConsensus(i, roster, spec) for i in roster]
+        for k, c in enumerate(team):
+            c.start(4, F[k], a[k], _neighbours(edges, c.own_id))
+        teams.append(team)
+    channel = Channel(edges)
+    per_robot = run_lockstep(teams[0], {c.own_id: channel.endpoint(c.own_id) for c in teams[0]})
+    assert run_team_rounds(teams[1]) == len(roster) * 17
+    for c in teams[1]:
+        assert c.finished
+        fused = c.result()
+        np.testing.assert_array_equal(fused.positions, per_robot[c.own_id].positions)
+        np.testing.assert_array_equal(fused.covariances, per_robot[c.own_id].covariances)

@@ -24,6 +24,7 @@ from encircle_msgs_py.records import (  # noqa: E402
     Detection,
     Detections,
     Estimate,
+    FloodPacket,
     GpsFix,
     LinkTable,
     ObstacleOutline,
@@ -33,7 +34,7 @@ from geometry_msgs.msg import Point32  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
-from std_msgs.msg import MultiArrayDimension, String  # noqa: E402
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String  # noqa: E402
 
 from encircle_msgs_py import codecs, qos, topics  # noqa: E402
 
@@ -108,6 +109,15 @@ def packet(indicator: bool = True, done: bool = False) -> ConsensusPacket:
     )
 
 
+def flood_packet(done: bool = False) -> FloodPacket:
+    origins = (1, 1, 2, 5, 5, 5)
+    entities = (1, TARGET_ID, 2, 1, 5, TARGET_ID)
+    blocks = np.stack([spd(RNG, 2) for _ in origins])
+    return FloodPacket(sender_id=2, step=STEP, round=3, origin_ids=origins, entity_ids=entities,
+                       information=blocks, information_vector=RNG.normal(size=(len(origins), 2)) * 1e3,
+                       known_origins=(1, 2, 3, 5), done=done)
+
+
 def unicycle_command() -> Command:
     return Command(3, STEP, T, np.array([1.2345, 0.0]), -0.3)
 
@@ -142,6 +152,7 @@ CODECS = [
     ("detections", detections, codecs.encode_detections, lambda m: codecs.decode_detections(m, 3, DT, ROSTER)),
     ("links", link_table, codecs.encode_link_table, lambda m: codecs.decode_link_table(m, DT, ROSTER)),
     ("consensus", packet, codecs.encode_consensus_packet, lambda m: codecs.decode_consensus_packet(m, ROSTER)),
+    ("flood", flood_packet, codecs.encode_flood_packet, lambda m: codecs.decode_flood_packet(m, ROSTER)),
     ("cmd_unicycle", unicycle_command, lambda r: codecs.encode_command(r, "unicycle"),
      lambda m: codecs.decode_command(m, 3, DT, "unicycle")),
     ("cmd_linear", linear_command, lambda r: codecs.encode_command(r, "linear"),
@@ -154,6 +165,7 @@ CODECS = [
     ("mode", lambda: ModeStatus("stopped", "non-finite estimate"), codecs.encode_mode, codecs.decode_mode),
 ]
 CODEC_IDS = [c[0] for c in CODECS]
+UNSTAMPED = ("consensus", "flood", "mode")
 
 
 def rejected(result, *words: str) -> None:
@@ -376,8 +388,8 @@ def test_a_wrong_message_type_is_rejected(name, make, encode, decode, wrong):
     rejected(decode(wrong), "expected")
 
 
-@pytest.mark.parametrize(("name", "make", "encode", "decode"), [c for c in CODECS if c[0] not in ("consensus", "mode")],
-                         ids=[i for i in CODEC_IDS if i not in ("consensus", "mode")])
+@pytest.mark.parametrize(("name", "make", "encode", "decode"), [c for c in CODECS if c[0] not in UNSTAMPED],
+                         ids=[i for i in CODEC_IDS if i not in UNSTAMPED])
 @pytest.mark.parametrize(("stamp", "words"), [
     (Time(sec=-3, nanosec=0), "negative"), (Time(sec=0, nanosec=123_456), "grid"), (Time(sec=0, nanosec=2**32 - 1), "nanosec"),
 ])
@@ -387,8 +399,8 @@ def test_bad_stamps_of_stamped_messages_are_rejected(name, make, encode, decode,
     rejected(decode(msg), words)
 
 
-@pytest.mark.parametrize(("name", "make", "encode", "decode"), [c for c in CODECS if c[0] not in ("consensus", "mode")],
-                         ids=[i for i in CODEC_IDS if i not in ("consensus", "mode")])
+@pytest.mark.parametrize(("name", "make", "encode", "decode"), [c for c in CODECS if c[0] not in UNSTAMPED],
+                         ids=[i for i in CODEC_IDS if i not in UNSTAMPED])
 def test_a_wrong_frame_is_rejected(name, make, encode, decode):
     msg = encode(make())
     msg.header.frame_id = "odom"
@@ -727,3 +739,170 @@ def test_mutated_messages_decode_to_a_valid_record_or_a_rejection(which, data):
     assert type(result) is type(make())
     # A record the decoder accepts is a valid one: it encodes and decodes to itself.
     assert_same(result, decode(wire(encode(result))), heading_ulps=4)
+
+
+# ---------------------------------------------------------------------------------------------
+# Flood packets (exact fusion by flooding)
+
+
+@pytest.mark.parametrize("done", [False, True])
+def test_flood_packet_round_trips_bit_exactly(done):
+    p = flood_packet(done)
+    assert_same(p, codecs.decode_flood_packet(wire(codecs.encode_flood_packet(p)), ROSTER, {0, 1, 2, 3, 5}))
+
+
+def test_an_empty_flood_packet_round_trips():
+    p = FloodPacket(3, 0, 2, (), (), np.zeros((0, 2, 2)), np.zeros((0, 2)), known_origins=(1, 3), done=True)
+    assert_same(p, codecs.decode_flood_packet(wire(codecs.encode_flood_packet(p)), ROSTER))
+
+
+def test_flood_layout_carries_the_header_as_labelled_dimensions_then_rows_then_known_origins():
+    p = flood_packet()
+    msg = codecs.encode_flood_packet(p)
+    dims = [(d.label, d.size, d.stride) for d in msg.layout.dim]
+    assert dims == [("sender", 2, 0), ("step", STEP, 0), ("round", 3, 0), ("done", 0, 0), ("records", 6, 8),
+                    ("known", 4, 1)]
+    data = np.asarray(msg.data)
+    assert len(data) == 6 * 8 + 4
+    assert data[8] == 1 and data[9] == TARGET_ID and np.array_equal(data[10:14], p.information[1].ravel())
+    assert np.array_equal(data[-4:], [1, 2, 3, 5])
+    assert isinstance(codecs.decode_consensus_packet(msg), Rejection)  # the two layouts never mix
+    assert isinstance(codecs.decode_flood_packet(codecs.encode_consensus_packet(packet())), Rejection)
+
+
+def _flood_edit(edit, robot_ids=ROSTER, entity_ids=None):
+    msg = codecs.encode_flood_packet(flood_packet())
+    edit(msg)
+    return codecs.decode_flood_packet(msg, robot_ids, entity_ids)
+
+
+@pytest.mark.parametrize(("edit", "words"), [
+    (_dim_edit(0, label="from"), ("labels",)),
+    (lambda m: m.layout.dim.pop(), ("labels",)),
+    (_dim_edit(4, size=5), ("values; expected",)),
+    (_dim_edit(4, stride=7), ("strides",)),
+    (_dim_edit(0, size=4), ("roster",)),
+    (_dim_edit(3, size=2), ("done",)),
+    (_dim_edit(4, size=10**7), ("at most",)),
+    (lambda m: setattr(m.layout, "data_offset", 1), ("data_offset",)),
+    (_data_edit(3, math.nan), ("non-finite",)),
+    (_data_edit(6, 1e13), ("implausibly large",)),
+    (_data_edit(3, 123.0), ("not symmetric",)),
+    (_data_edit(2, -5.0), ("positive semi-definite",)),
+    (_data_edit(0, 1.5), ("origins must be positive integers",)),
+    (_data_edit(8 * 3, 1.0), ("grouped by origin",)),  # origins 1, 1, 2, 1, 5, 5
+    (_data_edit(1, 1.5), ("entity ids",)),
+    (_data_edit(8 + 1, 1.0), ("twice",)),
+    (_data_edit(8 * 6, 4.0), ("known origins",)),
+    (_data_edit(8 * 6 + 1, 1.0), ("ascending and unique",)),
+])
+def test_malformed_flood_packets_are_rejected(edit, words):
+    rejected(_flood_edit(edit), *words)
+
+
+def test_flood_origins_and_entities_can_be_restricted():
+    rejected(_flood_edit(lambda m: None, robot_ids=(1, 2, 3)), "not robots of the roster")
+    rejected(_flood_edit(lambda m: None, entity_ids={0, 1, 2}), "not expected")
+    assert isinstance(_flood_edit(lambda m: None, entity_ids={0, 1, 2, 5}), FloodPacket)
+
+
+def test_flood_records_and_the_sender_must_be_known_origins():
+    p = dataclasses.replace(flood_packet(), known_origins=(1, 2, 3))
+    rejected(codecs.decode_flood_packet(codecs.encode_flood_packet(p)), "not among the known origins")
+    p = dataclasses.replace(flood_packet(), known_origins=(1, 3, 5))
+    rejected(codecs.decode_flood_packet(codecs.encode_flood_packet(p)), "sender 2 is not among")
+
+
+def test_the_flood_encoder_refuses_ungrouped_rows():
+    p = flood_packet()
+    with pytest.raises(ValueError):
+        codecs.encode_flood_packet(dataclasses.replace(p, origin_ids=tuple(reversed(p.origin_ids))))
+
+
+# ---------------------------------------------------------------------------------------------
+# Serialised consensus and flood packets (the robots' raw publications and subscriptions)
+
+
+@pytest.mark.parametrize(("make", "encode", "serialize", "decode"), [
+    (packet, codecs.encode_consensus_packet, codecs.serialize_consensus_packet, codecs.decode_consensus_packet),
+    (flood_packet, codecs.encode_flood_packet, codecs.serialize_flood_packet, codecs.decode_flood_packet),
+], ids=["consensus", "flood"])
+def test_serialised_packets_are_what_rclpy_serialises_and_decode_alike(make, encode, serialize, decode):
+    p = make()
+    raw = serialize(p)
+    ours = rclpy_serialization.deserialize_message(raw, Float64MultiArray)
+    theirs = encode(p)
+    assert [(d.label, d.size, d.stride) for d in ours.layout.dim] == [(d.label, d.size, d.stride)
+                                                                      for d in theirs.layout.dim]
+    assert np.array_equal(np.asarray(ours.data), np.asarray(theirs.data))
+    assert len(raw) == len(rclpy_serialization.serialize_message(theirs))
+    assert_same(p, decode(raw, ROSTER))
+    assert_same(p, decode(rclpy_serialization.serialize_message(theirs), ROSTER))
+
+
+@settings(derandomize=True, max_examples=300, deadline=None)
+@given(labels=st.lists(st.text(max_size=9), max_size=7), data=st.lists(st.floats(), max_size=20),
+       sizes=st.lists(st.integers(0, 2**32 - 1), min_size=7, max_size=7), offset=st.integers(0, 3))
+def test_the_cdr_packer_and_parser_agree_with_rclpy(labels, data, sizes, offset):
+    from encircle_msgs_py.cdr import pack_multiarray, unpack_multiarray
+
+    labels = [label.replace("\x00", "") for label in labels]
+    dims = [MultiArrayDimension(label=label, size=s, stride=s // 2) for label, s in zip(labels, sizes, strict=False)]
+    msg = Float64MultiArray(layout=MultiArrayLayout(dim=dims, data_offset=offset), data=data)
+    raw = rclpy_serialization.serialize_message(msg)
+    parsed = unpack_multiarray(raw)
+    assert parsed.labels == tuple(labels) and parsed.sizes == tuple(d.size for d in dims)
+    assert parsed.strides == tuple(d.stride for d in dims) and parsed.data_offset == offset
+    assert np.array_equal(parsed.data, np.asarray(data, dtype=float), equal_nan=True)
+    ours = pack_multiarray(labels, parsed.sizes, parsed.strides, np.asarray(data, dtype=float), offset)
+    assert len(ours) == len(raw)
+    back = rclpy_serialization.deserialize_message(ours, Float64MultiArray)
+    assert [d.label for d in back.layout.dim] == labels
+    assert np.array_equal(np.asarray(back.data), np.asarray(data, dtype=float), equal_nan=True)
+
+
+@settings(derandomize=True, max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(which=st.sampled_from(["consensus", "flood"]), data=st.data())
+def test_mutated_serialised_packets_decode_exactly_as_the_messages_do(which, data):
+    name, make, encode, decode = next(c for c in CODECS if c[0] == which)
+    msg = encode(make())
+    for _ in range(data.draw(st.integers(1, 3))):
+        path = data.draw(st.sampled_from(list(_leaves(msg))))
+        _mutate(msg, path, data.draw(st.sampled_from(["set", "set", "delete", "duplicate"])), data.draw(VALUES))
+    try:
+        raw = rclpy_serialization.serialize_message(msg)
+    except Exception:  # the mutation made the message unserialisable: nothing goes on the wire
+        return
+    typed, serialised = decode(msg), decode(raw)
+    assert isinstance(typed, Rejection) == isinstance(serialised, Rejection), (typed, serialised)
+    if not isinstance(typed, Rejection):
+        assert_same(typed, serialised)
+
+
+@pytest.mark.parametrize("cut", [0, 3, 4, 15, 16, 40, -9, -8, -1])
+def test_truncated_or_garbage_bytes_are_rejected(cut):
+    raw = codecs.serialize_consensus_packet(packet())
+    rejected(codecs.decode_consensus_packet(raw[:cut] if cut else b""), "ConsensusPacket")
+    rejected(codecs.decode_flood_packet(raw), "labels")
+    garbage = bytes(np.random.default_rng(abs(cut)).integers(0, 256, 200, dtype=np.uint8))
+    rejected(codecs.decode_consensus_packet(garbage), "ConsensusPacket")
+
+
+@pytest.mark.parametrize("flood", [False, True])
+def test_a_round_decoded_at_once_equals_each_packet_decoded_alone(flood):
+    make, serialize = (flood_packet, codecs.serialize_flood_packet) if flood else (packet, codecs.serialize_consensus_packet)
+    decode = codecs.decode_flood_packet if flood else codecs.decode_consensus_packet
+    good = [serialize(make()) for _ in range(4)]
+    asymmetric = codecs.encode_flood_packet(make()) if flood else codecs.encode_consensus_packet(make())
+    _data_edit(3 if flood else 2, 123.0)(asymmetric)
+    indefinite = codecs.encode_flood_packet(make()) if flood else codecs.encode_consensus_packet(make())
+    _data_edit(2 if flood else 1, -5.0)(indefinite)
+    msgs = [good[0], asymmetric, good[1], b"junk", indefinite, good[2], good[3]]
+    together = codecs.decode_packets(msgs, flood=flood, robot_ids=ROSTER)
+    alone = [decode(m, ROSTER) for m in msgs]
+    for a, b in zip(together, alone, strict=True):
+        if isinstance(b, Rejection):
+            assert isinstance(a, Rejection) and a.reason == b.reason
+        else:
+            assert_same(b, a)
+    assert [isinstance(p, Rejection) for p in together] == [False, True, False, True, True, False, False]

@@ -330,3 +330,19 @@ def test_the_markers_draw_bodies_target_formation_obstacles_cells_and_goals(syst
     assert sorted(m.id for m in bodies) == list(system.scenario.robot_ids)
     assert all(m.scale.x == 2 * system.scenario.robot(m.id).radius_m for m in bodies)
     assert all(m.header.frame_id == topics.MAP_FRAME for a in arrays for m in a.markers)
+
+
+def test_a_flooding_run_reproduces_the_harness_bit_for_bit(other_domain, tmp_path):
+    scenario = tiny_scenario(4, consensus={"method": "flooding"})
+    run = run_system(scenario, tmp_path, other_domain, with_probe=False)
+    try:
+        assert run.finished
+        harness = run_harness(scenario)
+        ros = run.world.trajectories()
+        np.testing.assert_array_equal(ros["commands"], harness.commands)
+        np.testing.assert_allclose(ros["positions_m"], harness.positions_m, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(ros["estimates_m"], harness.estimates_m, rtol=0, atol=1e-9)
+        assert all(not r.gave_up for r in run.robots)
+    finally:
+        for node in [run.world, *run.robots]:
+            node.destroy_node()

@@ -14,7 +14,8 @@ The agent sees only its own command, GPS fix, detections and what its radio deli
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,7 @@ from encircle_msgs_py.records import (
     ConsensusPacket,
     Detections,
     Estimate,
+    FloodPacket,
     GpsFix,
     LinkTable,
     TargetEstimate,
@@ -33,11 +35,15 @@ from encircle_msgs_py.scenario import Scenario, entity_rng, robot_noise
 from shapely.geometry import Point
 
 from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell
-from .consensus import Belief, Fused, WlsConsensus
+from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_velocity
 from .ekf import make_estimator
+from .flooding import FloodingConsensus
 from .planner import Planner
 from .relative import project_detection, project_points
+
+STAGES: tuple[str, ...] = ("ekf", "consensus", "cell", "planning", "control")
+"""The stages of ``Agent.stage_s``: wall seconds spent in each during the current step."""
 
 
 @dataclass(frozen=True)
@@ -62,7 +68,10 @@ class Agent:
         # The raw and body-only cells (Fig. 6) cost two extra cell builds; off unless asked.
         self.keep_cell_diagnostics = False
         self.unicycle = self.spec.dynamics == "unicycle"
-        self._consensus = WlsConsensus(robot_id, self.roster, scenario.consensus)
+        self.flooding = scenario.consensus.method == "flooding"
+        self._consensus: WlsConsensus | FloodingConsensus = (
+            FloodingConsensus(robot_id, self.roster, scenario.consensus) if self.flooding
+            else WlsConsensus(robot_id, self.roster, scenario.consensus))
         self._target_speed_mps = scenario.target.speed_mps
         self._obstacle_speeds = {o.id: (o.speed_mps if o.motion != "static" else 0.0)
                                  for o in scenario.punctual_obstacles}
@@ -109,6 +118,8 @@ class Agent:
         self._links: LinkTable | None = None
         self._started = False
         self.diagnostics: StepDiagnostics | None = None
+        self.stage_s: dict[str, float] = dict.fromkeys(STAGES, 0.0)
+        self.clock = time.perf_counter  # of stage_s; a node under CPU contention may use time.thread_time
 
     # -- 1. sensing and local information ----------------------------------------------------
 
@@ -117,6 +128,8 @@ class Agent:
         """Run the EKF, project the detections and start this step's consensus."""
         if self._started and step <= self.step:
             raise ValueError(f"robot {self.robot_id}: step {step} does not follow step {self.step}")
+        t0 = self.clock()
+        self.stage_s = dict.fromkeys(STAGES, 0.0)
         if self._started:
             self.estimator.predict(self.last_command, self.dt_s)
         if gps is not None:
@@ -147,6 +160,16 @@ class Agent:
                 rot = _rotation(heading)
                 cam = rot @ cam @ rot.T
             self._obstacle_shapes.append(ObstacleShape(points, cam))
+        t1 = self.clock()
+        self.stage_s["ekf"] = t1 - t0
+        if self.flooding:
+            idx, F, a = self.belief.measured(self.robot_id, position, self.estimator.position_covariance,
+                                             self._measured)
+            self._consensus.start(step, [self.belief.entity_ids[k] for k in idx.tolist()], F, a, links,
+                                  self.belief.stale())
+            self._started = True
+            self.stage_s["consensus"] += self.clock() - t1
+            return
         F, a = self.belief.local(self.robot_id, position, self.estimator.position_covariance,
                                  self._measured)
         rounds = self.scenario.consensus.rounds
@@ -156,6 +179,7 @@ class Agent:
             rounds += self.scenario.consensus.warmup_rounds
         self._consensus.start(step, F, a, links.senders_to(self.robot_id), rounds)
         self._started = True
+        self.stage_s["consensus"] += self.clock() - t1
 
     # -- 2. consensus rounds --------------------------------------------------------------------
 
@@ -167,13 +191,28 @@ class Agent:
     def consensus_round(self) -> int:
         return self._consensus.rounds_done
 
-    def consensus_packet(self) -> ConsensusPacket:
-        """Return this round's outgoing packet."""
-        return self._consensus.packet()
+    @property
+    def consensus(self) -> WlsConsensus | FloodingConsensus:
+        """This step's consensus (the harness may run a whole team's rounds on it at once)."""
+        return self._consensus
 
-    def consensus_absorb(self, packets: Mapping[int, ConsensusPacket]) -> None:
+    @property
+    def consensus_awaited(self) -> tuple[int, ...]:
+        """Return the linked senders whose packet of this round the consensus still needs."""
+        return self._consensus.awaited
+
+    def consensus_packet(self) -> ConsensusPacket | FloodPacket:
+        """Return this round's outgoing packet."""
+        t0 = self.clock()
+        packet = self._consensus.packet()
+        self.stage_s["consensus"] += self.clock() - t0
+        return packet
+
+    def consensus_absorb(self, packets: Mapping[int, ConsensusPacket | FloodPacket]) -> None:
         """Advance the consensus by one round with the neighbours' packets."""
+        t0 = self.clock()
         self._consensus.absorb(packets)
+        self.stage_s["consensus"] += self.clock() - t0
 
     @property
     def neighbours(self) -> tuple[int, ...]:
@@ -183,8 +222,11 @@ class Agent:
 
     def finish_step(self) -> tuple[Command, AgentReport]:
         """Build the safe cell, plan the goal and compute the command for this step."""
+        t0 = self.clock()
         fused = self._consensus.result()
         self.belief.store(fused)
+        t1 = self.clock()
+        self.stage_s["consensus"] += t1 - t0
         position = self.estimator.position
         heading = self.estimator.heading
         pos_cov = self.estimator.position_covariance
@@ -204,6 +246,9 @@ class Agent:
                                             max_step_m=self._target_speed_mps * self.dt_s))
         cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params,
                           with_diagnostics=self.keep_cell_diagnostics)
+        t2 = self.clock()
+        self.stage_s["cell"] = t2 - t1
+        t3 = t2
 
         spacing = {}
         for j in self.roster:
@@ -220,6 +265,8 @@ class Agent:
         else:
             plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing)
             mode, goal = plan.mode, plan.goal_m
+            t3 = self.clock()
+            self.stage_s["planning"] = t3 - t2
             kp = self.scenario.kp_per_s
             if self.unicycle:
                 v, w = unicycle_velocity(position, heading, goal, self.spec.max_speed_mps,
@@ -241,6 +288,7 @@ class Agent:
         cell_xy = np.asarray(cell.polygon.exterior.coords, dtype=float)[:-1]
         report = AgentReport(estimate, target, cell_xy, np.asarray(goal, float), mode, reason)
         self.diagnostics = StepDiagnostics(cell, fused, tuple(sorted(self._measured)))
+        self.stage_s["control"] = self.clock() - t3
         return command, report
 
     def contains(self, point: np.ndarray) -> bool:
@@ -257,3 +305,17 @@ def _known(cov: np.ndarray, threshold_m2: float) -> bool:
 def _rotation(theta: float) -> np.ndarray:
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, -s], [s, c]])
+
+
+def run_team_consensus(agents: Sequence[Agent]) -> int:
+    """Run the averaging rounds of a whole team at once (``run_team_rounds``); return the packets.
+
+    Every linked packet must be delivered (the in-process harness); each agent's consensus
+    stage is charged an equal share of the time.
+    """
+    t0 = time.perf_counter()
+    packets = run_team_rounds([a.consensus for a in agents])
+    share = (time.perf_counter() - t0) / max(len(agents), 1)
+    for a in agents:
+        a.stage_s["consensus"] += share
+    return packets

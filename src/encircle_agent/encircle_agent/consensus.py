@@ -135,7 +135,23 @@ class Belief:
         if self.stale_share:
             share = 1.0 / max(self._component_size, 1.0)
             F, a = F * share, a * share
+        idx, Fm, am = self.measured(own_id, own_position, own_cov_xy, measurements)
+        F[idx] = Fm
+        a[idx] = am
+        return F, a
+
+    def measured(self, own_id: int, own_position: np.ndarray, own_cov_xy: np.ndarray,
+                 measurements: Mapping[int, Measurement | Sequence[Measurement]],
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return this step's own information only: entity indices (m,), F (m, 2, 2), a (m, 2).
+
+        The measured entities ascending by id, then the robot itself (its EKF block); no stale
+        blocks. ``local`` is this plus the stale blocks of the entities not measured.
+        """
         index = {e: k for k, e in enumerate(self.entity_ids)}
+        rows: list[int] = []
+        Fs: list[np.ndarray] = []
+        As: list[np.ndarray] = []
         for entity_id in sorted(measurements):
             k = index.get(entity_id)
             if k is None or entity_id == own_id:
@@ -145,12 +161,14 @@ class Belief:
                 continue
             zs = np.array([z for z, _ in items], dtype=float).reshape(-1, 2)
             infos = np.linalg.inv(np.array([c for _, c in items], dtype=float).reshape(-1, 2, 2))
-            F[k] = infos.sum(axis=0)
-            a[k] = np.einsum("nij,nj->i", infos, zs)
-        k = index[own_id]
-        F[k] = np.linalg.inv(np.asarray(own_cov_xy, dtype=float))
-        a[k] = F[k] @ np.asarray(own_position, dtype=float)
-        return F, a
+            rows.append(k)
+            Fs.append(infos.sum(axis=0))
+            As.append(np.einsum("nij,nj->i", infos, zs))
+        F_own = np.linalg.inv(np.asarray(own_cov_xy, dtype=float))
+        rows.append(index[own_id])
+        Fs.append(F_own)
+        As.append(F_own @ np.asarray(own_position, dtype=float))
+        return np.array(rows, dtype=np.int64), np.array(Fs), np.array(As)
 
     def store(self, fused: Fused) -> None:
         """Keep a consensus output for the next step's unseen entities."""
@@ -235,6 +253,11 @@ class WlsConsensus:
     def degree(self) -> int:
         return len(self.neighbours)
 
+    @property
+    def awaited(self) -> tuple[int, ...]:
+        """Return the linked senders whose packet of this round is needed: every neighbour."""
+        return () if self.finished else self.neighbours
+
     def packet(self) -> ConsensusPacket:
         """Return the current iterate as this round's packet."""
         return ConsensusPacket(
@@ -272,19 +295,26 @@ class WlsConsensus:
         if accepted:
             # x_i ← x_i + Σ_j w_ij (x_j − x_i) = (1 − Σ_j w_ij) x_i + Σ_j w_ij x_j, stacked over
             # the senders in ascending id order: one vector operation per round, not per sender,
-            # because the per-round cost is what limits a 50-round step.
-            k = len(self.entity_ids)
+            # because the per-round cost is what limits a 50-round step. ``run_team_rounds``
+            # (all robots at once) evaluates exactly this expression, so it gives the same bits.
             senders = [accepted[j] for j in sorted(accepted)]
             w = np.array([self._weight(p) for p in senders])
             X = np.array([np.concatenate((p.information.reshape(-1), p.information_vector.reshape(-1),
                                           p.component_indicator if p.component_indicator is not None
                                           else self._indicator)) for p in senders], dtype=float)
-            x = np.concatenate((self._F.reshape(-1), self._a.reshape(-1), self._indicator))
-            x = (1.0 - w.sum()) * x + w @ X
-            self._F = x[: 4 * k].reshape(k, 2, 2)
-            self._a = x[4 * k: 6 * k].reshape(k, 2)
-            self._indicator = x[6 * k:]
+            self._set_state((1.0 - w.sum()) * self.state + w @ X)
         self._rounds_done += 1
+
+    @property
+    def state(self) -> np.ndarray:
+        """The iterate as one vector (6K + N,): F (K, 2, 2), a (K, 2), indicator (N,), flattened."""
+        return np.concatenate((self._F.reshape(-1), self._a.reshape(-1), self._indicator))
+
+    def _set_state(self, x: np.ndarray) -> None:
+        k = len(self.entity_ids)
+        self._F = x[: 4 * k].reshape(k, 2, 2)
+        self._a = x[4 * k: 6 * k].reshape(k, 2)
+        self._indicator = x[6 * k:]
 
     @property
     def component_size_estimate(self) -> float:
@@ -307,6 +337,44 @@ class WlsConsensus:
             covariances = covariances / g
         covariances = 0.5 * (covariances + covariances.transpose(0, 2, 1))
         return Fused(self.entity_ids, positions, covariances, g)
+
+
+def run_team_rounds(team: Sequence[WlsConsensus]) -> int:
+    """Run the remaining rounds of a whole team at once, every packet delivered; return the packets.
+
+    The in-process fast path of the lockstep: no packet objects, one stacked state (N, 6K + N)
+    and per robot per round the very expression of ``WlsConsensus.absorb`` on the rows of its
+    neighbours (same bits). It requires every robot to be at the same round of the same step
+    with the same round count, and every neighbour to be in the team (a radio that delivers
+    every linked packet, as the harness's does).
+    """
+    if not team:
+        return 0
+    first = team[0]
+    members = {c.own_id: k for k, c in enumerate(team)}
+    if any(c.step != first.step or c.rounds_done != first.rounds_done or c.rounds_total != first.rounds_total
+           or c.entity_ids != first.entity_ids or c.spec.method != first.spec.method for c in team):
+        raise ValueError("run_team_rounds needs every robot at the same round of the same step")
+    if any(j not in members for c in team for j in c.neighbours):
+        raise ValueError("run_team_rounds needs every neighbour in the team")
+    rounds = first.rounds_total - first.rounds_done
+    plan = []  # per robot with neighbours: its row, its neighbours' rows, their weights, 1 − Σw
+    for i, c in enumerate(team):
+        if c.neighbours:
+            w = np.array([1.0 / c.team_size if c.spec.method == "mdw"
+                          else 1.0 / (1.0 + max(c.degree, len(team[members[j]].neighbours))) for j in c.neighbours])
+            plan.append((i, np.array([members[j] for j in c.neighbours]), w, 1.0 - w.sum()))
+    X = np.stack([c.state for c in team])
+    for _ in range(rounds):
+        new = X.copy()
+        for i, rows, w, keep in plan:
+            new[i] = keep * X[i] + w @ X[rows]
+        X = new
+    for i, _, _, _ in plan:
+        team[i]._set_state(X[i].copy())
+    for c in team:
+        c._rounds_done = c.rounds_total
+    return len(team) * rounds
 
 
 def run_consensus(consensus: WlsConsensus, radio: Radio) -> Fused:

@@ -9,20 +9,24 @@ the steady clock; no callback ever blocks.
    once the consensus topic is matched with every robot (publishers and subscriptions) and
    the world's topics are matched.
 2. Step k: once gps(k), detections(k) and links(k) are held, ``begin_step``; per round r,
-   send the own packet first, then absorb when the packets (k, r) of every linked sender
-   (``links.senders_to(me)``) are held; early packets of later rounds or of step k+1 are
+   send the own packet first, then absorb when the packets (k, r) of every awaited linked
+   sender are held (``Agent.consensus_awaited``: all of ``links.senders_to(me)`` for the
+   averaging methods, those not yet done for flooding). Packets travel serialised (a raw
+   subscription, ``publish(bytes)``) and are checked a whole round at a time
+   (``codecs.decode_packets``); early packets of later rounds or of step k+1 are
    buffered, packets of past steps dropped. A round still incomplete after ``round_timeout_s``
    re-sends the own packet once; after a second timeout it absorbs what it has and stops
    waiting for the missing senders for the rest of the step (as it does at once for a sender
    already heard at a later step). A linked sender's re-send of an earlier round shows it is
    alive but held up by its own neighbours, and restarts the timeout. Then ``finish_step`` and publish
-   ``cmd_vel`` (stamped t_k), estimate, target_estimate, goal, cell and mode.
+   ``cmd_vel`` (stamped t_k), estimate, target_estimate, goal, cell and mode, and every
+   ``cell_stage_steps`` steps (default 10, 0: never) the cell's construction stages (Fig. 6).
 3. End: exit on the world's ``/robots/shutdown``, or after ``world_timeout_s`` without any
    world input while idle (twice that before the first input).
 
 Run one robot: ``python -m encircle_agent.robot_node --ros-args -p robot_id:=1 -p
 scenario:=<path|name>`` (or ``ros2 run encircle_agent robot_node ...``); every robot of the
-scenario in one process and one executor: add ``--all``.
+scenario in one process and one executor: add ``--all``; some of them: ``--ids 1,2,3``.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from collections.abc import Callable
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from encircle_msgs_py.codecs import Rejection
-from encircle_msgs_py.records import TARGET_ID, ConsensusPacket, Detections, GpsFix, LinkTable
+from encircle_msgs_py.records import TARGET_ID, Detections, GpsFix, LinkTable
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped
 from rcl_interfaces.msg import ParameterDescriptor
@@ -49,10 +53,12 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64MultiArray, Header, String
+from visualization_msgs.msg import MarkerArray
 
 from encircle_msgs_py import codecs, qos, topics
 
 from .agent import Agent
+from .step_profile import StepProfile, profile_dir
 
 ROUND_TIMEOUT_S = 2.0
 WORLD_TIMEOUT_S = 30.0
@@ -143,6 +149,7 @@ class RobotNode(Node):
         seed = int(self.declare_parameter("seed", -1).value)
         self.round_timeout_s = declare_float(self, "round_timeout_s", ROUND_TIMEOUT_S)
         self.world_timeout_s = declare_float(self, "world_timeout_s", WORLD_TIMEOUT_S)
+        self.cell_stage_steps = int(self.declare_parameter("cell_stage_steps", codecs.CELL_STAGE_STEPS).value)
         if scenario is None:
             scenario = load_scenario(path, seed=None if seed < 0 else seed)
         if robot_id not in scenario.robot_ids:
@@ -154,6 +161,12 @@ class RobotNode(Node):
         self.dynamics = scenario.robot(robot_id).dynamics
         self.agent = Agent(scenario, robot_id)
         self._entities = frozenset(self.roster) | {TARGET_ID}
+        # Averaging (mdw, metropolis) and flooding packets share the topic with their own layouts.
+        # They go out and come in serialised: no rclpy message objects on the hot path (cdr.py).
+        self._encode_packet = (codecs.serialize_flood_packet if self.agent.flooding
+                               else codecs.serialize_consensus_packet)
+        self._decode_packet = codecs.decode_flood_packet if self.agent.flooding else codecs.decode_consensus_packet
+        # Held per (step, round) and sender as received; decoded and checked a round at a time.
 
         me = robot_id
         self._consensus_pub = self.create_publisher(Float64MultiArray, topics.RADIO_CONSENSUS,
@@ -164,6 +177,7 @@ class RobotNode(Node):
         self._goal_pub = self.create_publisher(PointStamped, topics.goal(me), qos.WATCH)
         self._cell_pub = self.create_publisher(PolygonStamped, topics.cell(me), qos.WATCH)
         self._mode_pub = self.create_publisher(String, topics.mode(me), qos.WATCH)
+        self._stages_pub = self.create_publisher(MarkerArray, topics.cell_stages(me), qos.WATCH)
         self._ready_pub = self.create_publisher(Header, topics.ROBOT_READY, qos.READY(len(self.roster)))
         self._gps_sub = self.create_subscription(PoseWithCovarianceStamped, topics.gps(me), self._on_gps,
                                                  qos.SENSOR)
@@ -171,19 +185,19 @@ class RobotNode(Node):
                                                         self._on_detections, qos.SENSOR)
         self._links_sub = self.create_subscription(DiagnosticArray, topics.RADIO_LINKS, self._on_links, qos.SENSOR)
         self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
-                                                       consensus_qos(scenario))
+                                                       consensus_qos(scenario), raw=True)
         self._shutdown_sub = self.create_subscription(Header, topics.ROBOTS_SHUTDOWN, self._on_shutdown,
                                                       qos.LATCHED)
 
         self._gps: dict[int, GpsFix] = {}
         self._detections: dict[int, Detections] = {}
         self._links: dict[int, LinkTable] = {}
-        self._mail: dict[tuple[int, int], dict[int, ConsensusPacket]] = {}
+        self._mail: dict[tuple[int, int], dict[int, bytes]] = {}
         self._step: int | None = None  # the step in progress; None while waiting for inputs
         self._last_step = -1  # the last step commanded
         self._senders: tuple[int, ...] = ()
         self._lost: set[int] = set()
-        self._own_packet: Float64MultiArray | None = None
+        self._own_packet: bytes | None = None
         self._round_sent_s = 0.0
         self._resent = False
         self._heard_world = False
@@ -194,6 +208,11 @@ class RobotNode(Node):
         self.gave_up: Counter[int] = Counter()  # per sender: steps this robot went on without it
         self.finished = False
         self.exit_code = 0
+        self._codec_s = 0.0  # encode and decode time since the last step ended
+        self.profile = StepProfile(self.get_name()) if profile_dir() is not None else None
+        # Profiled, 15 processes share 2 cores: CPU time per stage, wall time only for the phases.
+        self._clock = time.thread_time if self.profile is not None else time.perf_counter
+        self.agent.clock = self._clock
         self._timer = self.create_timer(TICK_S, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"robot {me} up: scenario {scenario.name!r}, seed {scenario.seed}, "
                                f"{len(self.roster)} robots; waiting for peers and the world")
@@ -245,24 +264,27 @@ class RobotNode(Node):
         self._links[table.step] = table
         self._advance()
 
-    def _on_packet(self, msg: Float64MultiArray) -> None:
-        dims = msg.layout.dim
-        if dims and dims[0].label == "sender" and dims[0].size == self.robot_id:
+    def _on_packet(self, msg: bytes) -> None:
+        if codecs.packet_sender(msg) == self.robot_id:
             return  # our own packet, echoed by the shared topic
-        packet = codecs.decode_consensus_packet(msg, self.roster, self._entities)
-        if self._rejected(packet, "consensus"):
+        t0 = self._clock()
+        head = codecs.peek_packet(msg, self.agent.flooding)  # a round's packets are checked at once, in _absorb
+        self._codec_s += self._clock() - t0
+        if head is None:
+            self._rejected(self._decode_packet(msg, self.roster, self._entities), "consensus")
             return
+        sender, step, rnd = head
         floor = self._step if self._step is not None else self._last_step + 1
-        if packet.step < floor:
+        if step < floor:
             return  # a past step
-        if packet.step == self._step and packet.round < self.agent.consensus_round:
-            if packet.sender_id in self._senders:  # a re-send: alive but held up, so start waiting anew
+        if step == self._step and rnd < self.agent.consensus_round:
+            if sender in self._senders:  # a re-send: alive but held up, so start waiting anew
                 self._round_sent_s = time.monotonic()
                 self._resent = False
             return
-        self._mail.setdefault((packet.step, packet.round), {})[packet.sender_id] = packet
-        if self._step is not None and packet.step > self._step and packet.sender_id in self._senders:
-            self._lost.add(packet.sender_id)  # it has moved on (real time: skipped our step)
+        self._mail.setdefault((step, rnd), {})[sender] = msg
+        if self._step is not None and step > self._step and sender in self._senders:
+            self._lost.add(sender)  # it has moved on (real time: skipped our step)
         self._advance()
 
     def _on_shutdown(self, msg: Header) -> None:
@@ -290,7 +312,7 @@ class RobotNode(Node):
                 self._finish()
             else:
                 box = self._mail.get((self._step, self.agent.consensus_round), {})
-                if any(s not in box and s not in self._lost for s in self._senders):
+                if any(s not in box and s not in self._lost for s in self.agent.consensus_awaited):
                     return
                 self._absorb(box)
 
@@ -310,23 +332,37 @@ class RobotNode(Node):
         self._step = step
         self._senders = links.senders_to(self.robot_id)
         self._lost = set()
+        if self.profile is not None:
+            self.profile.consensus_started()
         self._send_round()
 
     def _send_round(self) -> None:
         """Publish this round's own packet (before handling anyone else's)."""
         if self.agent.consensus_finished:
             return
-        self._own_packet = codecs.encode_consensus_packet(self.agent.consensus_packet())
+        packet = self.agent.consensus_packet()
+        t0 = self._clock()
+        self._own_packet = self._encode_packet(packet)
+        self._codec_s += self._clock() - t0
         self._consensus_pub.publish(self._own_packet)
+        if self.profile is not None:
+            self.profile.add_sent(len(self._own_packet))
         self._round_sent_s = time.monotonic()
         self._resent = False
 
-    def _absorb(self, box: dict[int, ConsensusPacket]) -> None:
+    def _absorb(self, box: dict[int, bytes]) -> None:
         self._mail.pop((self._step, self.agent.consensus_round), None)
-        self.agent.consensus_absorb({s: box[s] for s in self._senders if s in box})  # sender order
+        senders = [s for s in self._senders if s in box]  # sender order
+        t0 = self._clock()
+        decoded = codecs.decode_packets([box[s] for s in senders], self.agent.flooding, self.roster, self._entities)
+        self._codec_s += self._clock() - t0
+        packets = {s: p for s, p in zip(senders, decoded, strict=True) if not self._rejected(p, "consensus")}
+        self.agent.consensus_absorb(packets)
         self._send_round()
 
     def _finish(self) -> None:
+        self.agent.keep_cell_diagnostics = self._cell_stages_due()
+        consensus_end_s, rounds = time.perf_counter(), self.agent.consensus_round
         command, report = self.agent.finish_step()
         self._cmd_pub.publish(codecs.encode_command(command, self.dynamics))
         watch = codecs.encode_report(report)
@@ -335,8 +371,26 @@ class RobotNode(Node):
         self._goal_pub.publish(watch.goal)
         self._cell_pub.publish(watch.cell)
         self._mode_pub.publish(watch.mode)
+        self._publish_cell_stages()
+        if self.profile is not None:
+            self.profile.add_codec(self._codec_s)
+            self.profile.step_done(self._step, self.agent.stage_s, rounds, consensus_end_s)
+        self._codec_s = 0.0
         self._last_step, self._step = self._step, None
         self._idle_since_s = time.monotonic()
+
+    def _cell_stages_due(self) -> bool:
+        return self.cell_stage_steps > 0 and self._step % self.cell_stage_steps == 0
+
+    def _publish_cell_stages(self) -> None:
+        """Publish the raw, body-only and final cells of this step when they were built (Fig. 6)."""
+        diagnostics = self.agent.diagnostics
+        if not self.agent.keep_cell_diagnostics or diagnostics is None:
+            return
+        cell = diagnostics.cell
+        self._stages_pub.publish(codecs.encode_cell_stages(
+            self.robot_id, self._step, codecs.sim_time_s(self._step, self.dt_s),
+            raw=cell.raw, encumbrance=cell.after_encumbrance, final=cell.polygon))
 
     # -- deadlines ---------------------------------------------------------------------------------
 
@@ -378,7 +432,7 @@ class RobotNode(Node):
             self._round_sent_s = now
             return
         box = self._mail.get((self._step, r), {})
-        missing = [s for s in self._senders if s not in box and s not in self._lost]
+        missing = [s for s in self.agent.consensus_awaited if s not in box and s not in self._lost]
         self.get_logger().warning(f"step {self._step} round {r}: no packet from {missing} after "
                                   f"{2 * self.round_timeout_s:.1f} s; going on without them this step",
                                   throttle_duration_sec=WARN_PERIOD_S)
@@ -387,8 +441,8 @@ class RobotNode(Node):
         self._advance()
 
 
-def _make_nodes(all_robots: bool) -> list[RobotNode]:
-    """Read robot_id / scenario / seed once, then create one node (or one per robot with --all)."""
+def _make_nodes(all_robots: bool, some: str = "") -> list[RobotNode]:
+    """Read robot_id / scenario / seed once, then create one node (one per robot with --all or --ids)."""
     boot = Node("robot_node", start_parameter_services=False, enable_rosout=False)
     try:
         robot_id = int(boot.declare_parameter("robot_id", 0).value)
@@ -399,6 +453,8 @@ def _make_nodes(all_robots: bool) -> list[RobotNode]:
     scenario = load_scenario(path, seed=None if seed < 0 else seed)
     if all_robots:
         ids = scenario.robot_ids
+    elif some:
+        ids = tuple(int(i) for i in some.split(",") if i)
     elif robot_id < 1:
         raise ValueError("set the robot_id parameter (--ros-args -p robot_id:=<id>), or pass --all")
     else:
@@ -411,6 +467,7 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     parser = argparse.ArgumentParser(prog="robot_node", description=__doc__.splitlines()[0])
     parser.add_argument("--all", action="store_true", help="host every robot of the scenario in this process")
+    parser.add_argument("--ids", default="", help="host these robots (comma-separated ids) in this process")
     options = parser.parse_args(remove_ros_args(argv)[1:])
     stop = StopRequest().install()
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
@@ -418,7 +475,7 @@ def main(args: list[str] | None = None) -> int:
     executor = None
     code = 0
     try:
-        nodes = _make_nodes(options.all)
+        nodes = _make_nodes(options.all, options.ids)
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
@@ -432,7 +489,10 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if executor is not None:
             executor.shutdown()
+        folder = profile_dir()
         for node in nodes:
+            if folder is not None and node.profile is not None:
+                node.profile.write(folder, gave_up=sum(node.gave_up.values()))
             node.destroy_node()
         rclpy.try_shutdown()
     return code

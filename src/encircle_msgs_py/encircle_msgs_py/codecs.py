@@ -13,12 +13,14 @@ decodes to a ``Rejection`` with a reason, and no decoder ever raises.
 | ``Detections`` | diagnostic_msgs/DiagnosticArray | ``robot_<i>/base_link`` |
 | ``LinkTable`` | diagnostic_msgs/DiagnosticArray | ``""`` (not spatial) |
 | ``ConsensusPacket`` | std_msgs/Float64MultiArray | (unstamped; carries step and round) |
+| ``FloodPacket`` | std_msgs/Float64MultiArray (other labels) | (unstamped; carries step and round) |
 | ``Command`` | geometry_msgs/TwistStamped | ``robot_<i>/base_link`` (unicycle) or ``map`` (linear) |
 | ``Estimate`` | geometry_msgs/PoseWithCovarianceStamped | ``map`` |
 | ``TargetEstimate`` | geometry_msgs/PoseWithCovarianceStamped | ``map`` |
 | ``GoalPoint`` | geometry_msgs/PointStamped | ``map`` |
 | ``CellPolygon`` | geometry_msgs/PolygonStamped (float32 vertices) | ``map`` |
 | ``ModeStatus`` | std_msgs/String (``"mode"`` or ``"mode: reason"``, unstamped) | |
+| ``CellStages`` | visualization_msgs/MarkerArray (closed LINE_STRIPs ``raw``, ``encumbrance``, ``final``) | ``map`` |
 | step announcement | std_msgs/Header (stamp of the step) | ``map`` |
 | ready announcement | std_msgs/Header | ``robot_<i>/base_link`` |
 
@@ -38,9 +40,11 @@ convention of sensor_msgs.
 from __future__ import annotations
 
 import array
+import functools
 import math
 import re
-from collections.abc import Callable, Collection, Iterable
+import struct
+from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass
 from functools import wraps
 from typing import Literal, NamedTuple, TypeVar, get_args
@@ -63,9 +67,11 @@ from geometry_msgs.msg import (
     Vector3,
 )
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout, String
+from std_msgs.msg import ColorRGBA, Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout, String
+from visualization_msgs.msg import Marker, MarkerArray
 
 from . import topics
+from .cdr import KnownLayout, pack_multiarray, unpack_multiarray
 from .records import (
     TARGET_ID,
     AgentReport,
@@ -74,6 +80,7 @@ from .records import (
     Detection,
     Detections,
     Estimate,
+    FloodPacket,
     GpsFix,
     LinkTable,
     Mode,
@@ -109,6 +116,13 @@ LINK_TABLE_FRAME = ""
 CONSENSUS_LABELS: tuple[str, ...] = ("sender", "step", "round", "degree", "done", "entities", "indicator")
 CONSENSUS_ROW_FIELDS: tuple[str, ...] = ("entity_id", "F00", "F01", "F10", "F11", "a0", "a1")
 CONSENSUS_ROW = len(CONSENSUS_ROW_FIELDS)
+_CONSENSUS_STRIDES = (0, 0, 0, 0, 0, CONSENSUS_ROW, 1)
+# Float64MultiArray layout of a FloodPacket: the header as labelled dimensions, then R rows of
+# FLOOD_ROW_FIELDS (records grouped by origin), then the M known origin ids.
+FLOOD_LABELS: tuple[str, ...] = ("sender", "step", "round", "done", "records", "known")
+FLOOD_ROW_FIELDS: tuple[str, ...] = ("origin_id", "entity_id", "F00", "F01", "F10", "F11", "a0", "a1")
+FLOOD_ROW = len(FLOOD_ROW_FIELDS)
+_FLOOD_STRIDES = (0, 0, 0, 0, FLOOD_ROW, 1)
 
 _XY = (0, 1)
 _XY_YAW = (0, 1, 5)
@@ -294,13 +308,16 @@ def _real(value: object, what: str, limit: float = MAX_ABS_M) -> float:
 
 def _floats(values: object, what: str, size: int | None = None, limit: float = MAX_ABS_M) -> np.ndarray:
     """Return a float64 copy of a numeric sequence, checked finite and bounded."""
-    arr = np.array(values, copy=True)
-    if arr.dtype.kind not in "fiu" or arr.ndim != 1:
-        raise _Invalid(f"{what} must be a flat sequence of numbers")
-    arr = arr.astype(np.float64)
+    if isinstance(values, array.array) and values.typecode == "d":  # what rclpy delivers: no conversion
+        arr = np.frombuffer(values, dtype=np.float64).copy()
+    else:
+        arr = np.array(values, copy=True)
+        if arr.dtype.kind not in "fiu" or arr.ndim != 1:
+            raise _Invalid(f"{what} must be a flat sequence of numbers")
+        arr = arr.astype(np.float64)
     if size is not None and arr.size != size:
         raise _Invalid(f"{what} has {arr.size} values; expected {size}")
-    if not np.all(np.abs(arr) < limit):  # False for NaN too
+    if arr.size and not np.abs(arr).max() < limit:  # False for NaN too
         if not np.all(np.isfinite(arr)):
             raise _Invalid(f"{what} holds a non-finite value")
         raise _Invalid(f"{what} holds an implausibly large value (|value| ≥ {limit:g})")
@@ -649,6 +666,31 @@ def decode_link_table(msg: DiagnosticArray, dt_s: float,
 # Consensus packet (Float64MultiArray, the hot path)
 
 
+def _consensus_wire(packet: ConsensusPacket) -> tuple[list[int], np.ndarray]:
+    """Return the dimension sizes and the data of a consensus packet (``encode_consensus_packet``)."""
+    ids = np.asarray(packet.entity_ids, dtype=np.float64).reshape(-1, 1)
+    k = len(ids)
+    information = np.asarray(packet.information, dtype=np.float64)
+    vector = np.asarray(packet.information_vector, dtype=np.float64)
+    if information.shape != (k, 2, 2) or vector.shape != (k, 2):
+        raise ValueError(f"information must be ({k}, 2, 2) and ({k}, 2), got {information.shape}, {vector.shape}")
+    indicator = (np.zeros(0) if packet.component_indicator is None
+                 else np.asarray(packet.component_indicator, dtype=np.float64).ravel())
+    data = np.concatenate([np.hstack([ids, information.reshape(k, 4), vector]).ravel(), indicator])
+    header = [int(packet.sender_id), int(packet.step), int(packet.round), int(packet.degree), int(bool(packet.done))]
+    if min(header) < 0 or max(header) >= 2**32:
+        raise ValueError(f"sender, step, round and degree must be in [0, 2³²), got {header[:4]}")
+    return [*header, k, len(indicator)], data
+
+
+def _message(labels: tuple[str, ...], sizes: list[int], strides: tuple[int, ...], data: np.ndarray) -> Float64MultiArray:
+    dims = [MultiArrayDimension(label=label, size=size, stride=stride)
+            for label, size, stride in zip(labels, sizes, strides, strict=True)]
+    msg = Float64MultiArray(layout=MultiArrayLayout(dim=dims, data_offset=0))
+    msg.data = array.array("d", data.tobytes())
+    return msg
+
+
 def encode_consensus_packet(packet: ConsensusPacket) -> Float64MultiArray:
     """Encode a consensus packet as a flat float64 array, bit-exact.
 
@@ -659,49 +701,181 @@ def encode_consensus_packet(packet: ConsensusPacket) -> Float64MultiArray:
     [entity_id, F00, F01, F10, F11, a0, a1] (F_j = C_j⁻¹ row-major, a_j = C_j⁻¹ z_j, eq. 4),
     then the N indicator values; ``data_offset`` is 0. No indicator (None) is size 0.
     """
-    ids = np.asarray(packet.entity_ids, dtype=np.float64).reshape(-1, 1)
-    k = len(ids)
-    information = np.asarray(packet.information, dtype=np.float64)
-    vector = np.asarray(packet.information_vector, dtype=np.float64)
-    if information.shape != (k, 2, 2) or vector.shape != (k, 2):
-        raise ValueError(f"information must be ({k}, 2, 2) and ({k}, 2), got {information.shape}, {vector.shape}")
-    indicator = (np.zeros(0) if packet.component_indicator is None
-                 else np.asarray(packet.component_indicator, dtype=np.float64).ravel())
-    data = np.concatenate([np.hstack([ids, information.reshape(k, 4), vector]).ravel(), indicator])
-    header = (int(packet.sender_id), int(packet.step), int(packet.round), int(packet.degree), int(bool(packet.done)))
-    if min(header) < 0 or max(header) >= 2**32:
-        raise ValueError(f"sender, step, round and degree must be in [0, 2³²), got {header[:4]}")
-    dims = [MultiArrayDimension(label=label, size=size, stride=0)
-            for label, size in zip(CONSENSUS_LABELS[:5], header, strict=True)]
-    dims.append(MultiArrayDimension(label="entities", size=k, stride=CONSENSUS_ROW))
-    dims.append(MultiArrayDimension(label="indicator", size=len(indicator), stride=1))
-    msg = Float64MultiArray(layout=MultiArrayLayout(dim=dims, data_offset=0))
-    msg.data = array.array("d", data.tobytes())
-    return msg
+    sizes, data = _consensus_wire(packet)
+    return _message(CONSENSUS_LABELS, sizes, _CONSENSUS_STRIDES, data)
+
+
+def serialize_consensus_packet(packet: ConsensusPacket) -> bytes:
+    """Return ``encode_consensus_packet(packet)`` already serialised (for ``publish(bytes)``)."""
+    sizes, data = _consensus_wire(packet)
+    return pack_multiarray(CONSENSUS_LABELS, sizes, _CONSENSUS_STRIDES, data)
+
+
+@functools.cache
+def _known_layout(labels: tuple[str, ...]) -> KnownLayout:
+    return KnownLayout(labels)
+
+
+_SENDER_PREFIX = b"\x07\x00\x00\x00sender\x00"  # the first dimension's label, as CDR writes it
+
+
+def packet_sender(raw: bytes) -> int | None:
+    """Return the sender id of a serialised consensus or flood packet without decoding it.
+
+    None when the bytes do not start like a packet (first dimension ``sender``); for dropping
+    a robot's own packets, which the shared topic echoes, before any work.
+    """
+    if len(raw) < 24 or raw[8:19] != _SENDER_PREFIX or raw[4:8] == b"\x00\x00\x00\x00":
+        return None
+    return int.from_bytes(raw[20:24], "little")
+
+
+def peek_packet(raw: bytes, flood: bool = False) -> tuple[int, int, int] | None:
+    """Return (sender, step, round) of a serialised consensus (or flood) packet, checking only its layout.
+
+    For sorting a round's packets on arrival; ``decode_packets`` checks them fully before use.
+    None when the bytes are not a packet of that kind.
+    """
+    labels, strides = (FLOOD_LABELS, _FLOOD_STRIDES) if flood else (CONSENSUS_LABELS, _CONSENSUS_STRIDES)
+    parsed = _known_layout(labels).parse(raw) if isinstance(raw, bytes) else None
+    if parsed is None or parsed.strides != strides or parsed.data_offset != 0:
+        return None
+    return parsed.sizes[0], parsed.sizes[1], parsed.sizes[2]
+
+
+def _layout_sizes(msg: Float64MultiArray | bytes, labels: tuple[str, ...],
+                  strides: tuple[int, ...]) -> tuple[list[int], object]:
+    """Check a labelled Float64MultiArray layout; return the dimensions' sizes and the raw data.
+
+    ``msg`` is the message or its serialised bytes (a raw subscription). One pass over the
+    dimensions: labels and their order, integer sizes and strides in [0, 2³²), the expected
+    strides, ``data_offset`` 0.
+    """
+    if isinstance(msg, bytes | bytearray | memoryview):
+        parsed = _known_layout(labels).parse(msg)  # one struct for a packet of the expected kind
+        if parsed is None:
+            try:
+                parsed = unpack_multiarray(msg)
+            except (ValueError, UnicodeDecodeError, struct.error) as exc:
+                raise _Invalid(f"malformed serialised Float64MultiArray ({exc})") from None
+        got, sizes, got_strides, offset, data = parsed
+    else:
+        _expect(msg, Float64MultiArray)
+        dims = msg.layout.dim
+        if not all(isinstance(d, MultiArrayDimension) for d in dims):
+            raise _Invalid("layout.dim entries must be std_msgs/MultiArrayDimension")
+        got = tuple(d.label for d in dims)
+        sizes = [d.size for d in dims]
+        got_strides = [d.stride for d in dims]
+        offset, data = msg.layout.data_offset, msg.data
+        for label, size, stride in zip(labels, sizes, got_strides, strict=False):
+            if type(size) is not int or type(stride) is not int or not (0 <= size < 2**32 and 0 <= stride < 2**32):
+                _int(size, f"{label} size", 0, 2**32 - 1)
+                _int(stride, f"{label} stride", 0, 2**32 - 1)
+    # (Serialised sizes and strides are uint32 by construction.)
+    if got != labels:
+        raise _Invalid(f"layout labels {list(got)}; expected {list(labels)}")
+    if offset != 0:
+        raise _Invalid("layout.data_offset must be 0")
+    if tuple(got_strides) != strides:
+        raise _Invalid(f"strides {list(got_strides)}; expected {list(strides)}")
+    return list(sizes), data
+
+
+def _entity_ids(column: np.ndarray, entity_ids: Collection[int] | None) -> tuple[int, ...]:
+    """Return a column of entity ids as ints: non-negative integers, unique, expected."""
+    allowed = None if entity_ids is None else (
+        entity_ids if isinstance(entity_ids, frozenset) else frozenset(entity_ids))
+    ids = _valid_ids(column.tobytes(), allowed)  # every packet of a run has the same few layouts
+    if isinstance(ids, str):
+        raise _Invalid(ids)
+    return ids
+
+
+@functools.lru_cache(maxsize=256)
+def _valid_ids(raw: bytes, allowed: frozenset[int] | None) -> tuple[int, ...] | str:
+    """Return the float64 ids in ``raw`` as ints, or why they are invalid (cached by value)."""
+    column = np.frombuffer(raw, dtype=np.float64)
+    ints = column.astype(np.int64)  # exact: |values| < MAX_ABS_INFORMATION, checked before
+    if len(ints) and not (np.array_equal(ints, column) and 0 <= ints.min() and ints.max() <= MAX_ID):
+        return "entity ids must be non-negative integers"
+    ids = tuple(ints.tolist())
+    unique = set(ids)
+    if len(unique) != len(ids):
+        return "entity ids hold a duplicate"
+    if allowed is not None and not unique <= allowed:
+        return f"entities {sorted(unique - allowed)} are not expected"
+    return ids
+
+
+def _information_faults(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return per (R, 4) row-major 2×2 information block: asymmetric (R,), indefinite (R,).
+
+    Tolerances are relative to each block's largest entry.
+    """
+    f00, f01, f10, f11 = blocks.T
+    scale = np.abs(blocks).max(axis=1, initial=0.0)
+    tol = SYMMETRY_TOLERANCE * scale
+    asymmetric = np.abs(f01 - f10) > tol
+    # A symmetric 2×2 block is PSD iff its diagonal and determinant are non-negative.
+    indefinite = (np.minimum(f00, f11) < -tol) | (f00 * f11 - f01 * f10 < -tol * scale)
+    return asymmetric, indefinite
+
+
+def _check_information(blocks: np.ndarray) -> None:
+    """Check (R, 4) row-major 2×2 information blocks: symmetric and positive semi-definite."""
+    asymmetric, indefinite = _information_faults(blocks)
+    if asymmetric.any():
+        raise _Invalid("an information block is not symmetric")
+    if indefinite.any():
+        raise _Invalid("an information block is not positive semi-definite")
+
+
+def decode_packets(msgs: Sequence[Float64MultiArray | bytes], flood: bool = False,
+                   robot_ids: Collection[int] | None = None,
+                   entity_ids: Collection[int] | None = None) -> list[ConsensusPacket | FloodPacket | Rejection]:
+    """Decode a round's consensus (or, ``flood``, flooding) packets at once: the same checks.
+
+    Each message is checked as ``decode_consensus_packet`` / ``decode_flood_packet`` does, but the
+    information blocks of all of them in one vectorised pass (the per-call cost of the array
+    checks, not their size, is what a round of many small packets pays).
+    """
+    decode = decode_flood_packet if flood else decode_consensus_packet
+    what = "FloodPacket" if flood else "ConsensusPacket"
+    out: list = [decode(m, robot_ids, entity_ids, check_blocks=False) for m in msgs]
+    kept = [i for i, p in enumerate(out) if not isinstance(p, Rejection) and len(p.information)]
+    if not kept:
+        return out
+    blocks = np.concatenate([out[i].information.reshape(-1, 4) for i in kept])
+    asymmetric, indefinite = _information_faults(blocks)
+    if not (asymmetric.any() or indefinite.any()):
+        return out
+    starts = np.cumsum([0] + [len(out[i].information) for i in kept[:-1]])
+    bad_asymmetric = np.logical_or.reduceat(asymmetric, starts)
+    bad_indefinite = np.logical_or.reduceat(indefinite, starts)
+    for i, a, d in zip(kept, bad_asymmetric, bad_indefinite, strict=True):
+        if a:
+            out[i] = Rejection(f"{what}: an information block is not symmetric")
+        elif d:
+            out[i] = Rejection(f"{what}: an information block is not positive semi-definite")
+    return out
 
 
 @_guard("ConsensusPacket")
-def decode_consensus_packet(msg: Float64MultiArray, robot_ids: Collection[int] | None = None,
-                            entity_ids: Collection[int] | None = None) -> ConsensusPacket | Rejection:
-    """Decode a consensus packet; the sender must be in ``robot_ids``, entities in ``entity_ids``.
+def decode_consensus_packet(msg: Float64MultiArray | bytes, robot_ids: Collection[int] | None = None,
+                            entity_ids: Collection[int] | None = None,
+                            check_blocks: bool = True) -> ConsensusPacket | Rejection:
+    """Decode a consensus packet (the message, or its serialised bytes from a raw subscription).
+
+    The sender must be in ``robot_ids``, the entities in ``entity_ids``.
 
     Checks the labels and their order, sizes against len(data), finite and bounded values,
-    integer unique entity ids, K ≤ MAX_ENTITIES, and symmetric positive semi-definite F blocks.
+    integer unique entity ids, K ≤ MAX_ENTITIES, and symmetric positive semi-definite F blocks;
+    the array checks are vectorised (this runs for every packet of every round).
+    ``check_blocks=False`` leaves the F blocks to the caller (``decode_packets`` checks a whole
+    round's at once).
     """
-    _expect(msg, Float64MultiArray)
-    dims = list(msg.layout.dim)
-    if not all(isinstance(d, MultiArrayDimension) for d in dims):
-        raise _Invalid("layout.dim entries must be std_msgs/MultiArrayDimension")
-    labels = tuple(d.label for d in dims)
-    if labels != CONSENSUS_LABELS:
-        raise _Invalid(f"layout labels {list(labels)}; expected {list(CONSENSUS_LABELS)}")
-    if msg.layout.data_offset != 0:
-        raise _Invalid("layout.data_offset must be 0")
-    sizes = [_int(d.size, f"{d.label} size", 0, 2**32 - 1) for d in dims]
-    strides = [_int(d.stride, f"{d.label} stride", 0, 2**32 - 1) for d in dims]
-    if strides != [0, 0, 0, 0, 0, CONSENSUS_ROW, 1]:
-        raise _Invalid(f"strides {strides}; expected 0 for the header, {CONSENSUS_ROW} for entities, 1 for indicator")
-    sender, step, rnd, degree, done, k, n = sizes
+    (sender, step, rnd, degree, done, k, n), raw = _layout_sizes(msg, CONSENSUS_LABELS, _CONSENSUS_STRIDES)
     if sender < 1 or sender > MAX_ID or (robot_ids is not None and sender not in robot_ids):
         raise _Invalid(f"sender {sender} is not a robot of the roster")
     if done > 1:
@@ -713,29 +887,120 @@ def decode_consensus_packet(msg: Float64MultiArray, robot_ids: Collection[int] |
             raise _Invalid(f"degree {degree} exceeds the roster's {len(robot_ids) - 1} other robots")
         if n not in (0, len(robot_ids)):
             raise _Invalid(f"indicator has {n} values; expected 0 or {len(robot_ids)}")
-    data = _floats(msg.data, "data", CONSENSUS_ROW * k + n, limit=MAX_ABS_INFORMATION)
+    data = _floats(raw, "data", CONSENSUS_ROW * k + n, limit=MAX_ABS_INFORMATION)
     rows = data[: CONSENSUS_ROW * k].reshape(k, CONSENSUS_ROW)
-    ids = rows[:, 0]
-    if np.any((ids != np.round(ids)) | (ids < 0) | (ids > MAX_ID)):
-        raise _Invalid("entity ids must be non-negative integers")
-    id_tuple = tuple(int(i) for i in ids)
-    if len(set(id_tuple)) != k:
-        raise _Invalid("entity ids hold a duplicate")
-    if entity_ids is not None and not set(id_tuple) <= set(entity_ids):
-        raise _Invalid(f"entities {sorted(set(id_tuple) - set(entity_ids))} are not expected")
-    f00, f01, f10, f11 = rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4]
-    scale = np.max(np.abs(rows[:, 1:5]), axis=1)
-    tol = SYMMETRY_TOLERANCE * scale
-    if np.any(np.abs(f01 - f10) > tol):
-        raise _Invalid("an information block is not symmetric")
-    # A symmetric 2×2 block is PSD iff its diagonal and determinant are non-negative.
-    if np.any((f00 < -tol) | (f11 < -tol) | (f00 * f11 - f01 * f10 < -tol * scale)):
-        raise _Invalid("an information block is not positive semi-definite")
-    indicator = data[CONSENSUS_ROW * k:].copy() if n else None
+    id_tuple = _entity_ids(rows[:, 0], entity_ids)
+    if check_blocks:
+        _check_information(rows[:, 1:5])
+    # ``data`` is a fresh copy: the record's arrays may be views of it.
     return ConsensusPacket(
         sender_id=sender, step=step, round=rnd, entity_ids=id_tuple,
-        information=rows[:, 1:5].reshape(k, 2, 2).copy(), information_vector=rows[:, 5:7].copy(),
-        degree=degree, component_indicator=indicator, done=bool(done),
+        information=rows[:, 1:5].reshape(k, 2, 2), information_vector=rows[:, 5:7],
+        degree=degree, component_indicator=data[CONSENSUS_ROW * k:] if n else None, done=bool(done),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Flood packet (Float64MultiArray, exact fusion by flooding)
+
+
+def _flood_wire(packet: FloodPacket) -> tuple[list[int], np.ndarray]:
+    """Return the dimension sizes and the data of a flooding packet (``encode_flood_packet``)."""
+    r = len(packet.origin_ids)
+    information = np.asarray(packet.information, dtype=np.float64).reshape(-1, 4)
+    vector = np.asarray(packet.information_vector, dtype=np.float64).reshape(-1, 2)
+    if len(packet.entity_ids) != r or information.shape != (r, 4) or vector.shape != (r, 2):
+        raise ValueError(f"a flood packet of {r} rows needs {r} entity ids, ({r}, 2, 2) information and "
+                         f"({r}, 2) vectors; got {len(packet.entity_ids)}, {information.shape}, {vector.shape}")
+    if any(b < a for a, b in zip(packet.origin_ids, packet.origin_ids[1:], strict=False)):
+        raise ValueError("flood packet rows must be grouped by origin, origins ascending")
+    header = [int(packet.sender_id), int(packet.step), int(packet.round), int(bool(packet.done))]
+    if min(header) < 0 or max(header) >= 2**32:
+        raise ValueError(f"sender, step and round must be in [0, 2³²), got {header[:3]}")
+    known = np.asarray(packet.known_origins, dtype=np.float64)
+    data = np.empty(FLOOD_ROW * r + len(known))
+    rows = data[: FLOOD_ROW * r].reshape(r, FLOOD_ROW)
+    rows[:, 0] = packet.origin_ids
+    rows[:, 1] = packet.entity_ids
+    rows[:, 2:6] = information
+    rows[:, 6:8] = vector
+    data[FLOOD_ROW * r:] = known
+    return [*header, r, len(known)], data
+
+
+def encode_flood_packet(packet: FloodPacket) -> Float64MultiArray:
+    """Encode a flooding packet as a flat float64 array, bit-exact.
+
+    ``layout.dim`` carries the header as labelled dimensions, in this order: sender (size =
+    sender id), step (size = k), round (size = r), done (size = 0 | 1), all stride 0; records
+    (size = R rows, stride = 8); known (size = M, stride = 1). ``data`` holds R rows of
+    [origin_id, entity_id, F00, F01, F10, F11, a0, a1] (F_j = C_j⁻¹ row-major, a_j = C_j⁻¹ z_j,
+    eq. 4), grouped by origin with origins ascending, then the M known origin ids ascending.
+    """
+    sizes, data = _flood_wire(packet)
+    return _message(FLOOD_LABELS, sizes, _FLOOD_STRIDES, data)
+
+
+def serialize_flood_packet(packet: FloodPacket) -> bytes:
+    """Return ``encode_flood_packet(packet)`` already serialised (for ``publish(bytes)``)."""
+    sizes, data = _flood_wire(packet)
+    return pack_multiarray(FLOOD_LABELS, sizes, _FLOOD_STRIDES, data)
+
+
+@_guard("FloodPacket")
+def decode_flood_packet(msg: Float64MultiArray | bytes, robot_ids: Collection[int] | None = None,
+                        entity_ids: Collection[int] | None = None, check_blocks: bool = True) -> FloodPacket | Rejection:
+    """Decode a flooding packet (the message, or its serialised bytes from a raw subscription).
+
+    Sender and origins must be in ``robot_ids``, entities in ``entity_ids``.
+
+    Checks the labels and their order, sizes against len(data), finite and bounded values,
+    integer ids, rows grouped by ascending origin with no (origin, entity) pair twice, every
+    origin (and the sender) among the known origins, known origins ascending and unique,
+    R ≤ MAX_ENTITIES², and symmetric positive semi-definite F blocks (vectorised).
+    """
+    (sender, step, rnd, done, r, m), raw = _layout_sizes(msg, FLOOD_LABELS, _FLOOD_STRIDES)
+    if sender < 1 or sender > MAX_ID or (robot_ids is not None and sender not in robot_ids):
+        raise _Invalid(f"sender {sender} is not a robot of the roster")
+    if done > 1:
+        raise _Invalid(f"done is {done}; expected 0 or 1")
+    if r > MAX_ENTITIES * MAX_ENTITIES or m > MAX_ENTITIES:
+        raise _Invalid(f"{r} records and {m} known origins; at most {MAX_ENTITIES ** 2} and {MAX_ENTITIES}")
+    data = _floats(raw, "data", FLOOD_ROW * r + m, limit=MAX_ABS_INFORMATION)
+    rows = data[: FLOOD_ROW * r].reshape(r, FLOOD_ROW)
+    known_column = data[FLOOD_ROW * r:]
+    if np.any((known_column != np.round(known_column)) | (known_column < 1) | (known_column > MAX_ID)):
+        raise _Invalid("known origins must be positive integers")
+    known = tuple(known_column.astype(np.int64).tolist())
+    if any(b <= a for a, b in zip(known, known[1:], strict=False)):
+        raise _Invalid("known origins must be ascending and unique")
+    known_set = set(known)
+    if sender not in known_set:
+        raise _Invalid(f"the sender {sender} is not among its known origins")
+    if robot_ids is not None and not known_set <= set(robot_ids):
+        raise _Invalid(f"origins {sorted(known_set - set(robot_ids))} are not robots of the roster")
+    origins = rows[:, 0]
+    if np.any((origins != np.round(origins)) | (origins < 1) | (origins > MAX_ID)):
+        raise _Invalid("record origins must be positive integers")
+    origin_ids = tuple(origins.astype(np.int64).tolist())
+    if any(b < a for a, b in zip(origin_ids, origin_ids[1:], strict=False)):
+        raise _Invalid("records must be grouped by origin, origins ascending")
+    if not set(origin_ids) <= known_set:
+        raise _Invalid(f"record origins {sorted(set(origin_ids) - known_set)} are not among the known origins")
+    column = rows[:, 1]
+    if np.any((column != np.round(column)) | (column < 0) | (column > MAX_ID)):
+        raise _Invalid("entity ids must be non-negative integers")
+    ids = tuple(column.astype(np.int64).tolist())
+    if len(set(zip(origin_ids, ids, strict=True))) != r:
+        raise _Invalid("an origin's record holds an entity twice")
+    if entity_ids is not None and not set(ids) <= set(entity_ids):
+        raise _Invalid(f"entities {sorted(set(ids) - set(entity_ids))} are not expected")
+    if check_blocks:
+        _check_information(rows[:, 2:6])
+    return FloodPacket(
+        sender_id=sender, step=step, round=rnd, origin_ids=origin_ids, entity_ids=ids,
+        information=rows[:, 2:6].reshape(r, 2, 2), information_vector=rows[:, 6:8],
+        known_origins=known, done=bool(done),
     )
 
 
@@ -912,3 +1177,83 @@ def decode_ready(msg: Header, robot_ids: Collection[int] | None = None) -> int |
     _int(msg.stamp.sec, "stamp.sec", 0, MAX_STAMP_S)
     _int(msg.stamp.nanosec, "stamp.nanosec", 0, NS_PER_S - 1)
     return robot_id
+
+
+# ---------------------------------------------------------------------------------------------
+# Cell construction stages (Fig. 6, watch topic ``/robot_<i>/cell_stages``)
+
+CELL_STAGES: tuple[str, ...] = ("raw", "encumbrance", "final")
+"""Marker namespaces: the raw Voronoi cell ∩ R_s disc, after the body compensation only, the safe cell."""
+CELL_STAGE_STEPS = 10
+"""Robots publish their cell stages every this many steps (steps k with k % 10 == 0)."""
+_STAGE_COLOURS = {"raw": (0.5, 0.5, 0.5), "encumbrance": (1.0, 0.5, 0.05), "final": (0.17, 0.63, 0.17)}
+_STAGE_WIDTH_M = 0.05
+
+
+@dataclass(frozen=True)
+class CellStages:
+    """One robot's cell at the stages of its construction, at one step (paper Fig. 6)."""
+
+    robot_id: int
+    step: int
+    stamp_s: float
+    stages: dict[str, np.ndarray]  # name in CELL_STAGES → (V, 2) exterior, not closed
+
+
+def _exterior(shape: object) -> np.ndarray | None:
+    """Return the (V, 2) open exterior of a polygon (anything with ``exterior.coords``) or array."""
+    if shape is None:
+        return None
+    coords = getattr(getattr(shape, "exterior", None), "coords", None)
+    xy = np.asarray(coords if coords is not None else shape, dtype=np.float64)
+    if xy.size == 0:
+        return None
+    xy = xy.reshape(-1, 2)
+    if len(xy) > 1 and np.array_equal(xy[0], xy[-1]):
+        xy = xy[:-1]
+    return xy if len(xy) >= 3 else None
+
+
+def encode_cell_stages(robot_id: int, step: int, stamp_s: float, **stages: object) -> MarkerArray:
+    """Encode the stages given as ``raw=``, ``encumbrance=``, ``final=`` (polygons or (V, 2) arrays).
+
+    One closed LINE_STRIP per stage present, namespace = stage name, id = ``robot_id``, frame
+    ``map``; a stage that is None or empty is left out.
+    """
+    unknown = set(stages) - set(CELL_STAGES)
+    if unknown:
+        raise ValueError(f"unknown cell stages {sorted(unknown)}; expected {CELL_STAGES}")
+    header = _make_header(stamp_s, topics.MAP_FRAME)
+    markers = []
+    for name in CELL_STAGES:
+        xy = _exterior(stages.get(name))
+        if xy is None:
+            continue
+        ring = np.vstack([xy, xy[:1]])
+        r, g, b = _STAGE_COLOURS[name]
+        markers.append(Marker(header=header, ns=name, id=int(robot_id), type=Marker.LINE_STRIP, action=Marker.ADD,
+                              scale=Vector3(x=_STAGE_WIDTH_M, y=0.0, z=0.0),
+                              color=ColorRGBA(r=r, g=g, b=b, a=1.0), points=[Point(x=float(x), y=float(y), z=0.0) for x, y in ring]))
+    return MarkerArray(markers=markers)
+
+
+@_guard("CellStages")
+def decode_cell_stages(msg: MarkerArray, robot_id: int, dt_s: float) -> CellStages | Rejection:
+    """Decode robot ``robot_id``'s cell stages; every marker must share one stamp."""
+    _expect(msg, MarkerArray)
+    stages: dict[str, np.ndarray] = {}
+    step = None
+    for m in msg.markers:
+        if m.ns not in CELL_STAGES or m.type != Marker.LINE_STRIP:
+            raise _Invalid(f"marker {m.ns!r} of type {m.type}; expected LINE_STRIPs {CELL_STAGES}")
+        k, _ = _header(m.header, topics.MAP_FRAME, dt_s)
+        if step is not None and k != step:
+            raise _Invalid("the stages carry different stamps")
+        step = k
+        if len(m.points) < 4 or len(m.points) > MAX_VERTICES:
+            raise _Invalid(f"stage {m.ns!r} has {len(m.points)} points; expected a closed ring of 4..{MAX_VERTICES}")
+        xy = _floats([c for p in m.points for c in (p.x, p.y)], f"stage {m.ns!r}").reshape(-1, 2)
+        stages[m.ns] = xy[:-1]
+    if step is None:
+        raise _Invalid("no stage")
+    return CellStages(robot_id, step, sim_time_s(step, dt_s), stages)

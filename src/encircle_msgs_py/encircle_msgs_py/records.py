@@ -96,6 +96,17 @@ class LinkTable:
         """Return the robots whose packets reach ``receiver`` this step, ascending."""
         return self._senders.get(receiver, ())
 
+    @cached_property
+    def _receivers(self) -> dict[int, tuple[int, ...]]:
+        table: dict[int, list[int]] = {}
+        for s, r in self.links:
+            table.setdefault(s, []).append(r)
+        return {s: tuple(sorted(rs)) for s, rs in table.items()}
+
+    def receivers_of(self, sender: int) -> tuple[int, ...]:
+        """Return the robots that hear ``sender`` this step, ascending."""
+        return self._receivers.get(sender, ())
+
     def degree(self, robot_id: int) -> int:
         """Return how many robots ``robot_id`` hears this step."""
         return len(self.senders_to(robot_id))
@@ -118,6 +129,28 @@ class ConsensusPacket:
     information_vector: np.ndarray  # (K, 2)
     degree: int = 0
     component_indicator: np.ndarray | None = None  # (N,) indicator consensus, for |G|
+    done: bool = False
+
+
+@dataclass(frozen=True)
+class FloodPacket:
+    """One robot's flooding message for one round: the measurement records it relays.
+
+    A record is the local information of one origin robot this step: one row per entity it
+    measured (its own EKF block included), F_j = C_j⁻¹ and a_j = C_j⁻¹ z_j (eq. 4 in
+    information form). Rows are grouped by origin, origins ascending; each origin's record is
+    relayed whole. ``known_origins`` lists every origin the sender holds (ascending), ``done``
+    says the sender heard its whole component and sends no further round this step.
+    """
+
+    sender_id: int
+    step: int
+    round: int
+    origin_ids: tuple[int, ...]  # (R,) the origin robot of each row
+    entity_ids: tuple[int, ...]  # (R,)
+    information: np.ndarray  # (R, 2, 2)
+    information_vector: np.ndarray  # (R, 2)
+    known_origins: tuple[int, ...] = ()  # (M,) ascending
     done: bool = False
 
 

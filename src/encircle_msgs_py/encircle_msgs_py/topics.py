@@ -80,6 +80,11 @@ def mode(robot_id: int) -> str:
     return f"{robot_namespace(robot_id)}/mode"
 
 
+def cell_stages(robot_id: int) -> str:
+    """Return the robot's cell-construction stages topic, every few steps (robot → watchers)."""
+    return f"{robot_namespace(robot_id)}/cell_stages"
+
+
 def base_link(robot_id: int) -> str:
     """Return the robot's body frame id, ``robot_<id>/base_link`` (REP 105)."""
     return f"{ROBOT_PREFIX}{_check_id(robot_id)}/base_link"

@@ -1,7 +1,10 @@
 """``encircle``: the project's command line (``./scripts/encircle``).
 
 Sub-commands: ``run`` (the demo: a scenario through the ROS 2 system or the in-process
-harness), ``check-scenario`` (validate and print a resolved scenario) and ``topic``
+harness; ``--report`` makes its report at the end), ``report`` (plots and animation of a run
+folder, from its recording), ``experiment`` (the paper's experiments over many seeds),
+``check-scenario`` (validate and print a resolved scenario), ``bench`` (steps/s, stage times,
+rounds, bytes and memory of the harness and the ROS layouts, against the raw round floor) and ``topic``
 (``list|echo|hz`` on live topics, see ``encircle_msgs_py.topic_tool``). Exit codes: 0
 success, 1 a run failed (collision, dead node), 2 bad input, 130 interrupted.
 """
@@ -9,6 +12,7 @@ success, 1 a run failed (collision, dead node), 2 bad input, 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections import Counter
 from collections.abc import Sequence
@@ -18,7 +22,7 @@ from encircle_msgs_py.scenario import ScenarioError, load_scenario
 from encircle_msgs_py.scenario import cli as scenario_cli
 
 from . import progress as progress_bar
-from .run_folder import default_run_dir, metrics_table, write_metrics, write_scenario, write_trajectories
+from .run_folder import default_run_dir, metrics_table
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,10 +43,29 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--realtime", action="store_true",
                      help="ros mode: the world ticks on the wall clock; a late robot keeps its last command")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--report", action="store_true", help="make the report (plots, animation) at the end")
 
     check = sub.add_parser("check-scenario", help="validate a scenario and print it resolved")
     check.add_argument("scenario", help="scenario name or path")
     check.add_argument("--seed", type=int)
+
+    report = sub.add_parser("report", help="make a run's report (plots, animation) from its recording")
+    report.add_argument("run_dir", type=Path, help="the run folder")
+    report.add_argument("--robot", type=int, help="the robot of the localisation plot (default: first unicycle)")
+    report.add_argument("--no-animation", action="store_true", help="plots only, no GIF/MP4")
+
+    experiment = sub.add_parser("experiment", help="run one of the paper's experiments over many seeds")
+    experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "all"))
+    experiment.add_argument("--seeds", type=int, help="how many seeds (default: 20 for fig5/table1, 10 for tables)")
+    experiment.add_argument("--jobs", type=int, help="parallel processes (default: every core)")
+    experiment.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
+    experiment.add_argument("--tiny", action="store_true", help="a few steps and two seeds (for tests)")
+    experiment.add_argument("--quiet", action="store_true", help="no progress line")
+
+    bench = sub.add_parser("bench", help="benchmark the harness and the ROS layouts against the raw round floor")
+    from .bench import add_arguments as add_bench_arguments
+
+    add_bench_arguments(bench)
 
     topic = sub.add_parser("topic", add_help=False, help="list, echo or measure live topics (try: topic --help)")
     topic.add_argument("topic_args", nargs=argparse.REMAINDER)
@@ -61,6 +84,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return scenario_cli.main([args.scenario, *extra])
     if args.command == "run":
         return _run(args)
+    if args.command == "report":
+        return _report(args.run_dir, args.robot, not args.no_animation)
+    if args.command == "experiment":
+        return _experiment(args)
+    if args.command == "bench":
+        from .bench import main_from_args
+
+        return main_from_args(args)
     return 2
 
 
@@ -90,34 +121,89 @@ def _run(args: argparse.Namespace) -> int:
     if args.mode == "ros":
         from .launcher import run_ros
 
-        return run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
+        code = run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
                        realtime=args.realtime, quiet=args.quiet)
-    from .harness import run_harness
+        if args.report and code != 130:
+            code = max(code, _report(Path(run_dir).resolve(), None, True))
+        return code
+    from .recording import run_recorded
 
-    write_scenario(run_dir, scenario)
     bar = None if args.quiet else progress_bar.ProgressBar(scenario)
+    stop = _StepInterrupt()
 
     def on_step(world, modes):
         if bar is not None:
             bar.update(world.t_s, Counter(modes.values()), world.last_clearance.min_clearance_m)
+        if stop.requested:  # Ctrl-C lands between steps: the recording stays whole
+            raise KeyboardInterrupt
 
     try:
-        result = run_harness(scenario, progress=on_step)
+        with stop:
+            result = run_recorded(scenario, run_dir, progress=on_step)
     except KeyboardInterrupt:
-        print("\nencircle: interrupted", file=sys.stderr)
+        print(f"\nencircle: interrupted; run folder {run_dir} (recording closed)", file=sys.stderr)
         return 130
     finally:
         if bar is not None:
             bar.close()
-    write_metrics(run_dir, result.metrics)
-    write_trajectories(run_dir, times_s=result.times_s, positions_m=result.positions_m,
-                       headings_rad=result.headings_rad, target_m=result.target_m,
-                       estimates_m=result.estimates_m, target_estimates_m=result.target_estimates_m,
-                       goals_m=result.goals_m, min_clearance_m=result.min_clearance_m)
     print(metrics_table(result.metrics))
     print(f"run folder: {run_dir}")
-    return 1 if result.metrics.get("collisions", 0) else 0
+    code = 1 if result.metrics.get("collisions", 0) else 0
+    if args.report:
+        code = max(code, _report(run_dir, None, True))
+    return code
 
+
+class _StepInterrupt:
+    """While active, a first Ctrl-C only sets ``requested`` (acted on between steps); a second one raises."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self) -> _StepInterrupt:
+        self._previous = signal.signal(signal.SIGINT, self._on_signal)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        signal.signal(signal.SIGINT, self._previous)
+
+    def _on_signal(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+
+def _report(run_dir: Path, robot: int | None, animation: bool) -> int:
+    from .report import make_report
+
+    try:
+        files = make_report(run_dir, robot_id=robot, with_animation=animation)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"encircle report: {err}", file=sys.stderr)
+        return 2
+    for f in files:
+        print(f"report: {f}")
+    return 0
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from .experiments import run_experiment
+
+    try:
+        folder = run_experiment(args.name, seeds=args.seeds, jobs=args.jobs, out=args.out, tiny=args.tiny,
+                                progress=not args.quiet)
+    except KeyboardInterrupt:
+        print("\nencircle: interrupted", file=sys.stderr)
+        return 130
+    except ValueError as err:
+        print(f"encircle experiment: {err}", file=sys.stderr)
+        return 2
+    names = [args.name] if args.name != "all" else ["fig5", "table1", "table2", "table3", "fig7"]
+    for name in names:
+        print((args.out / name / f"{name}.md").read_text())
+    print(f"results in {folder.parent if args.name == 'all' else folder}")
+    return 0
 
 if __name__ == "__main__":
     sys.exit(main())

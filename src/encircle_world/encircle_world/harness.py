@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from encircle_agent.agent import Agent
+from encircle_agent.agent import Agent, run_team_consensus
 from encircle_msgs_py.records import AgentReport, Command, ConsensusPacket, LinkTable
 from encircle_msgs_py.scenario import Scenario
 
@@ -58,6 +58,19 @@ class RadioEndpoint:
         return self.network.deliver(self.robot_id, step, round)
 
 
+class HarnessObserver:
+    """Watch a harness run step by step; override what you need (the recorder, experiments)."""
+
+    def start(self, world: World, agents: Mapping[int, Agent]) -> None:
+        """Called once, before step 0."""
+
+    def consensus_started(self, world: World, agents: Mapping[int, Agent]) -> None:
+        """Called every step after the live agents' ``begin_step``, before consensus round 0."""
+
+    def step_done(self, world: World, reports: Mapping[int, AgentReport], commands: Mapping[int, Command]) -> None:
+        """Called every step after ``World.apply`` (the truth is then at t_{k+1})."""
+
+
 @dataclass
 class HarnessResult:
     """Everything a harness run produced, in roster order."""
@@ -84,7 +97,8 @@ class HarnessResult:
 
 
 def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]], None] | None = None,
-                keep_reports: bool = False, max_steps: int | None = None) -> HarnessResult:
+                keep_reports: bool = False, max_steps: int | None = None,
+                observer: HarnessObserver | None = None) -> HarnessResult:
     """Run ``scenario`` to its end and return the trajectories, estimates and metrics."""
     world = World(scenario)
     ids = world.robot_ids
@@ -93,17 +107,26 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
     endpoints = {i: radio.endpoint(i) for i in ids}
     rec = _Recorder(world)
     step_limit = max_steps if max_steps is not None else 10**9
+    observer = observer if observer is not None else HarnessObserver()
+    observer.start(world, agents)
     while not world.done and world.step < step_limit:
         gps, detections, links = world.sense()
         live = [i for i in ids if i in world.live_ids]
         radio.set_links(links)
         for i in live:
             agents[i].begin_step(world.step, world.t_s, gps.get(i), detections.get(i), links)
+        observer.consensus_started(world, agents)
+        if not any(agents[i].flooding for i in live):
+            # Averaging: every linked packet is delivered, so all robots' rounds run as array
+            # operations at once, with the per-robot arithmetic (same bits as the ROS nodes).
+            radio.packets_sent += run_team_consensus([agents[i] for i in live])
         # Lockstep rounds: everyone sends round r, then everyone absorbs round r.
+        # A finished robot sends no more (flooding robots finish at different rounds).
         while not all(agents[i].consensus_finished for i in live):
-            for i in live:
+            running = [i for i in live if not agents[i].consensus_finished]
+            for i in running:
                 endpoints[i].send(agents[i].consensus_packet())
-            for i in live:
+            for i in running:
                 a = agents[i]
                 a.consensus_absorb(endpoints[i].receive(world.step, a.consensus_round))
         commands: dict[int, Command] = {}
@@ -115,6 +138,7 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
             rec.reports.append(reports)
         world.apply(commands)
         rec.after_apply()
+        observer.step_done(world, reports, commands)
         if progress is not None:
             progress(world, {i: r.mode for i, r in reports.items()})
     return rec.result(scenario, world.metrics.summary(), radio.packets_sent)

@@ -101,6 +101,11 @@ class World:
         """Whether the run has reached its end (``scenario.end``)."""
         return self.t_s >= self._end_s - _TIME_TOLERANCE_S * max(1.0, self._end_s)
 
+    @property
+    def end_s(self) -> float:
+        """The simulated time at which the run ends (``scenario.end``)."""
+        return self._end_s
+
     def _end_time_s(self) -> float:
         end = self.scenario.end
         if end.kind == "duration":

@@ -17,13 +17,18 @@ callbacks and a 20 ms timer on the steady clock; no callback ever blocks.
    the run folder ``out``. Interrupted (Ctrl-C, SIGTERM), it writes them too, with
    ``"interrupted": true``.
 
+Recording (``record``, default on): the run folder's ``recording/`` (MCAP, ``recording.py``)
+holds what the world publishes (truth, markers, metrics, summary) and what it receives from
+the robots (cmd_vel, estimate, target_estimate, goal, cell, mode, cell_stages), each stamped
+with its step's sim time; at the end the world waits (at most ``FINISH_LINGER_S``) for every
+live robot's outputs of the last step, and the recording is closed on interruption too.
+
 Run: ``python -m encircle_world.world_node --ros-args -p scenario:=<path|name> -p out:=<dir>``
 (or ``ros2 run encircle_world world_node ...``).
 """
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from collections import Counter
@@ -33,6 +38,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from encircle_agent.robot_node import StopRequest, declare_float, make_executor, publisher_count, spin_until
+from encircle_agent.step_profile import StepProfile, cpu_s, profile_dir
 from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
 from encircle_msgs_py.records import Command
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
@@ -47,9 +53,9 @@ from visualization_msgs.msg import MarkerArray
 
 from encircle_msgs_py import codecs, qos, topics
 
-from . import markers
 from .launcher import format_progress
 from .metrics import json_ready
+from .recording import Recorder, step_stamp_ns, summary_message, wants_cell_stages, world_watch
 from .run_folder import default_run_dir, write_metrics, write_scenario, write_trajectories
 from .world import World
 
@@ -57,7 +63,6 @@ COMMAND_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 60.0
 TICK_S = 0.02
 FINISH_LINGER_S = 2.0  # how long the world waits for the last step's watch messages
-STATIC_MARKER_STEPS = 50  # republish the static markers every this many steps
 WARN_PERIOD_S = 5.0
 EXIT_START_TIMEOUT = 3
 
@@ -76,6 +81,8 @@ class WorldNode(Node):
         self.start_timeout_s = declare_float(self, "start_timeout_s", START_TIMEOUT_S)
         self.realtime = bool(self.declare_parameter("realtime", False).value)
         self.progress = bool(self.declare_parameter("progress", False).value)
+        record = bool(self.declare_parameter("record", True).value)
+        self.cell_stage_steps = int(self.declare_parameter("cell_stage_steps", codecs.CELL_STAGE_STEPS).value)
         if scenario is None:
             scenario = load_scenario(path, seed=None if seed < 0 else seed)
         self.scenario = scenario
@@ -89,6 +96,9 @@ class WorldNode(Node):
         self._radii = {i: s.radius_m for i, s in self._specs.items()}
         self._extended = {o.id: np.asarray(o.polygon_m, dtype=float) for o in scenario.extended_obstacles}
         n = len(self.ids)
+        self.recorder = Recorder(self.run_dir) if record else None
+        self._output_steps: dict[tuple[int, str], int] = {}  # (robot, output) → last step recorded
+        self._mode_counts: Counter[int] = Counter()
 
         self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.SENSOR)
         self._gps_pub = {i: self.create_publisher(PoseWithCovarianceStamped, topics.gps(i), qos.SENSOR)
@@ -114,8 +124,12 @@ class WorldNode(Node):
             self.create_subscription(PointStamped, topics.goal(i), lambda m, i=i: self._on_goal(i, m), qos.WATCH)
             self.create_subscription(PolygonStamped, topics.cell(i), lambda m, i=i: self._on_cell(i, m), qos.WATCH)
             self.create_subscription(String, topics.mode(i), lambda m, i=i: self._on_mode(i, m), qos.WATCH)
+            self.create_subscription(MarkerArray, topics.cell_stages(i), lambda m, i=i: self._on_cell_stages(i, m),
+                                     qos.WATCH)
 
         self._state = WAITING
+        self._step_wall_s: list[float] = []  # perf_counter time each step's inputs went out
+        self._step_cpu_s: list[float] = []  # and the process's CPU time then
         self._ready: set[int] = set()
         self._commands: dict[int, Command] = {}
         self._latest: dict[int, tuple[Command, float]] = {}  # realtime: last command and its arrival
@@ -185,6 +199,8 @@ class WorldNode(Node):
     def _publish_step(self) -> None:
         """Publish step k's clock, sensor readings, link table and announcement, all stamped t_k."""
         k = self.world.step
+        self._step_wall_s.append(time.perf_counter())
+        self._step_cpu_s.append(cpu_s())
         stamp_s = codecs.sim_time_s(k, self.dt_s)
         gps, detections, links = self.world.sense()
         self._clock_pub.publish(codecs.encode_clock(stamp_s))
@@ -202,6 +218,7 @@ class WorldNode(Node):
         command = codecs.decode_command(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
         if self._rejected(command, f"cmd_vel of robot {robot_id}"):
             return
+        self._log_output(robot_id, "cmd_vel", msg, command.step)
         if self._state != RUNNING or robot_id not in self.world.live_ids:
             return
         if self.realtime:
@@ -251,7 +268,7 @@ class WorldNode(Node):
                 self._advance()
         elif self._state == FINISHING:
             last = self.world.step - 1
-            heard = all(self._last_estimate_step.get(i, -1) >= last for i in self.world.live_ids)
+            heard = all(self._outputs_heard(i, last) for i in self.world.live_ids)
             if heard or now > self._deadline_s:
                 self.write_outputs()
                 self._state = DONE
@@ -292,26 +309,17 @@ class WorldNode(Node):
         self._clearance.append(float(self.world.last_clearance.min_clearance_m))
 
     def _publish_watch(self) -> None:
-        truth = self.world.truth()
-        stamp = codecs.stamp_from_seconds(codecs.sim_time_s(self.world.step, self.dt_s))
-        self._truth_pub.publish(markers.truth_poses(truth, stamp))
-        static = self._extended if (self.world.step - 1) % STATIC_MARKER_STEPS == 0 else None
-        self._markers_pub.publish(markers.world_markers(truth, self._radii, self.scenario.formation.radius_m,
-                                                        self._cells, self._goals, stamp, static))
-        clearance = self.world.last_clearance
-        summary = self.world.metrics.summary()
         modes = self.mode_counts()
-        values: dict[str, object] = {
-            "step": self.world.step, "t_s": self.world.t_s,
-            "min_clearance_m": float(clearance.min_clearance_m),
-            "run_min_clearance_m": float(summary["min_clearance_m"]),
-            "contacts": len(clearance.events), "collisions": summary["collisions"],
-            "live": len(truth.live_ids), "failed": len(self.ids) - len(truth.live_ids),
-        }
-        values.update({f"mode/{m}": c for m, c in sorted(modes.items())})
-        self._metrics_pub.publish(markers.metrics_status(stamp, values, warn=bool(clearance.events)))
+        watch = world_watch(self.world, self._radii, self.scenario.formation.radius_m, self._cells, self._goals,
+                            modes, self._extended)
+        publishers = {topics.WORLD_TRUTH: self._truth_pub, topics.WORLD_MARKERS: self._markers_pub,
+                      topics.WORLD_METRICS: self._metrics_pub}
+        stamp_ns = step_stamp_ns(self.world.step, self.dt_s)
+        for topic, msg in watch.items():
+            publishers[topic].publish(msg)
+            self._log(topic, msg, stamp_ns)
         if self.progress:
-            print(format_progress(self.world.t_s, modes, float(clearance.min_clearance_m)), flush=True)
+            print(format_progress(self.world.t_s, modes, float(self.world.last_clearance.min_clearance_m)), flush=True)
 
     def mode_counts(self) -> Counter:
         """Return the robots per mode, as last reported (``failed`` for robots the world failed)."""
@@ -320,7 +328,9 @@ class WorldNode(Node):
 
     def _end_run(self) -> None:
         summary = json_ready(self.world.metrics.summary())
-        self._summary_pub.publish(String(data=json.dumps(summary, sort_keys=True)))
+        message = summary_message(summary)
+        self._summary_pub.publish(message)
+        self._log(topics.WORLD_SUMMARY, message, step_stamp_ns(self.world.step, self.dt_s))
         self._shutdown_pub.publish(codecs.encode_step(self.world.step, self.dt_s))
         self.get_logger().info(f"run ended at t = {self.world.t_s:.2f} s ({self.world.step} steps): "
                                f"{summary['collisions']} collisions, min clearance {summary['min_clearance_m']}")
@@ -339,18 +349,21 @@ class WorldNode(Node):
     def _on_estimate(self, robot_id: int, msg: PoseWithCovarianceStamped) -> None:
         estimate = codecs.decode_estimate(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
         if not self._rejected(estimate, f"estimate of robot {robot_id}"):
+            self._log_output(robot_id, "estimate", msg, estimate.step)
             self._estimates[(estimate.step, robot_id)] = estimate.position_m
             self._last_estimate_step[robot_id] = max(estimate.step, self._last_estimate_step.get(robot_id, -1))
 
     def _on_target_estimate(self, robot_id: int, msg: PoseWithCovarianceStamped) -> None:
         target = codecs.decode_target_estimate(msg, robot_id, self.dt_s)
         if not self._rejected(target, f"target estimate of robot {robot_id}"):
+            self._log_output(robot_id, "target_estimate", msg, target.step)
             self._target_estimates[(target.step, robot_id)] = target.position_m
 
     def _on_goal(self, robot_id: int, msg: PointStamped) -> None:
         goal = codecs.decode_goal(msg, robot_id, self.dt_s)
         if not self._rejected(goal, f"goal of robot {robot_id}"):
             assert isinstance(goal, GoalPoint)
+            self._log_output(robot_id, "goal", msg, goal.step)
             self._goals[robot_id] = goal.position_m
             self._goal_log[(goal.step, robot_id)] = goal.position_m
 
@@ -358,12 +371,47 @@ class WorldNode(Node):
         cell = codecs.decode_cell(msg, robot_id, self.dt_s)
         if not self._rejected(cell, f"cell of robot {robot_id}"):
             assert isinstance(cell, CellPolygon)
+            self._log_output(robot_id, "cell", msg, cell.step)
             self._cells[robot_id] = cell.vertices_m
 
     def _on_mode(self, robot_id: int, msg: String) -> None:
         status = codecs.decode_mode(msg)
         if not self._rejected(status, f"mode of robot {robot_id}"):
             self._modes[robot_id] = status.mode
+            # A mode is unstamped: in lockstep the n-th mode answers step n − 1; in real time
+            # (a late robot skips steps) it follows the robot's last estimate.
+            self._mode_counts[robot_id] += 1
+            step = (self._last_estimate_step.get(robot_id, 0) if self.realtime
+                    else self._mode_counts[robot_id] - 1)
+            self._log_output(robot_id, "mode", msg, step)
+
+    def _on_cell_stages(self, robot_id: int, msg: MarkerArray) -> None:
+        stages = codecs.decode_cell_stages(msg, robot_id, self.dt_s)
+        if not self._rejected(stages, f"cell stages of robot {robot_id}"):
+            self._log_output(robot_id, "cell_stages", msg, stages.step)
+
+    # -- the recording -------------------------------------------------------------------------------
+
+    def _log(self, topic: str, msg: object, stamp_ns: int) -> None:
+        if self.recorder is not None:
+            self.recorder.write(topic, msg, stamp_ns)
+
+    def _log_output(self, robot_id: int, name: str, msg: object, step: int) -> None:
+        """Record a robot's output of step ``step`` on its topic, stamped t_step."""
+        self._output_steps[(robot_id, name)] = max(step, self._output_steps.get((robot_id, name), -1))
+        self._log(getattr(topics, name)(robot_id), msg, step_stamp_ns(step, self.dt_s))
+
+    def _outputs_heard(self, robot_id: int, step: int) -> bool:
+        """Return whether every output of ``robot_id`` for ``step`` has arrived (cell stages if due)."""
+        names = ["estimate", "target_estimate", "goal", "cell", "mode"]
+        if wants_cell_stages(step, self.cell_stage_steps):
+            names.append("cell_stages")
+        return all(self._output_steps.get((robot_id, name), -1) >= step for name in names)
+
+    def close_recording(self) -> None:
+        """Close the recording (complete and readable); safe to call twice."""
+        if self.recorder is not None:
+            self.recorder.close()
 
     # -- the run folder ------------------------------------------------------------------------------
 
@@ -400,6 +448,13 @@ class WorldNode(Node):
                 summary["interrupted"] = True
             write_metrics(self.run_dir, summary)
             write_trajectories(self.run_dir, **self.trajectories())
+            folder = profile_dir()
+            if folder is not None:  # for the benchmark: when each step began, on the wall clock
+                self._step_wall_s.append(time.perf_counter())
+                self._step_cpu_s.append(cpu_s())
+                StepProfile("world").write(folder, step_start_s=self._step_wall_s, step_start_cpu_s=self._step_cpu_s,
+                                           steps=self.world.step)
+            self.close_recording()
         return self.run_dir
 
 
@@ -430,6 +485,7 @@ def main(args: list[str] | None = None) -> int:
         if executor is not None:
             executor.shutdown()
         if node is not None:
+            node.close_recording()
             node.destroy_node()
         rclpy.try_shutdown()
     return code

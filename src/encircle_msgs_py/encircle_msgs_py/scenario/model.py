@@ -170,7 +170,10 @@ class FormationSpec(Strict):
 class ConsensusSpec(Strict):
     """Distributed WLS consensus (paper §III-B, §IV-C; REFERENCE §5)."""
 
-    method: Literal["mdw", "metropolis"] = "mdw"
+    method: Literal["mdw", "metropolis", "flooding"] = "mdw"
+    """``flooding`` (beyond the paper): relay the step's measurements until every robot holds its
+    component's, then solve the centralised WLS locally; exact in diameter + 1 rounds, and
+    ``rounds``, ``warmup_rounds`` and ``covariance`` do not apply to it."""
     rounds: Annotated[int, Field(ge=0, le=1000)] = 50
     covariance: Literal["corrected", "faithful"] = "corrected"
     """``faithful`` keeps the average-information covariance (|G|× too large, REFERENCE §11.3)."""
@@ -211,6 +214,8 @@ class PlannerSpec(Strict):
     """A robot counts as a spacing neighbour only if its block's λmax is below this."""
     grid_resolution_m: PositiveFloat = 0.2
     evade_radius_m: NonNegativeFloat = 1.2
+    """Beyond the paper: closer than this to the target estimate, head for the cell's point
+    farthest from it (the target ignores robots). Below the keep band's R − ε; 0 disables."""
 
 
 class ControlSpec(Strict):
