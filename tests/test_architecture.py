@@ -4,8 +4,8 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent / "src"
-NODE_MODULES = {"robot_node.py", "world_node.py", "launcher.py", "markers.py", "topic_tool.py", "recording.py",
-                "round_floor.py",
+NODE_MODULES = {"robot_node.py", "world_node.py", "launcher.py", "markers.py", "topic_tool.py",
+                "round_floor_node.py",
                 "codecs.py", "qos.py"}
 ROS_PACKAGES = {"rclpy", "std_msgs", "geometry_msgs", "sensor_msgs", "visualization_msgs",
                 "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces", "nav_msgs", "rosbags"}

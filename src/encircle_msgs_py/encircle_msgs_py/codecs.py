@@ -47,7 +47,7 @@ import struct
 from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass
 from functools import wraps
-from typing import Literal, NamedTuple, TypeVar, get_args
+from typing import Any, Literal, NamedTuple, TypeVar, get_args
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -1257,3 +1257,15 @@ def decode_cell_stages(msg: MarkerArray, robot_id: int, dt_s: float) -> CellStag
     if step is None:
         raise _Invalid("no stage")
     return CellStages(robot_id, step, sim_time_s(step, dt_s), stages)
+
+
+def serialize(msg: Any) -> bytes:
+    """Return ``msg`` as CDR bytes, exactly as a ROS 2 publisher puts it on the wire (for recordings)."""
+    from rclpy.serialization import serialize_message
+
+    return serialize_message(msg)
+
+
+def encode_summary(text: str) -> String:
+    """Return the run's final summary (the metrics.json text) as a std_msgs/String."""
+    return String(data=text)

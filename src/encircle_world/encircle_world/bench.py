@@ -7,7 +7,7 @@ paper's 50 averaging rounds, and ``flooding``, exact in diameter + 1 rounds) it 
 * ``ros_one``: the world node and all robot nodes in one process (one executor);
 * ``ros_procs``: the world node and one process per robot (the deployed layout);
 
-and, for each ROS layout, the raw rclpy round barrier (``round_floor``) with the same packet size,
+and, for each ROS layout, the raw rclpy round barrier (``round_floor_node``) with the same packet size,
 team and process layout, measured in the same run. Per case it reports steps/s and the
 real-time factor (steps/s · dt), the median time per robot-step of each stage (EKF, consensus,
 cell, planning, control, messaging), consensus rounds and payload bytes per step, memory per
@@ -303,7 +303,7 @@ def run_floor(robots: int, layout: str, doubles: int, folder: Path, rounds: int 
     env.setdefault("ROS_LOG_DIR", str(run_dir / "ros"))
     children = []
     for k, g in enumerate(groups):
-        command = [sys.executable, "-m", "encircle_world.round_floor", "--team", str(robots),
+        command = [sys.executable, "-m", "encircle_world.round_floor_node", "--team", str(robots),
                    "--ids", ",".join(map(str, g)), "--rounds", str(rounds), "--doubles", str(doubles),
                    "--out", str(run_dir / f"floor_{k}.json"), *(["--raw"] if raw else [])]
         children.append(_spawn(f"floor_{k}", command, env, run_dir))

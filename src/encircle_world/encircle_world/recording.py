@@ -29,10 +29,8 @@ from encircle_agent.agent import Agent
 from encircle_msgs_py.codecs import CELL_STAGE_STEPS, encode_cell_stages, encode_command, encode_report
 from encircle_msgs_py.records import AgentReport, Command
 from encircle_msgs_py.scenario import Scenario
-from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
-from std_msgs.msg import String
 
 from encircle_msgs_py import codecs, topics
 
@@ -76,7 +74,7 @@ class Recorder:
         if conn is None:
             conn = self._writer.add_connection(topic, ros_type_name(msg), typestore=_TYPESTORE)
             self._connections[topic] = conn
-        self._writer.write(conn, int(stamp_ns), serialize_message(msg))
+        self._writer.write(conn, int(stamp_ns), codecs.serialize(msg))
         self.counts[topic] += 1
 
     def close(self) -> None:
@@ -156,9 +154,9 @@ def world_watch(world: World, radii_m: Mapping[int, float], formation_radius_m: 
     }
 
 
-def summary_message(summary: Mapping) -> String:
+def summary_message(summary: Mapping) -> Any:
     """Return the ``/world/summary`` message: the metrics.json text."""
-    return String(data=json.dumps(json_ready(summary), sort_keys=True))
+    return codecs.encode_summary(json.dumps(json_ready(summary), sort_keys=True))
 
 
 def wants_cell_stages(step: int, every_steps: int) -> bool:
