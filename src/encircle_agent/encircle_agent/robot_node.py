@@ -51,6 +51,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64MultiArray, Header, String
 from visualization_msgs.msg import MarkerArray
@@ -76,13 +77,29 @@ def make_executor(context: rclpy.context.Context | None = None) -> Executor:
     return EventsExecutor(context=context)
 
 
-def spin_until(executor: Executor, done: Callable[[], bool], timeout_s: float | None = None) -> bool:
-    """Spin until ``done()`` holds; return False if ``timeout_s`` (wall clock) passed first."""
+SPIN_SLICE_S = 0.005
+
+
+def spin_until(executor: Executor, done: Callable[[], bool], timeout_s: float | None = None,
+               slice_s: float | None = None) -> bool:
+    """Spin until ``done()`` holds; return False if ``timeout_s`` (wall clock) passed first.
+
+    By default ``done()`` is checked after every callback. With ``slice_s`` (the nodes' main
+    loops: ``SPIN_SLICE_S``) the executor runs in slices of that length
+    (``spin_until_future_complete`` on a future that never completes) and ``done()`` is checked
+    between them: the EventsExecutor then dispatches a slice's events in C++ instead of
+    returning to Python after each one (about a quarter more rounds per second over the raw
+    round barrier).
+    """
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    never = Future()
     while not done():
         if deadline is not None and time.monotonic() > deadline:
             return False
-        executor.spin_once(timeout_sec=0.05)
+        if slice_s is None:
+            executor.spin_once(timeout_sec=0.05)
+        else:
+            executor.spin_until_future_complete(never, timeout_sec=slice_s)
     return True
 
 
@@ -283,8 +300,12 @@ class RobotNode(Node):
                 self._resent = False
             return
         self._mail.setdefault((step, rnd), {})[sender] = msg
-        if self._step is not None and step > self._step and sender in self._senders:
+        if self._step is None:
+            return  # nothing to absorb until the step begins (its inputs start it)
+        if step > self._step and sender in self._senders:
             self._lost.add(sender)  # it has moved on (real time: skipped our step)
+        elif step != self._step or rnd != self.agent.consensus_round:
+            return  # an early packet completes nothing yet
         self._advance()
 
     def _on_shutdown(self, msg: Header) -> None:
@@ -479,7 +500,7 @@ def main(args: list[str] | None = None) -> int:
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
-        spin_until(executor, lambda: stop.requested or all(n.finished for n in nodes))
+        spin_until(executor, lambda: stop.requested or all(n.finished for n in nodes), slice_s=SPIN_SLICE_S)
         code = 0 if stop.requested else max(n.exit_code for n in nodes)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0

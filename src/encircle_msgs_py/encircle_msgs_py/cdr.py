@@ -141,6 +141,16 @@ class KnownLayout:
         self._offset_index = index
         self.data_start = 4 + pos + _pad(pos, 8)  # in the whole sample, encapsulation included
 
+    def sizes(self, raw: bytes) -> tuple[int, ...] | None:
+        """Return the dimensions' sizes if ``raw`` starts like a sample with these labels, else None."""
+        if len(raw) < self.data_start:
+            return None
+        fields = self._struct.unpack_from(raw, 4)
+        if self._const(fields) != self._constant:
+            return None
+        sizes = self._sizes(fields)
+        return (sizes,) if len(self.labels) == 1 else sizes
+
     def parse(self, raw: bytes) -> MultiArray | None:
         """Return the array if ``raw`` is a well-formed sample with these labels, else None."""
         if len(raw) < self.data_start or raw[:2] != ENCAPSULATION_LE[:2]:

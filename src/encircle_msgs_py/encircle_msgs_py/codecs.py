@@ -736,11 +736,9 @@ def peek_packet(raw: bytes, flood: bool = False) -> tuple[int, int, int] | None:
     For sorting a round's packets on arrival; ``decode_packets`` checks them fully before use.
     None when the bytes are not a packet of that kind.
     """
-    labels, strides = (FLOOD_LABELS, _FLOOD_STRIDES) if flood else (CONSENSUS_LABELS, _CONSENSUS_STRIDES)
-    parsed = _known_layout(labels).parse(raw) if isinstance(raw, bytes) else None
-    if parsed is None or parsed.strides != strides or parsed.data_offset != 0:
-        return None
-    return parsed.sizes[0], parsed.sizes[1], parsed.sizes[2]
+    sizes = (_known_layout(FLOOD_LABELS if flood else CONSENSUS_LABELS).sizes(raw)
+             if isinstance(raw, bytes) else None)
+    return None if sizes is None else (sizes[0], sizes[1], sizes[2])
 
 
 def _layout_sizes(msg: Float64MultiArray | bytes, labels: tuple[str, ...],

@@ -174,7 +174,8 @@ def run_harness_case(robots: int, method: str, steps: int | None) -> dict:
         "steps_per_s": rate, "real_time_factor": rate * scenario.dt_s, "wall_s": wall,
         **summary, "world_and_radio_ms_per_step": _median(other),
         "bytes_per_step": _median(watch.step_bytes[1:]), "memory_mb": peak_memory_mb(),
-        "target_error_m": float(np.nanmean(errors)), "disagreement_m": _median(watch.spreads),
+        "target_error_m": float(np.nanmedian(errors)), "target_error_mean_m": float(np.nanmean(errors)),
+        "disagreement_m": _median(watch.spreads),
         "collisions": int(result.metrics.get("collisions", 0)),
     }
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from encircle_agent.robot_node import make_executor, spin_until
+from encircle_agent.robot_node import SPIN_SLICE_S, make_executor, spin_until
 from encircle_agent.step_profile import cpu_s, peak_memory_mb
 from encircle_msgs_py.cdr import pack_multiarray
 from rclpy.node import Node
@@ -48,11 +48,12 @@ class BarrierNode(Node):
     """One participant of the barrier."""
 
     def __init__(self, node_id: int, team: int, doubles: int, depth_rounds: int, raw: bool = False,
-                 **kwargs) -> None:
+                 stop_after: int | None = None, **kwargs) -> None:
         super().__init__(f"round_floor_{node_id}", start_parameter_services=False, enable_rosout=False, **kwargs)
         self.node_id = node_id
         self.team = team
         self.round = 0
+        self.stop_after = depth_rounds if stop_after is None else stop_after  # rounds to run, then stay quiet
         self.heard: dict[int, set[int]] = {}
         self.round_end_s: list[float] = []
         self.round_end_cpu_s: list[float] = []
@@ -98,12 +99,13 @@ class BarrierNode(Node):
             self._maybe_advance()
 
     def _maybe_advance(self) -> None:
-        while len(self.heard.get(self.round, ())) >= self.team - 1:
+        while self.round < self.stop_after and len(self.heard.get(self.round, ())) >= self.team - 1:
             self.heard.pop(self.round, None)
             self.round_end_s.append(time.perf_counter())
             self.round_end_cpu_s.append(cpu_s())
             self.round += 1
-            self._pub.publish(self._message())
+            if self.round < self.stop_after:
+                self._pub.publish(self._message())
 
 
 def run_barrier(ids: list[int], team: int, rounds: int, warmup: int, doubles: int, raw: bool = False) -> dict:
@@ -119,7 +121,7 @@ def run_barrier(ids: list[int], team: int, rounds: int, warmup: int, doubles: in
         for n in nodes:
             n.start()
         total = warmup + rounds
-        finished = spin_until(executor, lambda: all(n.round >= total for n in nodes), 600.0)
+        finished = spin_until(executor, lambda: all(n.round >= total for n in nodes), 600.0, slice_s=SPIN_SLICE_S)
         # Keep spinning briefly so the last round's packets reach the others.
         spin_until(executor, lambda: False, 1.0)
         result = {}

@@ -37,7 +37,14 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from encircle_agent.robot_node import StopRequest, declare_float, make_executor, publisher_count, spin_until
+from encircle_agent.robot_node import (
+    SPIN_SLICE_S,
+    StopRequest,
+    declare_float,
+    make_executor,
+    publisher_count,
+    spin_until,
+)
 from encircle_agent.step_profile import StepProfile, cpu_s, profile_dir
 from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
 from encircle_msgs_py.records import Command
@@ -469,7 +476,7 @@ def main(args: list[str] | None = None) -> int:
         node = WorldNode()
         executor = make_executor()
         executor.add_node(node)
-        spin_until(executor, lambda: stop.requested or node.finished)
+        spin_until(executor, lambda: stop.requested or node.finished, slice_s=SPIN_SLICE_S)
         if stop.requested:
             raise KeyboardInterrupt
         code = node.exit_code

@@ -1,0 +1,45 @@
+"""``encircle bench``: the harness cases and the raw round floor run and report (no timing asserted)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from encircle_world.cli import main as encircle
+
+from encircle_world import bench
+
+
+def test_the_harness_bench_prints_a_table_and_writes_json(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert encircle(["bench", "--robots", "3", "--layouts", "harness", "--steps", "6", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| harness | mdw | 3 |" in printed and "| harness | flooding | 3 |" in printed
+    results = json.loads(out.read_text())
+    assert set(results) >= {"machine", "cases", "floors", "scale"}
+    by_method = {c["method"]: c for c in results["cases"]}
+    assert by_method["mdw"]["rounds_per_step"] == 50
+    assert by_method["flooding"]["rounds_per_step"] < 50  # diameter + 2 with the done packet
+    assert by_method["flooding"]["bytes_per_step"] < by_method["mdw"]["bytes_per_step"]
+    for case in by_method.values():
+        assert set(case["stage_ms"]) >= {"ekf", "consensus", "cell", "planning", "control"}
+        assert case["steps"] == 6 and case["collisions"] == 0
+
+
+def test_bad_bench_arguments_exit_2():
+    assert encircle(["bench", "--layouts", "nowhere"]) == 2
+
+
+def test_the_floor_ratio_uses_the_barrier_rounds():
+    case = {"method": "flooding", "rounds_per_step": 3, "messaging_ms_per_step": 40.0}
+    bench.attach_floor(case, {"kind": "plain", "rounds_per_s": 100.0, "cpu_ms_per_round": 5.0})
+    assert case["floor_ms_per_step"] == pytest.approx(20.0)  # 2 barrier rounds: the done round waits for nobody
+    assert case["messaging_to_floor"] == pytest.approx(2.0)
+    assert bench.packet_doubles(15) == 7 * 16 + 15
+
+
+@pytest.mark.ros
+def test_the_round_floor_runs_a_barrier_in_one_process(tmp_path):
+    pytest.importorskip("rclpy")
+    floor = bench.run_floor(3, "ros_one", 20, tmp_path, rounds=30)
+    assert floor["finished"] and floor["rounds_per_s"] > 0
