@@ -138,6 +138,36 @@ def test_failed_robots_are_excluded_from_the_encircle_test_and_scoring():
     assert s["robots"]["3"]["steps_in_range"] == 0 and math.isnan(s["robots"]["3"]["mu_distance"])
 
 
+def test_a_failed_robot_on_the_circle_does_not_count_in_the_live_robots_spacing():
+    # Three live robots at 2π/3 apart, the failed fourth one sits on the circle between two of them:
+    # the spacing is judged for N − 1 = 3 robots, so every error is zero and the team is encircled.
+    rec = MetricsRecorder(_scenario(4))
+    center = np.zeros(2)
+    frame = _on_circle(center, [0.0, 2 * math.pi / 3, 4 * math.pi / 3, math.pi / 3], radii=[3.0] * 4)
+    rec.mark_failed(4, 0)
+    rec.record(0, 0.1, frame, center, [1, 2, 3], None)
+    rec.record(1, 0.2, frame, center, [1, 2, 3], None)
+    s = rec.summary()
+    assert s["time_to_encircle_s"] == pytest.approx(0.1)
+    for i in ("1", "2", "3"):
+        assert s["robots"][i]["mu_angle"] == pytest.approx(0.0, abs=1e-12)
+    assert s["robots"]["4"]["steps_on_circle"] == 0
+    assert s["live_at_end"] == [1, 2, 3]
+
+
+def test_a_rejoined_robot_is_scored_again_and_listed():
+    rec = MetricsRecorder(_scenario(3))
+    center = np.zeros(2)
+    frame = _on_circle(center, [0.0, 2 * math.pi / 3, 4 * math.pi / 3], radii=[3.0] * 3)
+    rec.mark_failed(3, 0)
+    rec.record(0, 0.1, frame, center, [1, 2], None)
+    rec.mark_rejoined(3, 1)
+    rec.record(1, 0.2, frame, center, [1, 2, 3], None)
+    s = rec.summary()
+    assert s["rejoined_robots"] == [{"robot_id": 3, "step": 1}] and s["live_at_end"] == [1, 2, 3]
+    assert s["robots"]["3"]["steps_on_circle"] == 1
+
+
 def test_metrics_json_has_the_schema_and_null_for_nan(tmp_path):
     rec = MetricsRecorder(_scenario(2))
     c = clearances(np.array([[0, 0], [0.5, 0]]), np.array([0.3, 0.3]), np.array([10, 0]), np.zeros((0, 2)), [],
@@ -152,7 +182,8 @@ def test_metrics_json_has_the_schema_and_null_for_nan(tmp_path):
     assert set(data) == {
         "schema_version", "scenario", "seed", "steps", "duration_s", "noise_convention", "pairing",
         "distance_filter", "collisions", "collision_events", "min_clearance_m", "min_robot_clearance_m",
-        "min_obstacle_clearance_m", "time_to_encircle_s", "failed_robots", "robots",
+        "min_obstacle_clearance_m", "time_to_encircle_s", "failed_robots", "rejoined_robots", "live_at_end",
+        "robots",
     }
     assert data["schema_version"] == 1 and data["scenario"] == "metrics-test" and data["seed"] == 42
     assert data["steps"] == 2 and data["duration_s"] == pytest.approx(0.2)

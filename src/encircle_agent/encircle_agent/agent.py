@@ -120,6 +120,20 @@ class Agent:
         self.diagnostics: StepDiagnostics | None = None
         self.stage_s: dict[str, float] = dict.fromkeys(STAGES, 0.0)
         self.clock = time.perf_counter  # of stage_s; a node under CPU contention may use time.thread_time
+        self._joined_mid_run = False
+        self.hold_steps = 0  # steps left to stand still (a robot that joined a run in progress)
+
+    def join_mid_run(self, hold_steps: int) -> None:
+        """Prepare to join a run in progress (a restarted robot) from the prior, before the first step.
+
+        The EKF starts from the prior (the scenario pose, P0) wherever the robot now is, so the
+        robot stands still for ``hold_steps`` steps while its GPS updates pull the estimate to
+        where it is; its first consensus has no warm-up rounds (the team has none to match).
+        """
+        if self._started:
+            raise ValueError(f"robot {self.robot_id}: join_mid_run after the first step")
+        self._joined_mid_run = True
+        self.hold_steps = max(0, int(hold_steps))
 
     # -- 1. sensing and local information ----------------------------------------------------
 
@@ -173,7 +187,7 @@ class Agent:
         F, a = self.belief.local(self.robot_id, position, self.estimator.position_covariance,
                                  self._measured)
         rounds = self.scenario.consensus.rounds
-        if not self._started:
+        if not self._started and not self._joined_mid_run:
             # REFERENCE §3: a warm-up of consensus before the first motion; here as extra
             # rounds of the first step's consensus.
             rounds += self.scenario.consensus.warmup_rounds
@@ -262,6 +276,11 @@ class Agent:
             mode, goal = "stopped", position.copy()
             linear, angular = np.zeros(2), 0.0
             reason = "non-finite estimate: stopping"
+        elif self.hold_steps > 0:
+            self.hold_steps -= 1
+            mode, goal = "stopped", position.copy()
+            linear, angular = np.zeros(2), 0.0
+            reason = f"re-localising after a restart ({self.hold_steps} steps left)"
         else:
             plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing)
             mode, goal = plan.mode, plan.goal_m

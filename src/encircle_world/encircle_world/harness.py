@@ -98,8 +98,12 @@ class HarnessResult:
 
 def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]], None] | None = None,
                 keep_reports: bool = False, max_steps: int | None = None,
-                observer: HarnessObserver | None = None) -> HarnessResult:
-    """Run ``scenario`` to its end and return the trajectories, estimates and metrics."""
+                observer: HarnessObserver | None = None, failures: Mapping[int, int] | None = None) -> HarnessResult:
+    """Run ``scenario`` to its end and return the trajectories, estimates and metrics.
+
+    ``failures`` maps a robot id to the step at which it fails (as the world declares a silent
+    robot failed: it stops and stays a body and an obstacle).
+    """
     world = World(scenario)
     ids = world.robot_ids
     agents = {i: Agent(scenario, i) for i in ids}
@@ -110,6 +114,9 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
     observer = observer if observer is not None else HarnessObserver()
     observer.start(world, agents)
     while not world.done and world.step < step_limit:
+        for i, step in (failures or {}).items():
+            if step == world.step:
+                world.fail(i)
         gps, detections, links = world.sense()
         live = [i for i in ids if i in world.live_ids]
         radio.set_links(links)

@@ -43,7 +43,9 @@ Definitions (T the true target, R the formation radius, ε its tolerance):
     min_robot_clearance_m: float|null
     min_obstacle_clearance_m: float|null   # punctual or extended obstacles
     time_to_encircle_s: float|null
-    failed_robots: [{robot_id, step}]
+    failed_robots: [{robot_id, step}]    # declared failed at step (silent past the world's timeout)
+    rejoined_robots: [{robot_id, step}]  # live again from step (a restarted robot process)
+    live_at_end: [int]                   # the robots live at the end of the run
     robots: {"<id>": {dynamics, mu_distance, sigma_distance, mu_angle, sigma_angle,
                       steps_in_range, steps_on_circle}}
         # steps_in_range: scored steps with ‖x − T‖ ≤ R_c; steps_on_circle: scored steps in S
@@ -132,10 +134,18 @@ class MetricsRecorder:
         self._active: set[tuple[str, int, int]] = set()
         self._events: list[dict] = []
         self._failed: list[dict] = []
+        self._rejoined: list[dict] = []
+        self._live_at_end: set[int] = set(self.robot_ids)
 
     def mark_failed(self, robot_id: int, step: int) -> None:
         """Note that ``robot_id`` failed at ``step`` (listed in ``failed_robots``)."""
         self._failed.append({"robot_id": int(robot_id), "step": int(step)})
+        self._live_at_end.discard(int(robot_id))
+
+    def mark_rejoined(self, robot_id: int, step: int) -> None:
+        """Note that a failed ``robot_id`` is live again from ``step`` (listed in ``rejoined_robots``)."""
+        self._rejoined.append({"robot_id": int(robot_id), "step": int(step)})
+        self._live_at_end.add(int(robot_id))
 
     def record(self, step: int, t_s: float, robot_positions: Mapping[int, np.ndarray], target_position: np.ndarray,
                live_ids: Iterable[int], clearance: Clearance | None) -> None:
@@ -213,6 +223,8 @@ class MetricsRecorder:
             "min_obstacle_clearance_m": self._min["obstacle"],
             "time_to_encircle_s": self._time_to_encircle,
             "failed_robots": list(self._failed),
+            "rejoined_robots": list(self._rejoined),
+            "live_at_end": sorted(self._live_at_end),
             "robots": robots,
         }
 

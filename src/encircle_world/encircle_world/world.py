@@ -9,8 +9,9 @@ obstacles, advances the clock, computes the clearances and records the metrics.
 Randomness: one Generator per entity and stream (``entity_rng``): "motion", "gps" and
 "camera" per robot, "radio" once (entity 0), "obstacle" per punctual obstacle. A live robot
 draws its process noise every step, moving or not; a failed robot draws nothing.
-Robots start exactly at their scenario pose. A failed robot stops forever but stays a body:
-it is detected, collidable, and has no radio links.
+Robots start exactly at their scenario pose. A failed robot stops but stays a body: it is
+detected, collidable, and has no radio links, until ``rejoin`` makes it live again (a
+restarted robot process) from where it stands.
 """
 
 from __future__ import annotations
@@ -201,12 +202,20 @@ class World:
         self.metrics.record(k, self.t_s, self._position_map(), self._target, self._live, self.last_clearance)
 
     def fail(self, robot_id: int) -> None:
-        """Mark ``robot_id`` failed: it stops forever and stays a body (detected, collidable)."""
+        """Mark ``robot_id`` failed: it stops and stays a body (detected, collidable) until ``rejoin``."""
         if robot_id not in self.robot_ids:
             raise KeyError(f"no robot with id {robot_id} (roster: {list(self.robot_ids)})")
         if robot_id in self._live:
             self._live.discard(robot_id)
             self.metrics.mark_failed(robot_id, self.step)
+
+    def rejoin(self, robot_id: int) -> None:
+        """Make a failed ``robot_id`` live again from the next ``sense()`` on (it moves from where it stopped)."""
+        if robot_id not in self.robot_ids:
+            raise KeyError(f"no robot with id {robot_id} (roster: {list(self.robot_ids)})")
+        if robot_id not in self._live:
+            self._live.add(robot_id)
+            self.metrics.mark_rejoined(robot_id, self.step)
 
     def _live_only(self, gps: dict[int, GpsFix], detections: dict[int, Detections],
                    links: LinkTable) -> tuple[dict[int, GpsFix], dict[int, Detections], LinkTable]:
