@@ -5,9 +5,14 @@ drives ``Agent``'s consensus rounds from ``/radio/consensus`` and publishes the 
 the watch topics. It is a state machine run by subscription callbacks and a 20 ms timer on
 the steady clock; no callback ever blocks.
 
-1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the world's first input)
-   once the consensus topic is matched with every robot (publishers and subscriptions) and
-   the world's topics are matched.
+1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the first step begins),
+   stamped with the process's start time (its incarnation), once the consensus topic is
+   matched with every robot (publishers and subscriptions; with the live robots of the link
+   table once one arrived) and the world's topics are matched. A process whose first link
+   table shows a run in progress (a restarted robot) keeps announcing: the world takes it
+   back from its next step. Its EKF starts from the prior (the scenario pose, P0), so it
+   stands still for ``rejoin_hold_steps`` steps (default 10) while GPS pulls the estimate to
+   where it is, and its first consensus has no warm-up rounds.
 2. Step k: once gps(k), detections(k) and links(k) are held, ``begin_step``; per round r,
    send the own packet first, then absorb when the packets (k, r) of every awaited linked
    sender are held (``Agent.consensus_awaited``: all of ``links.senders_to(me)`` for the
@@ -22,7 +27,8 @@ the steady clock; no callback ever blocks.
    ``cmd_vel`` (stamped t_k), estimate, target_estimate, goal, cell and mode, and every
    ``cell_stage_steps`` steps (default 10, 0: never) the cell's construction stages (Fig. 6).
 3. End: exit on the world's ``/robots/shutdown``, or after ``world_timeout_s`` without any
-   world input while idle (twice that before the first input).
+   world input while idle (twice that before the first input), with exit status 1 and the
+   error "no input from the world for N s (the world process is gone or stuck); exiting".
 
 Run one robot: ``python -m encircle_agent.robot_node --ros-args -p robot_id:=1 -p
 scenario:=<path|name>`` (or ``ros2 run encircle_agent robot_node ...``); every robot of the
@@ -63,6 +69,7 @@ from .step_profile import StepProfile, profile_dir
 
 ROUND_TIMEOUT_S = 2.0
 WORLD_TIMEOUT_S = 30.0
+REJOIN_HOLD_STEPS = 10
 TICK_S = 0.02
 READY_PERIOD_S = 0.5
 WARN_PERIOD_S = 5.0
@@ -166,6 +173,7 @@ class RobotNode(Node):
         seed = int(self.declare_parameter("seed", -1).value)
         self.round_timeout_s = declare_float(self, "round_timeout_s", ROUND_TIMEOUT_S)
         self.world_timeout_s = declare_float(self, "world_timeout_s", WORLD_TIMEOUT_S)
+        self.rejoin_hold_steps = int(self.declare_parameter("rejoin_hold_steps", REJOIN_HOLD_STEPS).value)
         self.cell_stage_steps = int(self.declare_parameter("cell_stage_steps", codecs.CELL_STAGE_STEPS).value)
         if scenario is None:
             scenario = load_scenario(path, seed=None if seed < 0 else seed)
@@ -221,6 +229,10 @@ class RobotNode(Node):
         self._idle_since_s = time.monotonic()
         self._last_ready_s = -float("inf")
         self._announced = False
+        self.incarnation_s = time.time()  # tells the world a restarted process from the one it knew
+        self._live_roster: tuple[int, ...] | None = None  # the live robots of the last link table
+        self._joining = False  # a run is in progress and this process is not (yet) in it
+        self.joined_at: int | None = None  # the first step this process took part in
         self.declared_failed = False
         self.gave_up: Counter[int] = Counter()  # per sender: steps this robot went on without it
         self.finished = False
@@ -272,7 +284,14 @@ class RobotNode(Node):
         self._world_input()
         if table.step <= self._last_step or table.step == self._step:
             return
+        self._live_roster = table.robot_ids
         if self.robot_id not in table.robot_ids:
+            if self.joined_at is None:  # a new process (restarted) and the world counts this robot failed
+                if not self._joining:
+                    self._joining = True
+                    self.get_logger().warning(f"robot {self.robot_id}: the run is at step {table.step} and the "
+                                              "world counts this robot failed; asking to rejoin")
+                return
             if not self.declared_failed:
                 self.declared_failed = True
                 self.get_logger().error(f"the world declared robot {self.robot_id} failed (absent from the "
@@ -349,6 +368,12 @@ class RobotNode(Node):
                 del buffer[k]
         for key in [key for key in self._mail if key[0] < step]:
             del self._mail[key]
+        if self.joined_at is None:
+            self.joined_at = step
+            if step > 0:
+                self.agent.join_mid_run(self.rejoin_hold_steps)
+                self.get_logger().warning(f"robot {self.robot_id}: joined the run at step {step} from the prior; "
+                                          f"standing still for {self.rejoin_hold_steps} steps to re-localise")
         self.agent.begin_step(step, gps.stamp_s, gps, dets, links)
         self._step = step
         self._senders = links.senders_to(self.robot_id)
@@ -416,7 +441,8 @@ class RobotNode(Node):
     # -- deadlines ---------------------------------------------------------------------------------
 
     def _matched(self) -> bool:
-        n = len(self.roster)
+        live = self.roster if self._live_roster is None else set(self._live_roster) | {self.robot_id}
+        n = len(live)
         return (self._consensus_pub.get_subscription_count() >= n
                 and publisher_count(self, self._consensus_sub) >= n
                 and self._cmd_pub.get_subscription_count() >= 1
@@ -427,8 +453,8 @@ class RobotNode(Node):
         if self.finished:
             return
         now = time.monotonic()
-        if not self._heard_world and now - self._last_ready_s >= READY_PERIOD_S and self._matched():
-            self._ready_pub.publish(codecs.encode_ready(self.robot_id))
+        if self.joined_at is None and now - self._last_ready_s >= READY_PERIOD_S and self._matched():
+            self._ready_pub.publish(codecs.encode_ready(self.robot_id, self.incarnation_s))
             self._last_ready_s = now
             if not self._announced:
                 self._announced = True
@@ -440,8 +466,8 @@ class RobotNode(Node):
         elif self._step is None:
             limit = self.world_timeout_s if self._heard_world else 2.0 * self.world_timeout_s
             if now - self._idle_since_s > limit:
-                self.get_logger().error(f"robot {self.robot_id}: no input from the world for {limit:.0f} s; "
-                                        "exiting")
+                self.get_logger().error(f"robot {self.robot_id}: no input from the world for {limit:g} s "
+                                        "(the world process is gone or stuck); exiting")
                 self.finished = True
                 self.exit_code = 1
 

@@ -12,6 +12,12 @@ callbacks and a 20 ms timer on the steady clock; no callback ever blocks.
    ``/world/markers`` and ``/world/metrics`` (stamped t_{k+1}) and go on with step k+1.
    With ``realtime`` the world ticks every dt on the wall clock instead, and a late robot
    keeps its last command.
+   Rejoin: every robot process stamps its ready announcements with its own start time (its
+   incarnation). A ready from a failed robot, or from a live one with a new incarnation (a
+   process restarted before the timeout), asks to rejoin: the world stops waiting for that
+   robot's command of the current step, makes it live again from the next step (it is given
+   that step's readings and links like everyone), and re-sends it the step's inputs while it
+   keeps announcing (its first inputs may have gone out before its subscriptions matched).
 3. End: publish the summary (``/world/summary``, latched) and the shutdown order
    (``/robots/shutdown``, latched), then write ``metrics.json`` and ``trajectories.npz`` to
    the run folder ``out``. Interrupted (Ctrl-C, SIGTERM), it writes them too, with
@@ -138,6 +144,12 @@ class WorldNode(Node):
         self._step_wall_s: list[float] = []  # perf_counter time each step's inputs went out
         self._step_cpu_s: list[float] = []  # and the process's CPU time then
         self._ready: set[int] = set()
+        self._incarnation: dict[int, int] = {}  # robot → the stamp of its process's ready announcements
+        self._rejoining: set[int] = set()  # asked to rejoin; live again from the next step
+        self._admitted: dict[int, int] = {}  # rejoined robot → its first step, until its first command
+        self._step_inputs: dict[int, tuple] = {}  # robot → (gps, detections) messages of the current step
+        self._links_msg = None
+        self._live_since_s: dict[int, float] = {}  # real time: when a rejoined robot became live
         self._commands: dict[int, Command] = {}
         self._latest: dict[int, tuple[Command, float]] = {}  # realtime: last command and its arrival
         self._deadline_s = 0.0
@@ -175,9 +187,53 @@ class WorldNode(Node):
         robot_id = codecs.decode_ready(msg, self.ids)
         if self._rejected(robot_id, "ready"):
             return
-        if robot_id not in self._ready:
-            self._ready.add(robot_id)
-            self.get_logger().info(f"robot {robot_id} ready ({len(self._ready)}/{len(self.ids)})")
+        incarnation = codecs.nanoseconds_from_stamp(msg.stamp)
+        if self._state == WAITING:
+            self._incarnation[robot_id] = incarnation
+            if robot_id not in self._ready:
+                self._ready.add(robot_id)
+                self.get_logger().info(f"robot {robot_id} ready ({len(self._ready)}/{len(self.ids)})")
+            return
+        if self._state != RUNNING:
+            return
+        restarted = incarnation != self._incarnation.get(robot_id)
+        if robot_id in self._rejoining:
+            return
+        if robot_id not in self.world.live_ids or restarted:
+            self._incarnation[robot_id] = incarnation
+            self._rejoining.add(robot_id)
+            self._admitted.pop(robot_id, None)
+            how = "was declared failed" if robot_id not in self.world.live_ids else "restarted within the timeout"
+            self.get_logger().warning(f"robot {robot_id} asks to rejoin at step {self.world.step} ({how}, new "
+                                      "process): live again from the next step")
+            if not self.realtime and self._all_commands_in():
+                self._advance()
+        elif robot_id in self._admitted and robot_id not in self._commands:
+            self._resend_inputs(robot_id)  # still announcing: it may have missed this step's inputs
+
+    def _resend_inputs(self, robot_id: int) -> None:
+        gps, detections = self._step_inputs.get(robot_id, (None, None))
+        for pub, msg in ((self._gps_pub[robot_id], gps), (self._detections_pub[robot_id], detections),
+                         (self._links_pub, self._links_msg)):
+            if msg is not None:
+                pub.publish(msg)
+
+    def _expected(self) -> frozenset[int]:
+        """Return the robots whose command of this step the world waits for (live, not rejoining)."""
+        return self.world.live_ids - self._rejoining
+
+    def _all_commands_in(self) -> bool:
+        return self._expected() <= self._commands.keys()
+
+    def _admit_rejoining(self) -> None:
+        """Make the robots that asked to rejoin live from the step about to be published."""
+        for i in sorted(self._rejoining):
+            self.world.rejoin(i)  # no-op if it was still live (restarted within the timeout)
+            self._admitted[i] = self.world.step
+            self._mode_counts[i] = self.world.step  # its next mode answers this step
+            self._live_since_s[i] = time.monotonic()
+            self.get_logger().info(f"robot {i} rejoined at step {self.world.step}")
+        self._rejoining.clear()
 
     def _unmatched(self) -> list[str]:
         """Return what still keeps the run from starting (empty when every peer is matched)."""
@@ -211,12 +267,14 @@ class WorldNode(Node):
         stamp_s = codecs.sim_time_s(k, self.dt_s)
         gps, detections, links = self.world.sense()
         self._clock_pub.publish(codecs.encode_clock(stamp_s))
+        self._step_inputs = {}
         for i in self.ids:
             if i in gps:
-                self._gps_pub[i].publish(codecs.encode_gps_fix(gps[i]))
-            if i in detections:
-                self._detections_pub[i].publish(codecs.encode_detections(detections[i]))
-        self._links_pub.publish(codecs.encode_link_table(links))
+                self._step_inputs[i] = (codecs.encode_gps_fix(gps[i]), codecs.encode_detections(detections[i]))
+                self._gps_pub[i].publish(self._step_inputs[i][0])
+                self._detections_pub[i].publish(self._step_inputs[i][1])
+        self._links_msg = codecs.encode_link_table(links)
+        self._links_pub.publish(self._links_msg)
         self._step_pub.publish(codecs.encode_step(k, self.dt_s))
         self._commands = {}
         self._deadline_s = time.monotonic() + self.command_timeout_s
@@ -232,12 +290,13 @@ class WorldNode(Node):
             if command.step <= self.world.step:
                 self._latest[robot_id] = (command, time.monotonic())
             return
-        if command.step != self.world.step:
+        if command.step != self.world.step or robot_id in self._rejoining:
             self.get_logger().warning(f"dropped robot {robot_id}'s command for step {command.step} "
                                       f"during step {self.world.step}", throttle_duration_sec=WARN_PERIOD_S)
             return
         self._commands[robot_id] = command
-        if len(self._commands) == len(self.world.live_ids):
+        self._admitted.pop(robot_id, None)
+        if self._all_commands_in():
             self._advance()
 
     def _advance(self) -> None:
@@ -250,6 +309,7 @@ class WorldNode(Node):
         if self.world.done:
             self._end_run()
         else:
+            self._admit_rejoining()
             self._publish_step()
 
     def _on_tick(self) -> None:
@@ -265,11 +325,10 @@ class WorldNode(Node):
                 self.finished = True
                 self._state = DONE
         elif self._state == RUNNING and not self.realtime:
-            live = self.world.live_ids
-            if len(self._commands) >= len(live):
+            if self._all_commands_in():
                 self._advance()  # nobody left to wait for
             elif now > self._deadline_s:
-                for i in sorted(live - self._commands.keys()):
+                for i in sorted(self._expected() - self._commands.keys()):
                     self._declare_failed(i, f"sent no command for step {self.world.step} within "
                                             f"{self.command_timeout_s:.1f} s")
                 self._advance()
@@ -286,7 +345,7 @@ class WorldNode(Node):
             return
         now = time.monotonic()
         for i in sorted(self.world.live_ids):
-            last_s = self._latest[i][1] if i in self._latest else self._run_started_s
+            last_s = self._latest[i][1] if i in self._latest else self._live_since_s.get(i, self._run_started_s)
             if now - last_s > self.command_timeout_s:
                 self._declare_failed(i, f"sent no command for {self.command_timeout_s:.1f} s")
         self._commands = {i: c for i, (c, _) in self._latest.items() if i in self.world.live_ids}
@@ -295,6 +354,7 @@ class WorldNode(Node):
     def _declare_failed(self, robot_id: int, why: str) -> None:
         self.world.fail(robot_id)  # also marks it failed in the metrics
         self._latest.pop(robot_id, None)
+        self._admitted.pop(robot_id, None)
         self.get_logger().error(f"robot {robot_id} {why}: declared failed at step {self.world.step}; "
                                 "it stops and stays an obstacle")
 
