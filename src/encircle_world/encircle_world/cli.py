@@ -6,7 +6,9 @@ folder, from its recording), ``experiment`` (the paper's experiments over many s
 ``check-scenario`` (validate and print a resolved scenario), ``bench`` (steps/s, stage times,
 rounds, bytes and memory of the harness and the ROS layouts, against the raw round floor) and ``topic``
 (``list|echo|hz`` on live topics, see ``encircle_msgs_py.topic_tool``). Exit codes: 0
-success, 1 a run failed (collision, dead node), 2 bad input, 130 interrupted.
+success, 1 a run failed (collision, the world process failed), 2 bad input, 3 the run never
+started, 4 degraded (the run ended but a robot failed and did not rejoin, or a robot process
+died), 130 interrupted (``launcher.EXIT_*``).
 """
 
 from __future__ import annotations
@@ -42,6 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="ros mode: host every robot node in one process and one executor")
     run.add_argument("--realtime", action="store_true",
                      help="ros mode: the world ticks on the wall clock; a late robot keeps its last command")
+    run.add_argument("--respawn", action="store_true",
+                     help="ros mode: start a robot process again if it dies during the run (it rejoins)")
+    run.add_argument("--command-timeout", type=float, metavar="S",
+                     help="ros mode: the world declares a robot failed after S s without its command (default 10)")
+    run.add_argument("--world-timeout", type=float, metavar="S",
+                     help="ros mode: a robot exits after S s without input from the world (default 30)")
+    run.add_argument("--round-timeout", type=float, metavar="S",
+                     help="ros mode: a robot re-sends a consensus round after S s, gives up after 2 S (default 2)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--report", action="store_true", help="make the report (plots, animation) at the end")
 
@@ -55,8 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--no-animation", action="store_true", help="plots only, no GIF/MP4")
 
     experiment = sub.add_parser("experiment", help="run one of the paper's experiments over many seeds")
-    experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "all"))
-    experiment.add_argument("--seeds", type=int, help="how many seeds (default: 20 for fig5/table1, 10 for tables)")
+    experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "all"))
+    experiment.add_argument("--seeds", type=int, help="how many seeds (default: 20 for fig5/table1, 10 for tables, 5 per level for loss)")
     experiment.add_argument("--jobs", type=int, help="parallel processes (default: every core)")
     experiment.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
     experiment.add_argument("--tiny", action="store_true", help="a few steps and two seeds (for tests)")
@@ -117,12 +127,20 @@ def _run(args: argparse.Namespace) -> int:
         for problem in err.problems:
             print(problem, file=sys.stderr)
         return 2
+    problem = _timeout_problem(args)
+    if problem:
+        print(f"encircle run: {problem}", file=sys.stderr)
+        return 2
     run_dir = args.out if args.out is not None else default_run_dir(scenario)
     if args.mode == "ros":
         from .launcher import run_ros
 
+        world_params = {} if args.command_timeout is None else {"command_timeout_s": args.command_timeout}
+        robot_params = {name: value for name, value in (("world_timeout_s", args.world_timeout),
+                                                         ("round_timeout_s", args.round_timeout)) if value is not None}
         code = run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
-                       realtime=args.realtime, quiet=args.quiet)
+                       realtime=args.realtime, quiet=args.quiet, respawn=args.respawn,
+                       world_params=world_params, robot_params=robot_params)
         if args.report and code != 130:
             code = max(code, _report(Path(run_dir).resolve(), None, True))
         return code
@@ -152,6 +170,22 @@ def _run(args: argparse.Namespace) -> int:
     if args.report:
         code = max(code, _report(run_dir, None, True))
     return code
+
+
+def _timeout_problem(args: argparse.Namespace) -> str:
+    """Return why the timeouts do not fit together ('' if they do)."""
+    for name in ("command_timeout", "world_timeout", "round_timeout"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            return f"--{name.replace('_', '-')}: {value} is not a positive number of seconds"
+    command = 10.0 if args.command_timeout is None else args.command_timeout
+    round_ = 2.0 if args.round_timeout is None else args.round_timeout
+    if command <= 2 * round_:
+        # A robot waits 2 round timeouts for a silent neighbour before it goes on without it;
+        # a shorter command timeout would declare the whole team failed with the one robot.
+        return (f"--command-timeout ({command:g} s) must exceed twice the round timeout ({round_:g} s), "
+                "or a robot waiting for a silent neighbour is declared failed with it")
+    return ""
 
 
 class _StepInterrupt:
@@ -199,7 +233,9 @@ def _experiment(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"encircle experiment: {err}", file=sys.stderr)
         return 2
-    names = [args.name] if args.name != "all" else ["fig5", "table1", "table2", "table3", "fig7"]
+    from .experiments import EXPERIMENTS
+
+    names = [args.name] if args.name != "all" else list(EXPERIMENTS)
     for name in names:
         print((args.out / name / f"{name}.md").read_text())
     print(f"results in {folder.parent if args.name == 'all' else folder}")

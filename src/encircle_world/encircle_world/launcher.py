@@ -8,8 +8,22 @@ progress lines the world prints on its stdout, writes every node's output to
 ``<run>/logs/<node>.log``, and on Ctrl-C (or SIGTERM) sends SIGINT to every node's group, then
 SIGTERM after a grace period, then SIGKILL; the world writes ``metrics.json`` in any case.
 
-Exit status: 0 success; 1 a node died or failed, a collision happened or no metrics were
-written; 130 interrupted.
+Faults: a robot process that dies is reported at once and the run goes on (the world declares
+the robot failed after ``command_timeout_s`` and it stays an obstacle); with ``respawn`` the
+launcher starts it again (at most ``MAX_RESPAWNS`` times per robot) and it rejoins. When the
+world process ends, the robots get ``ROBOT_EXIT_S`` to obey its shutdown order (or to notice
+it is gone), then they are stopped. Nothing is waited for without a deadline.
+
+Exit status (``EXIT_*``):
+
+* 0 — the run ended, every robot live at the end, no collision;
+* 1 — a collision happened, or the world process failed (died, crashed, wrote no metrics);
+* 2 — bad input (the scenario or an option; from the nodes too);
+* 3 — the run never started (the world's ``start_timeout_s``);
+* 4 — degraded: the run ended and its folder is complete, but a robot failed and did not
+  rejoin, or a robot process died and was not restarted;
+* 130 — interrupted (Ctrl-C or SIGTERM); the folder is complete, ``metrics.json`` says
+  ``"interrupted": true``.
 """
 
 from __future__ import annotations
@@ -30,7 +44,7 @@ from typing import IO
 from encircle_msgs_py.scenario import Scenario
 
 from . import progress as progress_bar
-from .run_folder import metrics_table, write_scenario
+from .run_folder import metrics_table, write_placeholder, write_scenario
 
 PROGRESS_PREFIX = "ENCIRCLE_PROGRESS"
 DOMAIN_RANGE = (100, 199)
@@ -38,6 +52,9 @@ INTERRUPT_GRACE_S = 5.0  # after SIGINT, before SIGTERM
 TERMINATE_GRACE_S = 3.0  # after SIGTERM, before SIGKILL
 ROBOT_EXIT_S = 10.0  # how long robots may take to obey the world's shutdown
 POLL_S = 0.1
+MAX_RESPAWNS = 3  # per robot, with respawn
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_STARTED, EXIT_DEGRADED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 
 
 def format_progress(t_s: float, modes: Mapping[str, int], clearance_m: float) -> str:
@@ -71,19 +88,27 @@ def ros_environment(base: Mapping[str, str] | None = None, rng: random.Random | 
     return env
 
 
-def world_command(scenario_path: Path, run_dir: Path, realtime: bool = False) -> list[str]:
-    """Return the world node's command line."""
+def _params(values: Mapping[str, object] | None) -> list[str]:
+    out: list[str] = []
+    for name, value in (values or {}).items():
+        out += ["-p", f"{name}:={str(value).lower() if isinstance(value, bool) else value}"]
+    return out
+
+
+def world_command(scenario_path: Path, run_dir: Path, realtime: bool = False,
+                  params: Mapping[str, object] | None = None) -> list[str]:
+    """Return the world node's command line (``params``: more node parameters, e.g. command_timeout_s)."""
     return [sys.executable, "-m", "encircle_world.world_node", "--ros-args",
             "-p", f"scenario:={scenario_path}", "-p", f"out:={run_dir}", "-p", "use_sim_time:=true",
-            "-p", "progress:=true", "-p", f"realtime:={'true' if realtime else 'false'}"]
+            "-p", "progress:=true", "-p", f"realtime:={'true' if realtime else 'false'}", *_params(params)]
 
 
-def robot_command(scenario_path: Path, robot_id: int | None) -> list[str]:
+def robot_command(scenario_path: Path, robot_id: int | None, params: Mapping[str, object] | None = None) -> list[str]:
     """Return one robot node's command line, or (``robot_id`` None) that of every robot in one process."""
     which = ["--all"] if robot_id is None else []
-    params = [] if robot_id is None else ["-p", f"robot_id:={robot_id}"]
-    return [sys.executable, "-m", "encircle_agent.robot_node", *which, "--ros-args", *params,
-            "-p", f"scenario:={scenario_path}", "-p", "use_sim_time:=true"]
+    ids = [] if robot_id is None else ["-p", f"robot_id:={robot_id}"]
+    return [sys.executable, "-m", "encircle_agent.robot_node", *which, "--ros-args", *ids,
+            "-p", f"scenario:={scenario_path}", "-p", "use_sim_time:=true", *_params(params)]
 
 
 @dataclass
@@ -93,6 +118,8 @@ class Child:
     name: str
     process: subprocess.Popen
     log: IO[str]
+    command: tuple[str, ...] = ()
+    respawns: int = 0
 
     @property
     def alive(self) -> bool:
@@ -104,7 +131,7 @@ def _start(name: str, command: list[str], env: dict[str, str], logs: Path, pipe_
     process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
                                stdout=subprocess.PIPE if pipe_stdout else log,
                                stderr=log, text=True, start_new_session=True)
-    return Child(name, process, log)
+    return Child(name, process, log, tuple(command))
 
 
 def _signal(child: Child, sig: int) -> None:
@@ -151,9 +178,25 @@ def _on_sigterm(signum, frame) -> None:
     raise _Terminated
 
 
+def _describe(returncode: int) -> str:
+    if returncode < 0:
+        try:
+            return f"killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"killed by signal {-returncode}"
+    return f"status {returncode}"
+
+
 def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = False,
-            realtime: bool = False, quiet: bool = False) -> int:
-    """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status."""
+            realtime: bool = False, quiet: bool = False, respawn: bool = False,
+            world_params: Mapping[str, object] | None = None,
+            robot_params: Mapping[str, object] | None = None) -> int:
+    """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status (``EXIT_*``).
+
+    ``respawn``: start a robot process again when it dies during the run (it rejoins);
+    ``world_params`` / ``robot_params``: more node parameters (``command_timeout_s``,
+    ``world_timeout_s``, ``round_timeout_s``, ...).
+    """
     run_dir = Path(run_dir).resolve()
     write_scenario(run_dir, scenario)
     scenario_path = run_dir / "scenario.yaml"
@@ -166,6 +209,7 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
           f"{'real time' if realtime else 'lockstep'}; logs in {logs}", file=sys.stderr)
     bar = None if quiet else progress_bar.ProgressBar(scenario)
     children: list[Child] = []
+    world: Child | None = None
     reader = None
     interrupted = False
     previous_term = signal.signal(signal.SIGTERM, _on_sigterm)
@@ -174,22 +218,35 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         if robots_in_one_process:
-            children.append(_start("robots", robot_command(scenario_path, None), env, logs))
+            children.append(_start("robots", robot_command(scenario_path, None, robot_params), env, logs))
         else:
-            children += [_start(f"robot_{i}", robot_command(scenario_path, i), env, logs)
+            children += [_start(f"robot_{i}", robot_command(scenario_path, i, robot_params), env, logs)
                          for i in scenario.robot_ids]
-        world = _start("world", world_command(scenario_path, run_dir, realtime), env, logs, pipe_stdout=True)
+        world = _start("world", world_command(scenario_path, run_dir, realtime, world_params), env, logs,
+                       pipe_stdout=True)
         children.insert(0, world)
         reader = threading.Thread(target=_read_world, args=(world.process.stdout, world.log, bar), daemon=True)
         reader.start()
-        reported: set[str] = set()
+        reported: set[int] = set()
         while world.alive:
-            for c in children[1:]:
-                if not c.alive and c.name not in reported:
-                    reported.add(c.name)
-                    print(f"\nencircle: {c.name} exited early with status {c.process.returncode}",
+            for n, c in enumerate(children[1:], start=1):
+                if c.alive or c.process.pid in reported or c.process.returncode == 0:
+                    continue  # a robot that exits 0 obeyed the world's shutdown order
+                reported.add(c.process.pid)
+                print(f"\nencircle: {c.name} exited early ({_describe(c.process.returncode)}); the run goes on",
+                      file=sys.stderr)
+                if respawn and c.respawns < MAX_RESPAWNS and world.alive:
+                    c.log.write(f"[launcher] {c.name} {_describe(c.process.returncode)}: starting it again\n")
+                    c.log.close()
+                    again = _start(c.name, list(c.command), env, logs)
+                    again.respawns = c.respawns + 1
+                    children[n] = again
+                    print(f"encircle: started {c.name} again ({again.respawns}/{MAX_RESPAWNS}); it rejoins",
                           file=sys.stderr)
             time.sleep(POLL_S)
+        if world.process.returncode != 0:
+            print(f"\nencircle: the world process ended ({_describe(world.process.returncode)}); "
+                  f"the robots get {ROBOT_EXIT_S:.0f} s to exit", file=sys.stderr)
         deadline = time.monotonic() + ROBOT_EXIT_S
         while any(c.alive for c in children) and time.monotonic() < deadline:
             time.sleep(POLL_S)
@@ -206,10 +263,19 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
             c.log.close()
         if bar is not None:
             bar.close()
-    return _outcome(run_dir, children, interrupted)
+    world_missing = not (run_dir / "metrics.json").exists()
+    if world_missing:
+        # The world died (or was stopped) before it could write anything: leave a folder that
+        # still parses, and say why.
+        code = world.process.returncode if world is not None else None
+        write_placeholder(run_dir, scenario, "interrupted before the world node was up" if interrupted
+                          else f"the world process ended ({_describe(code if code is not None else 0)}) "
+                               "without writing metrics.json")
+    return _outcome(run_dir, world, [c for c in children if c is not world], interrupted, world_missing)
 
 
-def _outcome(run_dir: Path, children: list[Child], interrupted: bool) -> int:
+def _outcome(run_dir: Path, world: Child | None, robots: list[Child], interrupted: bool,
+             world_missing: bool = False) -> int:
     metrics_path = run_dir / "metrics.json"
     metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
     if metrics is not None:
@@ -217,19 +283,34 @@ def _outcome(run_dir: Path, children: list[Child], interrupted: bool) -> int:
     print(f"run folder: {run_dir}")
     if interrupted:
         print("encircle: interrupted", file=sys.stderr)
-        return 130
-    status = 0
+        return EXIT_INTERRUPTED
+    children = ([world] if world is not None else []) + robots
     for c in children:
         if c.process.returncode != 0:
-            print(f"encircle: {c.name} exited with status {c.process.returncode} (log: "
+            print(f"encircle: {c.name} exited with {_describe(c.process.returncode)} (log: "
                   f"{run_dir / 'logs' / (c.name + '.log')})", file=sys.stderr)
-            status = 1
-    if metrics is None:
+    if world is None:
+        return EXIT_FAILED
+    if world.process.returncode in (EXIT_BAD_INPUT, EXIT_NOT_STARTED):
+        return world.process.returncode
+    if any(c.process.returncode == EXIT_BAD_INPUT for c in robots):
+        return EXIT_BAD_INPUT
+    if metrics is None or world_missing:
         print(f"encircle: the world wrote no {metrics_path}", file=sys.stderr)
-        return 1
+        return EXIT_FAILED
+    if world.process.returncode != 0 or metrics.get("collisions", 0) or metrics.get("interrupted"):
+        return EXIT_FAILED
+    status = EXIT_OK
+    failed = sorted({f["robot_id"] for f in metrics.get("failed_robots", [])}
+                    - set(metrics.get("live_at_end", scenario_ids(metrics))))
     if metrics.get("failed_robots"):
-        print(f"encircle: robots failed during the run: {metrics['failed_robots']}", file=sys.stderr)
-        status = 1
-    if metrics.get("collisions", 0):
-        status = 1
+        print(f"encircle: robots failed during the run: {metrics['failed_robots']}; rejoined: "
+              f"{metrics.get('rejoined_robots', [])}", file=sys.stderr)
+    if failed or any(c.process.returncode != 0 for c in robots):
+        status = EXIT_DEGRADED
     return status
+
+
+def scenario_ids(metrics: dict) -> list[int]:
+    """Return the robot ids a metrics.json scores."""
+    return [int(i) for i in metrics.get("robots", {})]
