@@ -77,6 +77,7 @@ START_TIMEOUT_S = 60.0
 TICK_S = 0.02
 FINISH_LINGER_S = 2.0  # how long the world waits for the last step's watch messages
 WARN_PERIOD_S = 5.0
+LOG_EVERY_STEPS = 50
 EXIT_START_TIMEOUT = 3
 
 WAITING, RUNNING, FINISHING, DONE = "waiting", "running", "finishing", "done"
@@ -385,6 +386,10 @@ class WorldNode(Node):
         for topic, msg in watch.items():
             publishers[topic].publish(msg)
             self._log(topic, msg, stamp_ns)
+        if self.world.step % LOG_EVERY_STEPS == 0:  # a heartbeat in world.log, for whoever reads it later
+            self.get_logger().info(f"step {self.world.step} done (t = {self.world.t_s:.1f} s): "
+                                   f"{dict(sorted(modes.items()))}, min clearance "
+                                   f"{float(self.world.last_clearance.min_clearance_m):.2f} m")
         if self.progress:
             print(format_progress(self.world.t_s, modes, float(self.world.last_clearance.min_clearance_m)), flush=True)
 
