@@ -19,6 +19,7 @@ from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
 from encircle_world.launcher import format_progress, parse_progress, ros_environment  # noqa: E402
+from encircle_world.recording import read_recording  # noqa: E402
 
 from encircle_world import cli  # noqa: E402
 
@@ -98,30 +99,59 @@ def test_the_launcher_runs_the_system_and_writes_the_run_folder(tmp_path, extra,
     np.testing.assert_allclose(positions, harness_positions, rtol=0, atol=1e-9)
 
 
-def test_ctrl_c_stops_every_process_and_keeps_the_metrics(tmp_path):
-    command, out = launcher_command(tmp_path, 60.0)
+# When Ctrl-C lands: as soon as the nodes are spawned (the world is still importing), while they
+# discover each other (the world node is up, step 0 not begun: one robot is held with SIGSTOP
+# so that discovery cannot finish, and released with SIGCONT after the Ctrl-C), mid-run, and
+# after the world ended the run (it is writing the folder and the robots are exiting).
+CTRL_C_MOMENTS = {"startup": (60.0, None), "discovery": (60.0, "world up"), "mid_run": (60.0, "step 50 done"),
+                  "near_end": (3.0, "run ended at t")}
+
+
+@pytest.mark.parametrize("moment", list(CTRL_C_MOMENTS))
+def test_ctrl_c_at_any_moment_stops_every_process_and_leaves_a_readable_folder(tmp_path, moment):
+    duration_s, cue = CTRL_C_MOMENTS[moment]
+    command, out = launcher_command(tmp_path, duration_s)
     launcher = subprocess.Popen(command, env=launcher_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, start_new_session=True)
+    nodes: set[int] = set()
+    held: int | None = None
     try:
         world_log = out / "logs" / "world.log"
         deadline = time.monotonic() + RUN_TIMEOUT_S
-        while not (world_log.exists() and "starting step 0" in world_log.read_text()):
+        while not (world_log.exists() and (cue is None or cue in world_log.read_text())):
             assert launcher.poll() is None, launcher.communicate()[1][-3000:]
-            assert time.monotonic() < deadline, "the lockstep never started"
-            time.sleep(0.1)
-        time.sleep(0.5)
-        nodes = children_of(launcher.pid)
-        assert len(nodes) == 4  # the world and three robots
+            assert time.monotonic() < deadline, f"never reached {moment}"
+            nodes.update(children_of(launcher.pid))
+            if moment == "discovery" and held is None and nodes:
+                held = min(nodes)  # the first robot spawned
+                os.kill(held, signal.SIGSTOP)
+            time.sleep(0.02)
+        if held is not None:
+            time.sleep(1.0)  # the world is up and waiting for the held robot
+        started = "starting step 0" in world_log.read_text()
+        nodes.update(children_of(launcher.pid))
         launcher.send_signal(signal.SIGINT)
+        if held is not None:
+            time.sleep(0.2)
+            os.kill(held, signal.SIGCONT)  # it now takes the launcher's SIGINT
         _, stderr = launcher.communicate(timeout=STOP_TIMEOUT_S)
     finally:
+        if held is not None and alive(held):
+            os.kill(held, signal.SIGCONT)
         if launcher.poll() is None:
             os.killpg(launcher.pid, signal.SIGKILL)
     assert launcher.returncode == 130, stderr[-3000:]
+    assert len(nodes) == 4  # the world and three robots were running
     assert not [pid for pid in nodes if alive(pid)]
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["interrupted"] is True
-    assert 1 <= metrics["steps"] < 600
+    truth = [m for _, _, m in read_recording(out, {"/world/truth"})]  # readable with rosbags
+    assert len(truth) == metrics["steps"]
+    if moment in ("startup", "discovery"):
+        assert not started and metrics["steps"] == 0 and metrics["interrupted"] is True
+    elif moment == "mid_run":
+        assert metrics["interrupted"] is True and 50 <= metrics["steps"] < 600
+    else:  # the run had ended: the world's complete metrics, not an interrupted run
+        assert metrics["steps"] == 30 and "interrupted" not in metrics
 
 
 def test_the_progress_line_round_trips():
