@@ -23,7 +23,7 @@ from matplotlib import image as mpimg  # noqa: E402
 from encircle_world import cli  # noqa: E402
 
 SIZES = {"fig5": (1300, 550), "table1": (1200, 500), "table2": (1200, 800), "table3": (1200, 800),
-         "fig7": (1200, 600)}
+         "fig7": (1200, 600), "loss": (1200, 800)}
 
 
 @pytest.fixture(scope="module")
@@ -116,3 +116,11 @@ def test_the_experiment_command_runs_tiny_and_rejects_bad_seeds(tmp_path, capsys
     assert "Table II" in capsys.readouterr().out
     assert (tmp_path / "table2" / "table2.png").exists()
     assert cli.main(["experiment", "fig7", "--seeds", "0", "--out", str(tmp_path), "--quiet"]) == 2
+
+
+def test_the_loss_experiment_covers_every_level_without_collisions(results):
+    _, table, data = load(results, "loss")
+    assert sorted(data["summary"], key=float) == ["0", "0.1", "0.3", "0.5"]
+    assert all(row["collisions_total"] == 0 for row in data["summary"].values())
+    assert {r["packet_loss"] for r in data["runs"]} == {0.0, 0.1, 0.3, 0.5}
+    assert table.count("| ") >= 6 and "50 %" in table

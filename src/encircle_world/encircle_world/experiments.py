@@ -7,6 +7,7 @@
 | ``table2`` | the paper's metrics, five linear robots (Table II) | harness, ``table2_linear`` per seed |
 | ``table3`` | the same, mixed team (Table III) | harness, ``table3_mixed`` per seed |
 | ``fig7`` | linear and unicycle paths to a goal (Fig. 7, REFERENCE §10.7) | controller + dynamics, deterministic |
+| ``loss`` | how the metrics degrade with radio packet loss 0, 10, 30, 50 % (beyond the paper) | harness, ``default`` per seed and loss |
 
 Seeds run in parallel on the machine's cores (``ProcessPoolExecutor``) with a progress line.
 Each experiment writes ``<out>/<name>/<name>.png`` (the figure), ``<name>.md`` (paper value
@@ -44,8 +45,10 @@ from .dynamics import step_linear, step_unicycle
 from .harness import HarnessObserver, InMemoryRadio, run_harness
 from .metrics import json_ready
 
-EXPERIMENTS = ("fig5", "table1", "table2", "table3", "fig7")
-DEFAULT_SEEDS = {"fig5": 20, "table1": 20, "table2": 10, "table3": 10, "fig7": 1}
+EXPERIMENTS = ("fig5", "table1", "table2", "table3", "fig7", "loss")
+DEFAULT_SEEDS = {"fig5": 20, "table1": 20, "table2": 10, "table3": 10, "fig7": 1, "loss": 5}
+LOSS_LEVELS = (0.0, 0.1, 0.3, 0.5)
+LOSS_SCENARIO = "default"
 DPI = 100
 
 # -- the paper's numbers (REFERENCE §12) ----------------------------------------------------------
@@ -548,6 +551,94 @@ def experiment_fig7(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[
     return fig, table, data
 
 
+# -- loss -------------------------------------------------------------------------------------------------
+
+
+def _loss_task(task: tuple[str, int, float, dict | None]) -> dict:
+    name, seed, loss, overrides = task
+    scenario = load_scenario(name, seed=seed, overrides={**(overrides or {}), "radio": {"packet_loss": loss}})
+    result = run_harness(scenario)
+    m = result.metrics
+    robots = m["robots"].values()
+
+    def mean_abs(key: str) -> float | None:
+        values = [abs(r[key]) for r in robots if r[key] is not None and math.isfinite(r[key])]
+        return float(np.mean(values)) if values else None
+
+    # Target error: ‖T̂_i(t_k) − T(t_k)‖ over every robot-step once the robot holds a finite estimate.
+    error = np.linalg.norm(result.target_estimates_m - result.target_m[:-1, None, :], axis=2)
+    error = error[np.isfinite(error)]
+    return {"seed": seed, "packet_loss": loss, "collisions": m["collisions"],
+            "mean_abs_mu_distance_m": mean_abs("mu_distance"), "mean_sigma_distance_m": mean_abs("sigma_distance"),
+            "mean_abs_mu_angle_rad": mean_abs("mu_angle"), "mean_sigma_angle_rad": mean_abs("sigma_angle"),
+            "time_to_encircle_s": m["time_to_encircle_s"], "min_clearance_m": m["min_clearance_m"],
+            "target_error_median_m": float(np.median(error)) if error.size else None,
+            "target_error_p95_m": float(np.percentile(error, 95)) if error.size else None,
+            "steps": m["steps"], "noise_convention": m["noise_convention"]}
+
+
+LOSS_COLUMNS = (  # key, label, format
+    ("mean_abs_mu_distance_m", "mean |μ_distance| [m]", "{:.3f}"),
+    ("mean_abs_mu_angle_rad", "mean |μ_angle| [rad]", "{:.3f}"),
+    ("mean_sigma_angle_rad", "mean σ_angle [rad]", "{:.3f}"),
+    ("time_to_encircle_s", "time to encircle [s]", "{:.1f}"),
+    ("min_clearance_m", "min clearance [m]", "{:.2f}"),
+    ("target_error_median_m", "target error, median [m]", "{:.3f}"),
+    ("target_error_p95_m", "target error, 95th pct [m]", "{:.3f}"),
+)
+
+
+def experiment_loss(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[Figure, str, dict]:
+    overrides = ({"end": {"kind": "duration", "duration_s": 1.0}, "consensus": {"rounds": 3, "warmup_rounds": 0}}
+                 if tiny else None)
+    tasks = [(LOSS_SCENARIO, s, loss, overrides) for loss in LOSS_LEVELS for s in range(seeds)]
+    runs = run_tasks(_loss_task, tasks, jobs, "loss", progress)
+    summary: dict = {}
+    for loss in LOSS_LEVELS:
+        mine = [r for r in runs if r["packet_loss"] == loss]
+        row = {key: _stats([r[key] for r in mine]) for key, _, _ in LOSS_COLUMNS}
+        row["collisions_total"] = int(sum(r["collisions"] for r in mine))
+        row["encircled_share"] = float(np.mean([r["time_to_encircle_s"] is not None for r in mine]))
+        summary[f"{loss:g}"] = row
+    header = "| packet loss | collisions | " + " | ".join(label for _, label, _ in LOSS_COLUMNS) + " | encircled |"
+    rows = [header, "|---" * (len(LOSS_COLUMNS) + 3) + "|"]
+    for loss in LOSS_LEVELS:
+        row = summary[f"{loss:g}"]
+        cells = [_pm(*row[key], fmt=fmt) for key, _, fmt in LOSS_COLUMNS]
+        rows.append(f"| {100 * loss:.0f} % | {row['collisions_total']} | " + " | ".join(cells)
+                    + f" | {100 * row['encircled_share']:.0f} % |")
+    table = "\n".join([
+        f"# Radio packet loss: how the metrics degrade (`{LOSS_SCENARIO}`)", "",
+        *rows, "",
+        f"Ours: mean ± std over {seeds} seeds (0..{seeds - 1}) of harness runs of `{LOSS_SCENARIO}`"
+        + (" (tiny: 1 s, 3 rounds)" if tiny else "") + " with `radio.packet_loss` set: each directed link is "
+        "down for a whole step with that probability. Per run: |μ| and σ averaged over the robots, time to "
+        "encircle over the runs that reached it, minimum clearance over the run, the target error "
+        "‖T̂ − T‖ over every robot-step. No paper values: the paper has no packet loss. "
+        f"Noise convention: `{runs[0]['noise_convention']}`.",
+    ])
+    fig = _figure(1200, 800)
+    axes = fig.subplots(2, 3).ravel()
+    x = 100 * np.array(LOSS_LEVELS)
+    for ax, (key, label, _) in zip(axes, [c for c in LOSS_COLUMNS if c[0] != "target_error_p95_m"], strict=True):
+        per_seed = np.array([[r[key] if r[key] is not None else np.nan for r in runs if r["packet_loss"] == loss]
+                             for loss in LOSS_LEVELS], dtype=float)  # (levels, seeds)
+        for column in per_seed.T:
+            ax.plot(x, column, ".", color="tab:blue", alpha=0.3)
+        mean = np.array([summary[f"{loss:g}"][key][0] for loss in LOSS_LEVELS])
+        std = np.array([summary[f"{loss:g}"][key][1] for loss in LOSS_LEVELS])
+        ax.errorbar(x, mean, yerr=std, fmt="o-", color="tab:blue", capsize=4)
+        ax.set_xticks(x)
+        ax.set_xlabel("packet loss [%]")
+        ax.set_title(label)
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"packet loss — {LOSS_SCENARIO}, {seeds} seeds per level (ours; the paper has no packet loss)")
+    data = {"config": {"scenario": LOSS_SCENARIO, "levels": LOSS_LEVELS, "seeds": seeds, "tiny": tiny,
+                       "overrides": overrides},
+            "summary": summary, "runs": runs}
+    return fig, table, data
+
+
 # -- entry point -------------------------------------------------------------------------------------------
 
 
@@ -568,6 +659,6 @@ def run_experiment(name: str, seeds: int | None = None, jobs: int | None = None,
     if name in TABLE_SCENARIOS:
         fig, table, data = experiment_table(name, n_seeds, n_jobs, tiny, progress)
     else:
-        fig, table, data = {"fig5": experiment_fig5, "table1": experiment_table1,
-                            "fig7": experiment_fig7}[name](n_seeds, n_jobs, tiny, progress)
+        fig, table, data = {"fig5": experiment_fig5, "table1": experiment_table1, "fig7": experiment_fig7,
+                            "loss": experiment_loss}[name](n_seeds, n_jobs, tiny, progress)
     return _write(Path(out) / name, name, fig, table, data)
