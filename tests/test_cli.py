@@ -27,3 +27,10 @@ def test_harness_run_writes_the_run_folder_and_prints_the_table(tmp_path, capsys
         assert key in metrics
     assert metrics["steps"] == 10 and sorted(metrics["robots"]) == ["1", "2", "3"]
     assert (out / "scenario.yaml").exists() and (out / "metrics.md").exists()
+
+
+def test_run_refuses_timeouts_that_would_fail_the_whole_team(capsys):
+    assert cli.main(["run", "--command-timeout", "1", "--round-timeout", "0.5", "--quiet"]) == 2
+    assert "must exceed twice the round timeout" in capsys.readouterr().err
+    assert cli.main(["run", "--world-timeout", "-3", "--quiet"]) == 2
+    assert "--world-timeout: -3.0 is not a positive number" in capsys.readouterr().err

@@ -44,7 +44,8 @@ from typing import IO
 from encircle_msgs_py.scenario import Scenario
 
 from . import progress as progress_bar
-from .run_folder import metrics_table, write_placeholder, write_scenario
+from .metrics import MetricsRecorder
+from .run_folder import metrics_table, write_metrics, write_scenario
 
 PROGRESS_PREFIX = "ENCIRCLE_PROGRESS"
 DOMAIN_RANGE = (100, 199)
@@ -272,6 +273,25 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
                           else f"the world process ended ({_describe(code if code is not None else 0)}) "
                                "without writing metrics.json")
     return _outcome(run_dir, world, [c for c in children if c is not world], interrupted, world_missing)
+
+
+def write_placeholder(run_dir: Path, scenario: Scenario, why: str) -> None:
+    """Write what a world process that died before writing anything leaves out: metrics of no step, an empty recording.
+
+    ``metrics.json`` then holds zero steps, ``"interrupted": true`` and ``"world_error": why``;
+    ``recording/`` is an empty MCAP rosbag2 (it still opens with rosbags and ``ros2 bag``).
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer  # pure Python, no ROS
+
+    if not (run_dir / "metrics.json").exists():
+        summary = MetricsRecorder(scenario).summary()
+        summary.update({"interrupted": True, "world_error": why})
+        write_metrics(run_dir, summary)
+    recording = run_dir / "recording"
+    if not recording.exists():
+        writer = Writer(recording, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer.open()
+        writer.close()
 
 
 def _outcome(run_dir: Path, world: Child | None, robots: list[Child], interrupted: bool,

@@ -39,27 +39,6 @@ def write_metrics(run_dir: Path, metrics: dict) -> None:
     (run_dir / "metrics.md").write_text(metrics_table(metrics) + "\n")
 
 
-def write_placeholder(run_dir: Path, scenario: Scenario, why: str) -> None:
-    """Write what a world process that died before writing anything leaves out: metrics of no step, an empty recording.
-
-    ``metrics.json`` then holds zero steps, ``"interrupted": true`` and ``"world_error": why``;
-    ``recording/`` is an empty MCAP rosbag2 (it still opens with rosbags and ``ros2 bag``).
-    """
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
-    from .metrics import MetricsRecorder
-
-    if not (run_dir / "metrics.json").exists():
-        summary = MetricsRecorder(scenario).summary()
-        summary.update({"interrupted": True, "world_error": why})
-        write_metrics(run_dir, summary)
-    recording = run_dir / "recording"
-    if not recording.exists():
-        writer = Writer(recording, version=9, storage_plugin=StoragePlugin.MCAP)
-        writer.open()
-        writer.close()
-
-
 def write_trajectories(run_dir: Path, **arrays: np.ndarray) -> None:
     np.savez_compressed(run_dir / "trajectories.npz", **arrays)
 
