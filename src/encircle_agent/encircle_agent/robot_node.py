@@ -458,8 +458,8 @@ class RobotNode(Node):
             self._last_ready_s = now
             if not self._announced:
                 self._announced = True
-                self.get_logger().info(f"robot {self.robot_id}: matched {len(self.roster)} robots and the "
-                                       "world; ready")
+                n = len(self.roster) if self._live_roster is None else len(set(self._live_roster) | {self.robot_id})
+                self.get_logger().info(f"robot {self.robot_id}: matched {n} robots and the world; ready")
         if self._step is not None and not self.agent.consensus_finished:
             if now - self._round_sent_s > self.round_timeout_s:
                 self._on_round_timeout(now)
