@@ -198,9 +198,12 @@ def test_a_restarted_robot_rejoins_from_its_prior_and_the_run_goes_on(tmp_path, 
         [failure] = metrics["failed_robots"]
         assert failure["robot_id"] == 3 and metrics["rejoined_robots"] == [{"robot_id": 3, "step": joined}]
         assert joined > failure["step"] and "was declared failed" in world_log
-    robot_log = (logs / "robot_3.log").read_text()
-    assert f"joined the run at step {joined} from the prior" in robot_log
-    print(f"\nkill → rejoined: {rejoined_s - killed_s:.1f} s, at step {joined}")
+    # The new process's first step: the one the world took it back at, or (restarted within the
+    # timeout, the world still publishing to it) a step before the world read its announcement.
+    first = int(re.search(r"robot 3: joined the run at step (\d+) from the prior",
+                          (logs / "robot_3.log").read_text()).group(1))
+    assert first <= joined
+    print(f"\nkill → rejoined: {rejoined_s - killed_s:.1f} s, at step {joined} (its first step {first})")
 
     # The new process's EKF restarted from the prior: its first estimate has the covariance of
     # P0 = I after one GPS update, whatever the fix (linear robot), unlike the old process's.
@@ -211,12 +214,12 @@ def test_a_restarted_robot_rejoins_from_its_prior_and_the_run_goes_on(tmp_path, 
     def cov(m):  # noqa: E306
         c = np.asarray(m.pose.covariance).reshape(6, 6)
         return c[:2, :2]
-    np.testing.assert_allclose(cov(stamps[joined]), expected, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(cov(stamps[first]), expected, rtol=0, atol=1e-9)
     assert not np.allclose(cov(stamps[40]), expected, rtol=0, atol=1e-6)  # the old process, before the kill
     # It stood still while it re-localised, then moved again.
     commands = np.load(out / "trajectories.npz")["commands"][:, 2]  # (T, 3) robot 3's applied commands
-    assert np.all(commands[joined:joined + 10] == 0.0)
-    assert np.abs(commands[joined + 10:]).max() > 0.1
+    assert np.all(commands[first:first + 10] == 0.0)
+    assert np.abs(commands[first + 10:]).max() > 0.1
 
 
 def test_robots_exit_with_a_clear_message_when_the_world_process_dies(tmp_path):
