@@ -18,7 +18,14 @@ pytest.importorskip("rclpy")
 from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
-from encircle_world.launcher import format_progress, parse_progress, ros_environment  # noqa: E402
+from encircle_world.launcher import (  # noqa: E402
+    EXIT_DEGRADED,
+    EXIT_FAILED,
+    EXIT_OK,
+    format_progress,
+    parse_progress,
+    ros_environment,
+)
 from encircle_world.recording import read_recording  # noqa: E402
 
 from encircle_world import cli  # noqa: E402
@@ -170,3 +177,41 @@ def test_the_launcher_keeps_a_domain_the_user_set_and_picks_a_private_one_otherw
 def test_the_cli_hands_topic_to_the_topic_tool(capsys):
     assert cli.main(["topic", "--help"]) == 0
     assert "echo" in capsys.readouterr().out
+
+
+class _Done:
+    """A finished process, as far as the launcher's outcome looks at it."""
+
+    def __init__(self, returncode: int) -> None:
+        self.returncode = returncode
+        self.pid = 0
+
+    def poll(self) -> int:
+        return self.returncode
+
+
+@pytest.mark.parametrize(("world", "robots", "metrics", "expected"), [
+    (0, [0, 0], {"collisions": 0, "failed_robots": [], "live_at_end": [1, 2]}, EXIT_OK),
+    (0, [0, -9], {"collisions": 0, "failed_robots": [{"robot_id": 2, "step": 5}], "live_at_end": [1]},
+     EXIT_DEGRADED),
+    (0, [0, 0], {"collisions": 0, "failed_robots": [{"robot_id": 2, "step": 5}],
+                 "rejoined_robots": [{"robot_id": 2, "step": 9}], "live_at_end": [1, 2]}, EXIT_OK),
+    (0, [0, -9], {"collisions": 1, "failed_robots": [{"robot_id": 2, "step": 5}], "live_at_end": [1]},
+     EXIT_FAILED),
+    (-9, [1, 1], None, EXIT_FAILED),
+    (3, [0, 0], {"collisions": 0, "failed_robots": [], "live_at_end": [1, 2]}, 3),
+    (0, [2, 0], {"collisions": 0, "failed_robots": [], "live_at_end": [1, 2]}, 2),
+], ids=["clean", "robot_killed", "robot_rejoined", "collision_wins", "world_killed", "never_started", "bad_input"])
+def test_the_exit_code_says_how_the_run_went(tmp_path, world, robots, metrics, expected):
+    from encircle_world.launcher import Child, _outcome
+
+    if metrics is not None:
+        (tmp_path / "metrics.json").write_text(json.dumps({"robots": {"1": {}, "2": {}}, **metrics}))
+    log = open(os.devnull, "w")  # noqa: SIM115
+    try:
+        children = [Child(name, _Done(code), log) for name, code in
+                    [("robot_1", robots[0]), ("robot_2", robots[1])]]
+        assert _outcome(tmp_path, Child("world", _Done(world), log), children, False, metrics is None) == expected
+        assert _outcome(tmp_path, Child("world", _Done(world), log), children, True, metrics is None) == 130
+    finally:
+        log.close()
