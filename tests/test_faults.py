@@ -195,9 +195,12 @@ def test_a_restarted_robot_rejoins_from_its_prior_and_the_run_goes_on(tmp_path, 
     if command_timeout_s > 10:  # back before the timeout: never declared failed
         assert metrics["failed_robots"] == [] and "restarted within the timeout" in world_log
     else:
-        [failure] = metrics["failed_robots"]
-        assert failure["robot_id"] == 3 and metrics["rejoined_robots"] == [{"robot_id": 3, "step": joined}]
-        assert joined > failure["step"] and "was declared failed" in world_log
+        # Declared failed, taken back; under heavy load its slow first steps may get it declared
+        # failed again, and it comes back again: it must be live at the end.
+        failures, rejoins = metrics["failed_robots"], metrics["rejoined_robots"]
+        assert {f["robot_id"] for f in failures} == {r["robot_id"] for r in rejoins} == {3}
+        assert rejoins[0]["step"] == joined and joined > failures[0]["step"] and "was declared failed" in world_log
+        assert rejoins[-1]["step"] > failures[-1]["step"]
     # The new process's first step: the one the world took it back at, or (restarted within the
     # timeout, the world still publishing to it) a step before the world read its announcement.
     first = int(re.search(r"robot 3: joined the run at step (\d+) from the prior",

@@ -348,9 +348,12 @@ def test_a_flooding_run_reproduces_the_harness_bit_for_bit(other_domain, tmp_pat
             node.destroy_node()
 
 
-def test_a_robot_node_restarted_after_it_was_declared_failed_rejoins(other_domain, tmp_path):
-    # In one process and one executor: robot 3 goes silent at step 2, is declared failed, and a
-    # new node of robot 3 (a new incarnation, its EKF from the prior) comes up and is taken back.
+@pytest.mark.parametrize("comeback", ["new_node", "same_node_resumes"])
+def test_a_robot_declared_failed_rejoins_when_it_comes_back(other_domain, tmp_path, comeback):
+    # In one process and one executor: robot 3 goes silent at step 2 and is declared failed; then
+    # either a new node of robot 3 comes up (a restarted process: new incarnation, EKF from the
+    # prior), or the stalled node itself resumes, sees that it was failed and starts over from
+    # the prior. Either way the world takes it back.
     scenario = tiny_scenario(end={"kind": "duration", "duration_s": 2.0})
     sim = Parameter("use_sim_time", value=True)
     world = WorldNode(scenario, context=other_domain, parameter_overrides=[
@@ -367,12 +370,15 @@ def test_a_robot_node_restarted_after_it_was_declared_failed_rejoins(other_domai
         assert spin_until(executor, lambda: world.world.step >= 2, RUN_TIMEOUT_S)
         executor.remove_node(silent)
         assert spin_until(executor, lambda: silent.robot_id not in world.world.live_ids, RUN_TIMEOUT_S)
-        silent.destroy_node()
-        nodes.remove(silent)
-        fresh = RobotNode(silent.robot_id, scenario, context=other_domain, parameter_overrides=[
-            sim, Parameter("round_timeout_s", value=0.1), Parameter("rejoin_hold_steps", value=3)])
-        nodes.append(fresh)
-        assert fresh.incarnation_s != silent.incarnation_s
+        if comeback == "new_node":
+            silent.destroy_node()
+            nodes.remove(silent)
+            fresh = RobotNode(silent.robot_id, scenario, context=other_domain, parameter_overrides=[
+                sim, Parameter("round_timeout_s", value=0.1), Parameter("rejoin_hold_steps", value=3)])
+            nodes.append(fresh)
+            assert fresh.incarnation_s != silent.incarnation_s
+        else:
+            fresh = silent
         executor.add_node(fresh)
         done = spin_until(executor, lambda: world.finished and all(r.finished for r in [*robots[:-1], fresh]),
                           RUN_TIMEOUT_S)
@@ -382,7 +388,8 @@ def test_a_robot_node_restarted_after_it_was_declared_failed_rejoins(other_domai
         [rejoin] = metrics["rejoined_robots"]
         assert failure["robot_id"] == rejoin["robot_id"] == fresh.robot_id and rejoin["step"] > failure["step"]
         assert metrics["live_at_end"] == list(scenario.robot_ids) and metrics["steps"] == 20
-        assert fresh.joined_at == rejoin["step"] and not fresh.declared_failed
+        assert fresh.joined_at == rejoin["step"]
+        assert fresh.times_declared_failed == (0 if comeback == "new_node" else 1)
         commands = world.trajectories()["commands"][:, -1]
         assert np.all(commands[rejoin["step"]:rejoin["step"] + 3] == 0.0)  # it held still to re-localise
         assert np.any(commands[rejoin["step"] + 3:] != 0.0)

@@ -12,7 +12,9 @@ the steady clock; no callback ever blocks.
    table shows a run in progress (a restarted robot) keeps announcing: the world takes it
    back from its next step. Its EKF starts from the prior (the scenario pose, P0), so it
    stands still for ``rejoin_hold_steps`` steps (default 10) while GPS pulls the estimate to
-   where it is, and its first consensus has no warm-up rounds.
+   where it is, and its first consensus has no warm-up rounds. A live process that finds itself
+   missing from a link table (the world declared it failed: it stalled past the command
+   timeout) drops its step and its state and does the same.
 2. Step k: once gps(k), detections(k) and links(k) are held, ``begin_step``; per round r,
    send the own packet first, then absorb when the packets (k, r) of every awaited linked
    sender are held (``Agent.consensus_awaited``: all of ``links.senders_to(me)`` for the
@@ -234,6 +236,7 @@ class RobotNode(Node):
         self._joining = False  # a run is in progress and this process is not (yet) in it
         self.joined_at: int | None = None  # the first step this process took part in
         self.declared_failed = False
+        self.times_declared_failed = 0
         self.gave_up: Counter[int] = Counter()  # per sender: steps this robot went on without it
         self.finished = False
         self.exit_code = 0
@@ -292,13 +295,30 @@ class RobotNode(Node):
                     self.get_logger().warning(f"robot {self.robot_id}: the run is at step {table.step} and the "
                                               "world counts this robot failed; asking to rejoin")
                 return
-            if not self.declared_failed:
-                self.declared_failed = True
-                self.get_logger().error(f"the world declared robot {self.robot_id} failed (absent from the "
-                                        f"link table of step {table.step}); idle until the end of the run")
+            # Declared failed while this process lives on (it was too slow): start over from the
+            # prior and ask to rejoin, as a restarted process would.
+            self.declared_failed = True
+            self.times_declared_failed += 1
+            self.get_logger().error(f"the world declared robot {self.robot_id} failed (absent from the link table "
+                                    f"of step {table.step}); starting over from the prior and asking to rejoin")
+            self._start_over()
             return
         self._links[table.step] = table
         self._advance()
+
+    def _start_over(self) -> None:
+        """Drop the step in progress and the agent's state; announce again (the world takes it back)."""
+        self._step = None
+        self._mail.clear()
+        self._gps.clear()
+        self._detections.clear()
+        self._links.clear()
+        self.agent = Agent(self.scenario, self.robot_id)
+        self.agent.clock = self._clock
+        self.joined_at = None
+        self._joining = True
+        self._last_ready_s = -float("inf")
+        self._idle_since_s = time.monotonic()
 
     def _on_packet(self, msg: bytes) -> None:
         if codecs.packet_sender(msg) == self.robot_id:
