@@ -204,9 +204,10 @@ class WorldNode(Node):
             self._incarnation[robot_id] = incarnation
             self._rejoining.add(robot_id)
             self._admitted.pop(robot_id, None)
-            how = "was declared failed" if robot_id not in self.world.live_ids else "restarted within the timeout"
-            self.get_logger().warning(f"robot {robot_id} asks to rejoin at step {self.world.step} ({how}, new "
-                                      "process): live again from the next step")
+            how = ("was declared failed" if robot_id not in self.world.live_ids
+                   else "restarted within the timeout, new process")
+            self.get_logger().warning(f"robot {robot_id} asks to rejoin at step {self.world.step} ({how}): "
+                                      "live again from the next step")
             if not self.realtime and self._all_commands_in():
                 self._advance()
         elif robot_id in self._admitted and robot_id not in self._commands:
