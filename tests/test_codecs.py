@@ -906,3 +906,256 @@ def test_a_round_decoded_at_once_equals_each_packet_decoded_alone(flood):
         else:
             assert_same(b, a)
     assert [isinstance(p, Rejection) for p in together] == [False, True, False, True, True, False, False]
+
+
+# ---------------------------------------------------------------------------------------------
+# Systematic fuzzing, decoder by decoder: wrong lengths, NaN, inf, huge values, wrong ids,
+# stale or future stamps, wrong frames and garbage bytes. A decoder returns a valid record or a
+# Rejection naming its record, never raises, and never lets a non-finite number through.
+
+
+def cell_stages() -> codecs.CellStages:
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    return codecs.CellStages(3, STEP, T, {"raw": square * 2.0, "encumbrance": square * 1.5, "final": square})
+
+
+def _encode_stages(s: codecs.CellStages):
+    return codecs.encode_cell_stages(s.robot_id, s.step, s.stamp_s, **s.stages)
+
+
+# (name, record factory, encode, decode, the reason's prefix) for every decoder of codecs.py.
+FUZZED = [(*c, {"consensus": "ConsensusPacket", "flood": "FloodPacket", "links": "LinkTable", "goal": "GoalPoint",
+                "cell": "CellPolygon", "mode": "ModeStatus", "detections": "Detections", "gps": "GpsFix",
+                "target": "TargetEstimate"}.get(c[0], "Command" if c[0].startswith("cmd") else "Estimate"))
+          for c in CODECS] + [
+    ("step", lambda: STEP, lambda k: codecs.encode_step(k, DT), lambda m: codecs.decode_step(m, DT), "step"),
+    ("ready", lambda: 3, codecs.encode_ready, lambda m: codecs.decode_ready(m, ROSTER), "ready"),
+    ("cell_stages", cell_stages, _encode_stages, lambda m: codecs.decode_cell_stages(m, 3, DT), "CellStages"),
+]
+FUZZED_IDS = [f[0] for f in FUZZED]
+_SAMPLES: dict[str, object] = {}
+
+
+def _sample(name, make, encode):
+    """Return a fresh copy of one fixed encoded record per codec (the factories draw random numbers)."""
+    if name not in _SAMPLES:
+        _SAMPLES[name] = encode(make())
+    return copy.deepcopy(_SAMPLES[name])
+
+SPECIAL_FLOATS = st.sampled_from([math.nan, -math.nan, math.inf, -math.inf, 1e300, -1e300, 1e12, -1e12, 1e6, -1e6,
+                                  9.99e5, 5e-324, -0.0, 0.0, 1.0, -1.0, float(2**31), float(2**32), 1e-300])
+SPECIAL_INTS = st.sampled_from([0, 1, -1, 2, 3, 4, 5, 99, 2**31 - 1, 2**31, 2**32 - 1, 2**32, 2**63 - 1, -(2**31)])
+SPECIAL_TEXT = st.sampled_from(["", "nan", "inf", "-inf", "1e400", "-0", "0x10", "1_000", " 1", "map", "odom",
+                                "robot_3/base_link", "robot_4/base_link", "robot_0/base_link", "robot_99/base_link",
+                                "body", "robot/4", "robot/3", "target/1", "obstacle/0", "outline/0", "links",
+                                "1,2,3,5", "1,1", "1>1", "1>9", "9>1", "keep", "search: ok", "failed:", "\x00",
+                                "é", "x" * 2000, "9" * 70, "sender", "entities", "known"])
+BAD_VALUES = st.one_of(VALUES, SPECIAL_FLOATS, SPECIAL_INTS, SPECIAL_TEXT)
+
+
+def _numeric_leaves(msg):
+    return [p for p in _leaves(msg) if isinstance(_get(msg, p), float | int) and not isinstance(_get(msg, p), bool)]
+
+
+def _finite(value) -> bool:
+    """Return whether every number in a decoded record (or int) is finite."""
+    if isinstance(value, bool | str | type(None)):
+        return True
+    if isinstance(value, int | float | np.floating | np.integer):
+        return math.isfinite(value)
+    if isinstance(value, np.ndarray):
+        return bool(np.all(np.isfinite(value)))
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    if isinstance(value, tuple | list | frozenset):
+        return all(_finite(v) for v in value)
+    if dataclasses.is_dataclass(value):
+        return all(_finite(getattr(value, f.name)) for f in dataclasses.fields(value))
+    return True
+
+
+def _assert_same_record(a, b) -> None:
+    if isinstance(a, int):
+        assert a == b
+    elif isinstance(a, codecs.CellStages):
+        assert (a.robot_id, a.step, a.stamp_s) == (b.robot_id, b.step, b.stamp_s)
+        assert a.stages.keys() == b.stages.keys()
+        assert all(np.array_equal(a.stages[k], b.stages[k]) for k in a.stages)
+    else:
+        assert_same(a, b, heading_ulps=4)
+
+
+def _check_decoded(result, make, encode, decode, prefix) -> bool:
+    """Check one decoder's answer to a fuzzed message; return whether it was accepted."""
+    if isinstance(result, Rejection):
+        assert isinstance(result.reason, str) and result.reason.startswith(f"{prefix}: "), result.reason
+        return False
+    assert type(result) is type(make())
+    assert _finite(result), result
+    # An accepted record is a valid one: it goes back on the wire and decodes to itself.
+    _assert_same_record(result, decode(wire(encode(result))))
+    return True
+
+
+@pytest.mark.parametrize(("name", "make", "encode", "decode", "prefix"), FUZZED, ids=FUZZED_IDS)
+@settings(derandomize=True, max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_every_decoder_survives_fuzzed_fields(name, make, encode, decode, prefix, data):
+    msg = _sample(name, make, encode)
+    for _ in range(data.draw(st.integers(1, 4), label="mutations")):
+        numeric = _numeric_leaves(msg)
+        kind = data.draw(st.sampled_from(["any", "any", "number", "scale", "delete", "duplicate"]), label="kind")
+        if kind in ("number", "scale") and numeric:
+            path = data.draw(st.sampled_from(numeric), label="path")
+            value = (data.draw(st.one_of(SPECIAL_FLOATS, SPECIAL_INTS), label="value") if kind == "number"
+                     else float(_get(msg, path)) * data.draw(st.sampled_from([1e300, -1e6, 1e13, math.inf, 2.0, -1.0])))
+            _mutate(msg, path, "set", value)
+        else:
+            path = data.draw(st.sampled_from(list(_leaves(msg))), label="path")
+            action = "set" if kind in ("any", "number", "scale") else kind
+            _mutate(msg, path, action, data.draw(BAD_VALUES, label="value"))
+    _check_decoded(decode(msg), make, encode, decode, prefix)  # must not raise
+
+
+def _mutate_bytes(raw: bytes, data) -> bytes:
+    b = bytearray(raw)
+    for _ in range(data.draw(st.integers(1, 3), label="byte edits")):
+        kind = data.draw(st.sampled_from(["flip", "set", "truncate", "insert", "splice", "extend"]), label="kind")
+        at = data.draw(st.integers(0, max(len(b) - 1, 0)), label="at")
+        if kind == "flip" and b:
+            b[at] ^= 1 << data.draw(st.integers(0, 7))
+        elif kind == "set" and b:
+            b[at] = data.draw(st.sampled_from([0x00, 0xFF, 0x7F, 0x80, 0xF0]))
+        elif kind == "truncate":
+            del b[at:]
+        elif kind == "insert":
+            b[at:at] = data.draw(st.binary(min_size=1, max_size=16))
+        elif kind == "splice":
+            # A NaN, an inf, all ones, a huge uint32 length, zeros: over whatever was there.
+            b[at:at + 8] = data.draw(st.sampled_from([b"\x00\x00\x00\x00\x00\x00\xf8\x7f",
+                                                      b"\x00\x00\x00\x00\x00\x00\xf0\x7f", b"\xff" * 8,
+                                                      b"\xff\xff\xff\x7f", b"\x00" * 8]))
+        else:
+            b += data.draw(st.binary(max_size=64))
+    return bytes(b)
+
+
+@pytest.mark.parametrize(("name", "make", "encode", "decode", "prefix"), FUZZED, ids=FUZZED_IDS)
+@settings(derandomize=True, max_examples=100, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_every_decoder_survives_garbled_bytes_on_the_wire(name, make, encode, decode, prefix, data):
+    msg = _sample(name, make, encode)
+    raw = _mutate_bytes(rclpy_serialization.serialize_message(msg), data)
+    try:
+        received = rclpy_serialization.deserialize_message(raw, type(msg))
+    except Exception:  # rmw drops a sample it cannot deserialise: no callback, nothing to decode
+        received = None
+    if received is not None:
+        _check_decoded(decode(received), make, encode, decode, prefix)
+    if name in ("consensus", "flood"):  # the robots' raw subscription hands the bytes over as they came
+        _check_decoded(decode(raw), make, encode, decode, prefix)
+        assert isinstance(codecs.decode_packets([raw], flood=name == "flood", robot_ids=ROSTER)[0],
+                          ConsensusPacket | FloodPacket | Rejection)
+        head = codecs.peek_packet(raw, flood=name == "flood")
+        assert head is None or (len(head) == 3 and all(isinstance(v, int) and v >= 0 for v in head))
+        sender = codecs.packet_sender(raw)
+        assert sender is None or 0 <= sender < 2**32
+
+
+@settings(derandomize=True, max_examples=300, deadline=None)
+@given(raw=st.one_of(st.binary(max_size=300),
+                     st.binary(max_size=300).map(lambda b: b"\x00\x01\x00\x00" + b),
+                     st.binary(max_size=64).map(lambda b: codecs.serialize_consensus_packet(packet())[:40] + b)))
+def test_garbage_bytes_never_raise_in_the_raw_consensus_path(raw):
+    from encircle_msgs_py.cdr import unpack_multiarray
+
+    for flood in (False, True):
+        assert codecs.peek_packet(raw, flood) is None or isinstance(codecs.peek_packet(raw, flood), tuple)
+        results = codecs.decode_packets([raw, raw], flood=flood, robot_ids=ROSTER)
+        assert all(isinstance(r, Rejection) for r in results)
+    codecs.packet_sender(raw)
+    rejected(codecs.decode_consensus_packet(raw, ROSTER), "ConsensusPacket")
+    rejected(codecs.decode_flood_packet(raw, ROSTER), "FloodPacket")
+    try:
+        unpack_multiarray(raw)
+    except ValueError:  # its contract: ValueError (and only that) on anything malformed
+        pass
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(sender=st.one_of(st.integers(0, 2**32 - 1), SPECIAL_INTS.filter(lambda i: 0 <= i < 2**32),
+                        st.sampled_from(ROSTER)),
+       flood=st.booleans())
+def test_a_packet_is_accepted_only_from_a_robot_of_the_roster(sender, flood):
+    msg = codecs.encode_flood_packet(flood_packet()) if flood else codecs.encode_consensus_packet(packet())
+    msg.layout.dim[0].size = sender
+    if flood:  # the sender must also be one of its known origins
+        known = sorted({1, 2, 3, 5, sender} - {0})
+        msg.layout.dim[5].size = len(known)
+        msg.data = array.array("d", np.concatenate([np.asarray(msg.data)[:-4], known]).tobytes())
+    decode = codecs.decode_flood_packet if flood else codecs.decode_consensus_packet
+    accepted = not isinstance(decode(msg, ROSTER), Rejection)
+    assert accepted == (sender in ROSTER)
+    raw = rclpy_serialization.serialize_message(msg)
+    assert (not isinstance(decode(raw, ROSTER), Rejection)) == accepted
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(entity=st.one_of(st.integers(-3, 12), SPECIAL_INTS), kind=st.sampled_from(["robot", "target", "obstacle"]))
+def test_a_detection_is_accepted_only_with_a_valid_id(entity, kind):
+    msg = codecs.encode_detections(Detections(3, STEP, T, detections().items[:1]))
+    msg.status[0].name = f"{kind}/{entity}"
+    result = codecs.decode_detections(msg, 3, DT, ROSTER)
+    valid = {"robot": entity in ROSTER, "target": entity == TARGET_ID, "obstacle": 1 <= entity <= codecs.MAX_ID}[kind]
+    assert isinstance(result, Detections) == valid, (kind, entity, result)
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(live=st.lists(st.one_of(st.integers(-2, 9), SPECIAL_INTS), max_size=6))
+def test_a_link_table_is_accepted_only_over_live_robots_of_the_roster(live):
+    msg = codecs.encode_link_table(LinkTable(STEP, T, (), frozenset()))
+    msg.status[0].values[0].value = ",".join(str(i) for i in live)
+    result = codecs.decode_link_table(msg, DT, ROSTER)
+    assert isinstance(result, LinkTable) == (len(set(live)) == len(live) and set(live) <= set(ROSTER))
+
+
+@pytest.mark.parametrize(("name", "make", "encode", "decode", "prefix"),
+                         [f for f in FUZZED if f[0] not in ("consensus", "flood", "mode", "ready")],
+                         ids=[i for i in FUZZED_IDS if i not in ("consensus", "flood", "mode", "ready")])
+@settings(derandomize=True, max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(sec=st.one_of(st.integers(0, 2**31 - 1), st.sampled_from([0, 1, 2**31 - 1])),
+       nanosec=st.one_of(st.integers(0, 10**9 - 1), st.sampled_from([0, 999, 1000, 1001, 10**8, 10**8 + 1001])))
+def test_any_stamp_is_rejected_or_read_as_a_step_on_the_grid(name, make, encode, decode, prefix, sec, nanosec):
+    """Stale and future stamps on the grid decode (the nodes drop them by step); any other is rejected."""
+    msg = encode(make())
+    header = msg if name == "step" else (msg.markers[0].header if name == "cell_stages" else msg.header)
+    if name == "cell_stages":
+        for m in msg.markers:
+            m.header.stamp = Time(sec=sec, nanosec=nanosec)
+    else:
+        header.stamp = Time(sec=sec, nanosec=nanosec)
+    result = decode(msg)
+    ns = sec * NS_PER_S + nanosec
+    if isinstance(result, Rejection):
+        assert "grid" in result.reason
+        assert abs(ns - round(round(ns / (DT * 1e9)) * DT * 1e9)) > codecs.STAMP_TOLERANCE_NS
+        return
+    step = result if isinstance(result, int) else result.step
+    assert abs(round(codecs.sim_time_s(step, DT) * 1e9) - ns) <= codecs.STAMP_TOLERANCE_NS
+    if not isinstance(result, int):
+        assert result.stamp_s == codecs.sim_time_s(step, DT)
+
+
+NS_PER_S = codecs.NS_PER_S
+
+
+@pytest.mark.parametrize(("name", "make", "encode", "decode", "prefix"), FUZZED, ids=FUZZED_IDS)
+@pytest.mark.parametrize("garbage", [None, b"\x00\x01\x00\x00junk", 1.5, math.nan, [], {}, object()])
+def test_every_decoder_rejects_what_is_not_its_message(name, make, encode, decode, prefix, garbage):
+    if name in ("consensus", "flood") and isinstance(garbage, bytes):
+        rejected(decode(garbage), prefix)
+        return
+    rejected(decode(garbage), f"{prefix}: ", "expected")

@@ -1237,20 +1237,35 @@ def encode_cell_stages(robot_id: int, step: int, stamp_s: float, **stages: objec
 
 @_guard("CellStages")
 def decode_cell_stages(msg: MarkerArray, robot_id: int, dt_s: float) -> CellStages | Rejection:
-    """Decode robot ``robot_id``'s cell stages; every marker must share one stamp."""
+    """Decode robot ``robot_id``'s cell stages; every marker must share one stamp.
+
+    Each stage is one closed ring (its last point repeats its first) of planar points, at most
+    one marker per stage, every marker's id ``robot_id``.
+    """
     _expect(msg, MarkerArray)
     stages: dict[str, np.ndarray] = {}
     step = None
     for m in msg.markers:
+        if not isinstance(m, Marker):
+            raise _Invalid("markers must be visualization_msgs/Marker")
         if m.ns not in CELL_STAGES or m.type != Marker.LINE_STRIP:
             raise _Invalid(f"marker {m.ns!r} of type {m.type}; expected LINE_STRIPs {CELL_STAGES}")
+        if m.ns in stages:
+            raise _Invalid(f"stage {m.ns!r} appears twice")
+        if m.id != robot_id:
+            raise _Invalid(f"stage {m.ns!r} has id {m.id}; expected the robot's id {robot_id}")
         k, _ = _header(m.header, topics.MAP_FRAME, dt_s)
         if step is not None and k != step:
             raise _Invalid("the stages carry different stamps")
         step = k
         if len(m.points) < 4 or len(m.points) > MAX_VERTICES:
             raise _Invalid(f"stage {m.ns!r} has {len(m.points)} points; expected a closed ring of 4..{MAX_VERTICES}")
-        xy = _floats([c for p in m.points for c in (p.x, p.y)], f"stage {m.ns!r}").reshape(-1, 2)
+        xyz = _floats([c for p in m.points for c in (p.x, p.y, p.z)], f"stage {m.ns!r}").reshape(-1, 3)
+        if np.any(xyz[:, 2] != 0.0):
+            raise _Invalid(f"stage {m.ns!r}: point z must be 0 (planar)")
+        xy = xyz[:, :2]
+        if not np.array_equal(xy[0], xy[-1]) or np.array_equal(xy[0], xy[-2]):
+            raise _Invalid(f"stage {m.ns!r} is not a closed ring (last point = first, the one before it not)")
         stages[m.ns] = xy[:-1]
     if step is None:
         raise _Invalid("no stage")
