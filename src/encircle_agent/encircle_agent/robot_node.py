@@ -42,6 +42,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from encircle_msgs_py.codecs import Rejection
 from encircle_msgs_py.records import TARGET_ID, Detections, GpsFix, LinkTable
+from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped
 from rcl_interfaces.msg import ParameterDescriptor
@@ -65,7 +66,7 @@ ROUND_TIMEOUT_S = 2.0
 WORLD_TIMEOUT_S = 30.0
 TICK_S = 0.02
 READY_PERIOD_S = 0.5
-WARN_PERIOD_S = 5.0
+MAX_PENDING_STEPS = 16  # inputs held per topic for steps not begun yet (beyond: the farthest is dropped)
 
 
 def make_executor(context: rclpy.context.Context | None = None) -> Executor:
@@ -206,6 +207,9 @@ class RobotNode(Node):
         self._shutdown_sub = self.create_subscription(Header, topics.ROBOTS_SHUTDOWN, self._on_shutdown,
                                                       qos.LATCHED)
 
+        self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
+        rounds = scenario.consensus.rounds + scenario.consensus.warmup_rounds
+        self._max_mailboxes = MAX_PENDING_STEPS * (rounds + 2)  # (step, round) boxes held, like the inputs
         self._gps: dict[int, GpsFix] = {}
         self._detections: dict[int, Detections] = {}
         self._links: dict[int, LinkTable] = {}
@@ -237,11 +241,22 @@ class RobotNode(Node):
     # -- inputs -----------------------------------------------------------------------------------
 
     def _rejected(self, record: object, what: str) -> bool:
+        """Drop a rejected message with a per-topic throttled warning (``RejectionLog``)."""
         if isinstance(record, Rejection):
-            self.get_logger().warning(f"dropped a malformed {what} message: {record.reason}",
-                                      throttle_duration_sec=WARN_PERIOD_S)
+            self.rejections.drop(what, record.reason)
             return True
         return False
+
+    @staticmethod
+    def _hold(buffer: dict, step: int, item: object) -> None:
+        """Buffer an input for a step not begun yet, keeping at most ``MAX_PENDING_STEPS`` steps.
+
+        The farthest step goes first: the next step to begin is the nearest, and a flood of
+        far-future stamps must neither grow the buffer nor push out the real inputs.
+        """
+        buffer[step] = item
+        if len(buffer) > MAX_PENDING_STEPS:
+            del buffer[max(buffer)]
 
     def _world_input(self) -> None:
         self._heard_world = True
@@ -253,7 +268,7 @@ class RobotNode(Node):
             return
         self._world_input()
         if fix.step > self._last_step and fix.step != self._step:
-            self._gps[fix.step] = fix
+            self._hold(self._gps, fix.step, fix)
             self._advance()
 
     def _on_detections(self, msg: DiagnosticArray) -> None:
@@ -262,7 +277,7 @@ class RobotNode(Node):
             return
         self._world_input()
         if dets.step > self._last_step and dets.step != self._step:
-            self._detections[dets.step] = dets
+            self._hold(self._detections, dets.step, dets)
             self._advance()
 
     def _on_links(self, msg: DiagnosticArray) -> None:
@@ -278,7 +293,7 @@ class RobotNode(Node):
                 self.get_logger().error(f"the world declared robot {self.robot_id} failed (absent from the "
                                         f"link table of step {table.step}); idle until the end of the run")
             return
-        self._links[table.step] = table
+        self._hold(self._links, table.step, table)
         self._advance()
 
     def _on_packet(self, msg: bytes) -> None:
@@ -291,6 +306,9 @@ class RobotNode(Node):
             self._rejected(self._decode_packet(msg, self.roster, self._entities), "consensus")
             return
         sender, step, rnd = head
+        if sender not in self.roster:
+            self.rejections.drop("consensus", f"ConsensusPacket: sender {sender} is not a robot of the roster")
+            return
         floor = self._step if self._step is not None else self._last_step + 1
         if step < floor:
             return  # a past step
@@ -300,6 +318,11 @@ class RobotNode(Node):
                 self._resent = False
             return
         self._mail.setdefault((step, rnd), {})[sender] = msg
+        if len(self._mail) > self._max_mailboxes:  # far-future packets: the farthest box goes first
+            farthest = max(self._mail)
+            del self._mail[farthest]
+            if farthest == (step, rnd):
+                return
         if self._step is None:
             return  # nothing to absorb until the step begins (its inputs start it)
         if step > self._step and sender in self._senders:
@@ -313,7 +336,7 @@ class RobotNode(Node):
         if self._rejected(step, "shutdown"):
             return
         if not self._heard_world:  # latched by a world of an earlier run on this domain
-            self.get_logger().warning(f"ignored a shutdown order (step {step}) received before this run began")
+            self.rejections.drop("shutdown", f"a shutdown order (step {step}) received before this run began")
             return
         if not self.finished:
             self.get_logger().info(f"the world ended the run at step {step}; robot {self.robot_id} exits")

@@ -48,6 +48,7 @@ from encircle_agent.robot_node import (
 from encircle_agent.step_profile import StepProfile, cpu_s, profile_dir
 from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
 from encircle_msgs_py.records import Command
+from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseArray, PoseWithCovarianceStamped, TwistStamped
 from rclpy.clock import Clock, ClockType
@@ -70,7 +71,6 @@ COMMAND_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 60.0
 TICK_S = 0.02
 FINISH_LINGER_S = 2.0  # how long the world waits for the last step's watch messages
-WARN_PERIOD_S = 5.0
 EXIT_START_TIMEOUT = 3
 
 WAITING, RUNNING, FINISHING, DONE = "waiting", "running", "finishing", "done"
@@ -106,6 +106,7 @@ class WorldNode(Node):
         self.recorder = Recorder(self.run_dir) if record else None
         self._output_steps: dict[tuple[int, str], int] = {}  # (robot, output) → last step recorded
         self._mode_counts: Counter[int] = Counter()
+        self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
 
         self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.SENSOR)
         self._gps_pub = {i: self.create_publisher(PoseWithCovarianceStamped, topics.gps(i), qos.SENSOR)
@@ -233,8 +234,8 @@ class WorldNode(Node):
                 self._latest[robot_id] = (command, time.monotonic())
             return
         if command.step != self.world.step:
-            self.get_logger().warning(f"dropped robot {robot_id}'s command for step {command.step} "
-                                      f"during step {self.world.step}", throttle_duration_sec=WARN_PERIOD_S)
+            self.rejections.drop(f"cmd_vel of robot {robot_id}",
+                                 f"a command for step {command.step} during step {self.world.step}")
             return
         self._commands[robot_id] = command
         if len(self._commands) == len(self.world.live_ids):
@@ -347,9 +348,9 @@ class WorldNode(Node):
     # -- the robots' watch topics -------------------------------------------------------------------
 
     def _rejected(self, record: object, what: str) -> bool:
+        """Drop a rejected message with a per-topic throttled warning (``RejectionLog``)."""
         if isinstance(record, Rejection):
-            self.get_logger().warning(f"dropped a malformed {what} message: {record.reason}",
-                                      throttle_duration_sec=WARN_PERIOD_S)
+            self.rejections.drop(what, record.reason)
             return True
         return False
 
