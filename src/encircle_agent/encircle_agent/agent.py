@@ -32,7 +32,7 @@ from encircle_msgs_py.records import (
     TargetEstimate,
 )
 from encircle_msgs_py.scenario import Scenario, entity_rng, robot_noise
-from shapely.geometry import Point
+from shapely.geometry import Point, Polygon
 
 from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
@@ -116,6 +116,8 @@ class Agent:
         self._obstacle_generators: list[Generator] = []
         self._obstacle_shapes: list[ObstacleShape] = []
         self._links: LinkTable | None = None
+        self._fault = ""  # why this step's estimate cannot be trusted ("" when it can)
+        self._last_heading = self.estimator.heading  # the last finite heading, for a restart
         self._started = False
         self.diagnostics: StepDiagnostics | None = None
         self.stage_s: dict[str, float] = dict.fromkeys(STAGES, 0.0)
@@ -130,10 +132,13 @@ class Agent:
             raise ValueError(f"robot {self.robot_id}: step {step} does not follow step {self.step}")
         t0 = self.clock()
         self.stage_s = dict.fromkeys(STAGES, 0.0)
+        if gps is not None and not (np.all(np.isfinite(gps.position_m)) and np.all(np.isfinite(gps.covariance_m2))):
+            gps = None  # a fix that is not a number is no fix (the codecs never deliver one)
         if self._started:
             self.estimator.predict(self.last_command, self.dt_s)
-        if gps is not None:
+        if gps is not None and self.estimator.is_finite():
             self.estimator.update_gps(gps)
+        self._fault = self._check_estimator(gps)
         self.step, self.stamp_s = step, stamp_s
         self._links = links
         position = self.estimator.position
@@ -142,8 +147,11 @@ class Agent:
         self._measured = {}
         self._obstacle_generators = []
         self._obstacle_shapes = []
-        for det in detections.items if detections is not None else ():
+        lost = bool(self._fault) and not self.estimator.is_finite()
+        for det in detections.items if detections is not None and not lost else ():
             z, c = project_detection(det, position, heading, cov)
+            if not (np.all(np.isfinite(z)) and np.all(np.isfinite(c))):
+                continue  # a detection that is not a number tells nothing
             if det.kind == "obstacle":
                 speed = self._obstacle_speeds.get(det.entity_id, 0.0)
                 self._obstacle_generators.append(
@@ -152,9 +160,11 @@ class Agent:
                 self._measured[det.entity_id] = (z, c)
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
-        for outline in detections.outlines if detections is not None else ():
+        for outline in detections.outlines if detections is not None and not lost else ():
             points, _ = project_points(outline.vertices_m, outline.frame, position, heading, cov,
                                        outline.covariance_m2)
+            if not (np.all(np.isfinite(points)) and np.all(np.isfinite(outline.covariance_m2))):
+                continue
             cam = outline.covariance_m2
             if outline.frame == "body" and heading is not None:
                 rot = _rotation(heading)
@@ -162,16 +172,17 @@ class Agent:
             self._obstacle_shapes.append(ObstacleShape(points, cam))
         t1 = self.clock()
         self.stage_s["ekf"] = t1 - t0
+        own_position, own_cov = position, self.estimator.position_covariance
+        if lost:  # tell the others nothing of itself rather than a non-finite block
+            own_position, own_cov = np.zeros(2), self.scenario.consensus.saturation_m2 * np.eye(2)
         if self.flooding:
-            idx, F, a = self.belief.measured(self.robot_id, position, self.estimator.position_covariance,
-                                             self._measured)
+            idx, F, a = self.belief.measured(self.robot_id, own_position, own_cov, self._measured)
             self._consensus.start(step, [self.belief.entity_ids[k] for k in idx.tolist()], F, a, links,
                                   self.belief.stale())
             self._started = True
             self.stage_s["consensus"] += self.clock() - t1
             return
-        F, a = self.belief.local(self.robot_id, position, self.estimator.position_covariance,
-                                 self._measured)
+        F, a = self.belief.local(self.robot_id, own_position, own_cov, self._measured)
         rounds = self.scenario.consensus.rounds
         if not self._started:
             # REFERENCE §3: a warm-up of consensus before the first motion; here as extra
@@ -180,6 +191,22 @@ class Agent:
         self._consensus.start(step, F, a, links.senders_to(self.robot_id), rounds)
         self._started = True
         self.stage_s["consensus"] += self.clock() - t1
+
+    def _check_estimator(self, gps: GpsFix | None) -> str:
+        """Return why the EKF cannot be trusted this step ("" if it can); restart it if it is not finite.
+
+        A non-finite state or covariance restarts from the GPS fix (position = the fix, the
+        last finite heading, P0 as at the start); without a fix it stays unknown and the robot
+        stops until one arrives.
+        """
+        if self.estimator.is_finite():
+            if self.estimator.heading is not None:
+                self._last_heading = self.estimator.heading
+            return ""
+        if gps is None:
+            return "non-finite estimate and no GPS fix: stopping"
+        self.estimator.reset(np.asarray(gps.position_m, dtype=float), self._last_heading)
+        return "non-finite estimate: stopping; EKF restarted from the GPS fix"
 
     # -- 2. consensus rounds --------------------------------------------------------------------
 
@@ -234,6 +261,12 @@ class Agent:
         target_pos = fused.positions[index[TARGET_ID]]
         target_cov = fused.covariances[index[TARGET_ID]]
         live = set(self._links.robot_ids) if self._links is not None else set(self.roster)
+        fault = self._fault
+        if not fault and not (self.estimator.is_finite() and np.all(np.isfinite(target_pos))
+                              and np.all(np.isfinite(target_cov))):
+            fault = "non-finite estimate: stopping"
+        if fault:
+            return self._stop(fused, fault, t1)
 
         generators = list(self._obstacle_generators)
         visible_robots = set(self.neighbours) | {j for j in self._measured if j != TARGET_ID}
@@ -257,28 +290,22 @@ class Agent:
             k = index[j]
             spacing[j] = (fused.positions[k], fused.covariances[k])
         reason = cell.reason if cell.fallback else ""
-        if not (self.estimator.is_finite() and np.all(np.isfinite(target_pos))
-                and np.all(np.isfinite(target_cov))):
-            mode, goal = "stopped", position.copy()
-            linear, angular = np.zeros(2), 0.0
-            reason = "non-finite estimate: stopping"
+        plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing)
+        mode, goal = plan.mode, plan.goal_m
+        t3 = self.clock()
+        self.stage_s["planning"] = t3 - t2
+        kp = self.scenario.kp_per_s
+        if self.unicycle:
+            v, w = unicycle_velocity(position, heading, goal, self.spec.max_speed_mps,
+                                     self.spec.max_turn_rate_radps, kp, self.dt_s, cell.polygon,
+                                     self.scenario.control.unicycle_speed_weighting)
+            linear, angular = np.array([v, 0.0]), float(w)
         else:
-            plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing)
-            mode, goal = plan.mode, plan.goal_m
-            t3 = self.clock()
-            self.stage_s["planning"] = t3 - t2
-            kp = self.scenario.kp_per_s
-            if self.unicycle:
-                v, w = unicycle_velocity(position, heading, goal, self.spec.max_speed_mps,
-                                         self.spec.max_turn_rate_radps, kp, self.dt_s, cell.polygon,
-                                         self.scenario.control.unicycle_speed_weighting)
-                linear, angular = np.array([v, 0.0]), float(w)
-            else:
-                linear = linear_velocity(position, goal, self.spec.max_speed_mps, kp)
-                angular = 0.0
-            if not (np.all(np.isfinite(linear)) and np.isfinite(angular)):
-                linear, angular, mode = np.zeros(2), 0.0, "stopped"
-                reason = "non-finite command: stopping"
+            linear = linear_velocity(position, goal, self.spec.max_speed_mps, kp)
+            angular = 0.0
+        if not (np.all(np.isfinite(linear)) and np.isfinite(angular)):
+            linear, angular, mode = np.zeros(2), 0.0, "stopped"
+            reason = "non-finite command: stopping"
         command = Command(self.robot_id, self.step, self.stamp_s, np.asarray(linear, float), angular)
         self.last_command = command
         estimate = Estimate(self.robot_id, self.step, self.stamp_s, position.copy(), heading,
@@ -289,6 +316,28 @@ class Agent:
         report = AgentReport(estimate, target, cell_xy, np.asarray(goal, float), mode, reason)
         self.diagnostics = StepDiagnostics(cell, fused, tuple(sorted(self._measured)))
         self.stage_s["control"] = self.clock() - t3
+        return command, report
+
+    def _stop(self, fused: Fused, reason: str, t1: float) -> tuple[Command, AgentReport]:
+        """Return a zero command and a ``stopped`` report: this step's estimate is not finite.
+
+        No cell, plan or control runs on a non-finite number. The report carries the estimate
+        as it is (watchers' decoders drop its non-finite parts), an empty cell and the goal at
+        the robot (or the origin when even its position is unknown).
+        """
+        position = self.estimator.position
+        index = {eid: k for k, eid in enumerate(fused.entity_ids)}
+        command = Command(self.robot_id, self.step, self.stamp_s, np.zeros(2), 0.0)
+        self.last_command = command
+        estimate = Estimate(self.robot_id, self.step, self.stamp_s, position.copy(), self.estimator.heading,
+                            self.estimator.covariance.copy())
+        target = TargetEstimate(self.robot_id, self.step, self.stamp_s, fused.positions[index[TARGET_ID]].copy(),
+                                fused.covariances[index[TARGET_ID]].copy())
+        goal = position.copy() if np.all(np.isfinite(position)) else np.zeros(2)
+        report = AgentReport(estimate, target, np.zeros((0, 2)), goal, "stopped", reason)
+        empty = CellResult(Polygon(), None, None, np.zeros((0, 2)), True, reason)
+        self.diagnostics = StepDiagnostics(empty, fused, tuple(sorted(self._measured)))
+        self.stage_s["control"] = self.clock() - t1
         return command, report
 
     def contains(self, point: np.ndarray) -> bool:

@@ -174,9 +174,14 @@ class Belief:
         """Keep a consensus output for the next step's unseen entities."""
         if tuple(fused.entity_ids) != self.entity_ids:
             raise ValueError(f"fused entities {fused.entity_ids} differ from the roster {self.entity_ids}")
-        self._positions = np.array(fused.positions, dtype=float)
-        self._covariances = np.array(fused.covariances, dtype=float)
-        self._component_size = float(fused.component_size_estimate)
+        positions = np.array(fused.positions, dtype=float)
+        covariances = np.array(fused.covariances, dtype=float)
+        # A block that is not a number is not kept: the entity keeps its last finite block.
+        finite = np.isfinite(positions).all(axis=1) & np.isfinite(covariances).all(axis=(1, 2))
+        self._positions[finite] = positions[finite]
+        self._covariances[finite] = covariances[finite]
+        if np.isfinite(fused.component_size_estimate):
+            self._component_size = float(fused.component_size_estimate)
 
 
 def _as_list(value: Measurement | Sequence[Measurement]) -> list[Measurement]:
