@@ -215,6 +215,9 @@ def test_qos_profiles_are_reliable_and_sized_on_purpose():
     assert qos.LATCHED.durability == DurabilityPolicy.TRANSIENT_LOCAL and qos.LATCHED.depth == 1
     assert qos.CONSENSUS(8).depth == 4 * 8 + 16 and qos.CONSENSUS(8).durability == DurabilityPolicy.VOLATILE
     assert qos.READY(8).depth >= 8 and qos.READY(8).durability == DurabilityPolicy.TRANSIENT_LOCAL
+    # The robots' reader of the shutdown order: latched like its writer, deeper than a burst of garbage.
+    assert qos.LATCHED_ORDER.durability == DurabilityPolicy.TRANSIENT_LOCAL and qos.LATCHED_ORDER.depth >= 8
+    assert qos.LATCHED_ORDER.reliability == ReliabilityPolicy.RELIABLE
 
 
 # ---------------------------------------------------------------------------------------------
@@ -873,7 +876,9 @@ def test_mutated_serialised_packets_decode_exactly_as_the_messages_do(which, dat
         raw = rclpy_serialization.serialize_message(msg)
     except Exception:  # the mutation made the message unserialisable: nothing goes on the wire
         return
-    typed, serialised = decode(msg), decode(raw)
+    # What a typed subscriber receives (a bool size, say, arrives as an int) against the raw path.
+    received = rclpy_serialization.deserialize_message(raw, Float64MultiArray)
+    typed, serialised = decode(received), decode(raw)
     assert isinstance(typed, Rejection) == isinstance(serialised, Rejection), (typed, serialised)
     if not isinstance(typed, Rejection):
         assert_same(typed, serialised)

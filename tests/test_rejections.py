@@ -21,7 +21,7 @@ def make_log(period_s: float = 5.0):
 def test_the_first_drop_of_a_topic_warns_at_once_with_its_reason():
     log, _, lines = make_log()
     log.drop("gps", "GpsFix: position.x is not finite (nan)")
-    assert lines == ["dropped a gps message: GpsFix: position.x is not finite (nan)"]
+    assert lines == ["dropped a message (gps): GpsFix: position.x is not finite (nan)"]
     assert log.total["gps"] == 1 and log.warnings["gps"] == 1
 
 
@@ -43,10 +43,10 @@ def test_after_the_period_one_warning_reports_how_many_were_dropped_and_the_late
     assert len(lines) == 1
     clock.now_s += 0.5
     log.drop("gps", "the latest")
-    assert lines[-1] == "dropped 10 gps messages in the last 5.0 s; the latest: the latest"
+    assert lines[-1] == "dropped 10 messages (gps) in the last 5.0 s; the latest: the latest"
     clock.now_s += 5.0
     log.drop("gps", "again")
-    assert lines[-1] == "dropped 1 gps message in the last 5.0 s; the latest: again"
+    assert lines[-1] == "dropped 1 message (gps) in the last 5.0 s; the latest: again"
     assert log.total["gps"] == 12 and log.warnings["gps"] == 3
 
 
@@ -56,6 +56,6 @@ def test_one_topic_flood_never_silences_another_topic():
         log.drop("consensus", "ConsensusPacket: labels")
     clock.now_s += 0.1
     log.drop("cmd_vel of robot 2", "Command: linear.x is not finite (inf)")
-    assert lines == ["dropped a consensus message: ConsensusPacket: labels",
-                     "dropped a cmd_vel of robot 2 message: Command: linear.x is not finite (inf)"]
+    assert lines == ["dropped a message (consensus): ConsensusPacket: labels",
+                     "dropped a message (cmd_vel of robot 2): Command: linear.x is not finite (inf)"]
     assert dict(log.warnings) == {"consensus": 1, "cmd_vel of robot 2": 1}

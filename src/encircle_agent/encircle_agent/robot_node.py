@@ -205,7 +205,7 @@ class RobotNode(Node):
         self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
                                                        consensus_qos(scenario), raw=True)
         self._shutdown_sub = self.create_subscription(Header, topics.ROBOTS_SHUTDOWN, self._on_shutdown,
-                                                      qos.LATCHED)
+                                                      qos.LATCHED_ORDER)
 
         self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
         rounds = scenario.consensus.rounds + scenario.consensus.warmup_rounds
@@ -312,24 +312,48 @@ class RobotNode(Node):
         floor = self._step if self._step is not None else self._last_step + 1
         if step < floor:
             return  # a past step
+        # Only a packet that decodes may change what the robot waits for (the rare cases below);
+        # the others are held unchecked and decoded a round at a time, in _absorb.
         if step == self._step and rnd < self.agent.consensus_round:
-            if sender in self._senders:  # a re-send: alive but held up, so start waiting anew
+            if sender in self._senders and self._valid(msg):  # a re-send: alive but held up, so wait anew
                 self._round_sent_s = time.monotonic()
                 self._resent = False
             return
-        self._mail.setdefault((step, rnd), {})[sender] = msg
+        if not self._hold_packet(step, rnd, sender, msg):
+            return
+        if self._step is None:
+            return  # nothing to absorb until the step begins (its inputs start it)
+        if step > self._step and sender in self._senders:
+            if self._valid(msg):
+                self._lost.add(sender)  # it has moved on (real time: skipped our step)
+        elif step != self._step or rnd != self.agent.consensus_round:
+            return  # an early packet completes nothing yet
+        self._advance()
+
+    def _valid(self, msg: bytes) -> bool:
+        """Decode one packet now; False (and a throttled warning) if it is rejected."""
+        return not self._rejected(self._decode_packet(msg, self.roster, self._entities), "consensus")
+
+    def _hold_packet(self, step: int, rnd: int, sender: int, msg: bytes) -> bool:
+        """Keep a packet for its (step, round); return False if it was not kept.
+
+        One packet per sender and box: a different one for a sender already held (garbage
+        with a valid-looking head, or the real packet after such garbage) decides by decoding
+        the held one, which is kept if valid. Far-future boxes are dropped first.
+        """
+        box = self._mail.setdefault((step, rnd), {})
+        held = box.get(sender)
+        if held is not None and held != msg:
+            if self._valid(held):
+                self._valid(msg)  # warn about the newcomer if it is garbage; the valid one stays
+                return False
+        box[sender] = msg
         if len(self._mail) > self._max_mailboxes:  # far-future packets: the farthest box goes first
             farthest = max(self._mail)
             del self._mail[farthest]
             if farthest == (step, rnd):
-                return
-        if self._step is None:
-            return  # nothing to absorb until the step begins (its inputs start it)
-        if step > self._step and sender in self._senders:
-            self._lost.add(sender)  # it has moved on (real time: skipped our step)
-        elif step != self._step or rnd != self.agent.consensus_round:
-            return  # an early packet completes nothing yet
-        self._advance()
+                return False
+        return True
 
     def _on_shutdown(self, msg: Header) -> None:
         step = codecs.decode_step(msg, self.dt_s)
@@ -337,6 +361,11 @@ class RobotNode(Node):
             return
         if not self._heard_world:  # latched by a world of an earlier run on this domain
             self.rejections.drop("shutdown", f"a shutdown order (step {step}) received before this run began")
+            return
+        if step <= self._last_step or (self._step is not None and step <= self._step):
+            # The world ends a run after the last step every live robot commanded: this is stale.
+            self.rejections.drop("shutdown", f"a shutdown order for step {step}, not after this robot's "
+                                             f"step {self._step if self._step is not None else self._last_step}")
             return
         if not self.finished:
             self.get_logger().info(f"the world ended the run at step {step}; robot {self.robot_id} exits")
@@ -358,7 +387,8 @@ class RobotNode(Node):
                 box = self._mail.get((self._step, self.agent.consensus_round), {})
                 if any(s not in box and s not in self._lost for s in self.agent.consensus_awaited):
                     return
-                self._absorb(box)
+                if not self._absorb(box):
+                    return
 
     def _complete_step(self) -> int | None:
         """Return the newest step whose gps, detections and links are all held (a late robot skips)."""
@@ -394,15 +424,28 @@ class RobotNode(Node):
         self._round_sent_s = time.monotonic()
         self._resent = False
 
-    def _absorb(self, box: dict[int, bytes]) -> None:
-        self._mail.pop((self._step, self.agent.consensus_round), None)
+    def _absorb(self, box: dict[int, bytes]) -> bool:
+        """Decode the round's packets and absorb them; False if an awaited one was garbage.
+
+        A rejected packet of an awaited sender is dropped and the round waits on for the real
+        one (or the round timeout), so garbage never stands in for a neighbour.
+        """
         senders = [s for s in self._senders if s in box]  # sender order
         t0 = self._clock()
         decoded = codecs.decode_packets([box[s] for s in senders], self.agent.flooding, self.roster, self._entities)
         self._codec_s += self._clock() - t0
-        packets = {s: p for s, p in zip(senders, decoded, strict=True) if not self._rejected(p, "consensus")}
+        packets = {}
+        for s, p in zip(senders, decoded, strict=True):
+            if self._rejected(p, "consensus"):
+                del box[s]
+            else:
+                packets[s] = p
+        if any(s not in box and s not in self._lost for s in self.agent.consensus_awaited):
+            return False
+        self._mail.pop((self._step, self.agent.consensus_round), None)
         self.agent.consensus_absorb(packets)
         self._send_round()
+        return True
 
     def _finish(self) -> None:
         self.agent.keep_cell_diagnostics = self._cell_stages_due()

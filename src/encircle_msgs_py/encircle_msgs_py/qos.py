@@ -51,6 +51,11 @@ WATCH = _reliable(10)
 # Static markers and the final summary: a late subscriber (RViz, the recorder) still gets them.
 LATCHED = _reliable(1, DurabilityPolicy.TRANSIENT_LOCAL)
 
+# A reader of a latched order (the robots' ``/robots/shutdown``): its history is shared by every
+# writer of the topic, so a burst of other samples (garbage) must not push the world's out
+# before it is taken. Depth takes no part in matching: it pairs with LATCHED writers.
+LATCHED_ORDER = _reliable(16, DurabilityPolicy.TRANSIENT_LOCAL)
+
 
 def consensus_depth(n_robots: int) -> int:
     """Return the history depth of ``/radio/consensus``: four rounds of every sender plus 16."""

@@ -47,7 +47,7 @@ class RejectionLog:
         self._last_warned_s[what] = now
         self.warnings[what] += 1
         if last is None:
-            self._warn(f"dropped a {what} message: {reason}")
+            self._warn(f"dropped a message ({what}): {reason}")
         else:
-            self._warn(f"dropped {count} {what} message{'s' if count != 1 else ''} in the last "
+            self._warn(f"dropped {count} message{'s' if count != 1 else ''} ({what}) in the last "
                        f"{now - last:.1f} s; the latest: {reason}")

@@ -226,16 +226,15 @@ class WorldNode(Node):
         command = codecs.decode_command(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
         if self._rejected(command, f"cmd_vel of robot {robot_id}"):
             return
-        self._log_output(robot_id, "cmd_vel", msg, command.step)
         if self._state != RUNNING or robot_id not in self.world.live_ids:
             return
-        if self.realtime:
-            if command.step <= self.world.step:
-                self._latest[robot_id] = (command, time.monotonic())
-            return
-        if command.step != self.world.step:
+        if command.step > self.world.step or (not self.realtime and command.step != self.world.step):
             self.rejections.drop(f"cmd_vel of robot {robot_id}",
                                  f"a command for step {command.step} during step {self.world.step}")
+            return
+        self._log_output(robot_id, "cmd_vel", msg, command.step)  # only what the world may apply
+        if self.realtime:
+            self._latest[robot_id] = (command, time.monotonic())
             return
         self._commands[robot_id] = command
         if len(self._commands) == len(self.world.live_ids):
