@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import copy
+import math
+from pathlib import Path
 
 import pytest
 import yaml
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from encircle_msgs_py.scenario.cli import main
-from encircle_msgs_py.scenario.loader import load_scenario_data
+from encircle_msgs_py.scenario.loader import load_scenario_data, load_scenario_text
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -413,3 +415,194 @@ def test_random_mutations_give_a_scenario_or_a_scenario_error(data):
         assert all("allowed" in p for p in exc.problems), exc.problems
     else:
         assert isinstance(sc, Scenario) and sc.robot_generator is None and sc.robots
+
+
+# --- fuzzing the shipped scenarios, through the loader and the check-scenario command -------------
+
+SHIPPED = sorted((Path(load_scenario.__code__.co_filename).parent.parent / "scenarios").glob("*.yaml"))
+SHIPPED_IDS = [p.stem for p in SHIPPED]
+
+
+def _field(path) -> str:
+    """Return a data path the way the problems name it: ``robots[0].position_m``."""
+    out = ""
+    for p in path:
+        out += f"[{p}]" if isinstance(p, int) else ("." if out else "") + str(p)
+    return out
+
+
+def _numeric_leaves(node, prefix=()):
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _numeric_leaves(v, (*prefix, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _numeric_leaves(v, (*prefix, i))
+    elif isinstance(node, int | float) and not isinstance(node, bool):
+        yield prefix
+
+
+def _set(data, path, value):
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+
+
+def _assert_clear(problems: list[str], label: str) -> None:
+    """Every problem reads ``<file>: <field or line/column>: <what is wrong>`` and says what is allowed."""
+    assert problems
+    for p in problems:
+        assert p.startswith(f"{label}: "), p
+        where, sep, what = p[len(label) + 2:].partition(": ")
+        assert where and sep and what, p
+        assert "allowed" in p or "YAML syntax error" in what or where.startswith("line "), p
+        assert "Traceback" not in p and "\n" not in p
+
+
+def test_the_shipped_scenarios_are_fuzzed():
+    assert {"default", "crowded", "table2_linear", "table3_mixed", "sweep_n"} <= set(SHIPPED_IDS)
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=SHIPPED_IDS)
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, 1e300, -1e300], ids=["nan", "inf", "-inf", "huge", "-huge"])
+def test_every_number_of_a_shipped_scenario_rejects_nan_inf_and_huge_values_naming_the_field(path, value):
+    base = yaml.safe_load(path.read_text(encoding="utf-8"))
+    leaves = list(_numeric_leaves(base))
+    assert leaves
+    for leaf in leaves:
+        data = copy.deepcopy(base)
+        _set(data, leaf, value)
+        try:
+            load_scenario_data(data, source="fuzz.yaml")
+        except ScenarioError as exc:
+            _assert_clear(exc.problems, "fuzz.yaml")
+            last_key = max(i for i, p in enumerate(leaf) if isinstance(p, str))
+            named = {_field(leaf[:j]) for j in range(last_key + 1, len(leaf) + 1)}
+            if not any(p.startswith(f"fuzz.yaml: {f}:") for p in exc.problems for f in named):
+                # A huge value can pass its own bounds and fail a check of the whole (a generator
+                # with no room): then the problem names the parent and the field in its text.
+                # Or a cross-check names the other field and this one in its text.
+                assert math.isfinite(value), (leaf, exc.problems)
+                parents = {_field(leaf[:j]) for j in range(1, last_key + 1)}
+                assert any((p.startswith(f"fuzz.yaml: {f}:") and str(leaf[last_key]) in p) or f"{g} " in p
+                           or f"{g})" in p for p in exc.problems for f in parents for g in named), (leaf, exc.problems)
+        else:
+            assert abs(value) != math.inf and not math.isnan(value), f"{_field(leaf)} accepted {value}"
+            # A huge value some field accepts (a seed, a bound) must still give a finite scenario.
+
+
+BAD_SCALARS = st.one_of(
+    JUNK,
+    st.sampled_from([math.nan, math.inf, -math.inf, -1, -1.0, -0.5, -1e9, 0, 0.0, "", "1.0", "nan", "yes", [], {},
+                     [1.0], [math.nan, 0.0], {"x": 1.0}, None, True]),
+)
+
+
+@st.composite
+def mutated_shipped(draw):
+    """A shipped scenario (parsed) with 1–4 mutations: wrong types, deletions, NaN, negatives, unknown keys."""
+    path = draw(st.sampled_from(SHIPPED), label="file")
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    for _ in range(draw(st.integers(1, 4), label="mutations")):
+        paths = [p for p in _paths(data) if p]
+        if not paths or not isinstance(data, dict):
+            break
+        where = draw(st.sampled_from(paths), label="path")
+        parent = _get(data, where[:-1])
+        action = draw(st.sampled_from(["replace", "replace", "negate", "delete", "unknown_key", "rename"]))
+        if action == "replace":
+            parent[where[-1]] = draw(BAD_SCALARS, label="value")
+        elif action == "negate" and isinstance(parent[where[-1]], int | float) and not isinstance(parent[where[-1]], bool):
+            parent[where[-1]] = -parent[where[-1]] - 1
+        elif action == "delete":
+            del parent[where[-1]]
+        elif action == "unknown_key" and isinstance(parent, dict):
+            parent[draw(st.sampled_from(["radius", "speed", "robotz", "Seed", "x", "dt"]))] = draw(BAD_SCALARS)
+        elif action == "rename" and isinstance(parent, dict):
+            parent[f"{where[-1]}_typo"] = parent.pop(where[-1])
+    return path.stem, data
+
+
+@settings(max_examples=300, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(case=mutated_shipped())
+def test_mutated_shipped_scenarios_load_or_fail_clearly_through_the_command(case, tmp_path, capsys):
+    name, data = case
+    path = tmp_path / f"{name}.yaml"
+    try:
+        text = yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
+    except yaml.YAMLError:
+        return
+    path.write_text(text, encoding="utf-8")
+    code = main([str(path)])  # must not raise
+    captured = capsys.readouterr()
+    assert code in (0, 2), code
+    assert "Traceback" not in captured.err and "Traceback" not in captured.out
+    if code == 2:
+        _assert_clear(captured.err.splitlines(), str(path))
+        with pytest.raises(ScenarioError):
+            load_scenario(path)
+    else:
+        resolved = load_scenario_text(captured.out, source="resolved.yaml")  # what it printed loads again
+        assert resolved.robots
+
+
+YAML_BREAKERS = st.sampled_from(["\t", ":", ": :", "[", "]", "{", "}", "- ", "&a ", "*nope", "!!python/name:os.system",
+                                 "'", '"', "\n  -", "\n\t", "%", "@", "`", "|", ">", "? ", "#", ",", "\x00", "\ufeff",
+                                 "---\n", "...\n", "!!binary xx", "<<: *x", "1e999", ".nan", "-.inf"])
+
+
+@st.composite
+def broken_yaml(draw):
+    """The text of a shipped scenario with 1–3 edits: inserted YAML syntax, deleted spans, cut short."""
+    path = draw(st.sampled_from(SHIPPED), label="file")
+    text = path.read_text(encoding="utf-8")
+    for _ in range(draw(st.integers(1, 3), label="edits")):
+        at = draw(st.integers(0, len(text)), label="at")
+        kind = draw(st.sampled_from(["insert", "insert", "delete", "truncate", "duplicate_line", "indent"]))
+        if kind == "insert":
+            text = text[:at] + draw(YAML_BREAKERS) + text[at:]
+        elif kind == "delete":
+            text = text[:at] + text[at + draw(st.integers(1, 40)):]
+        elif kind == "truncate":
+            text = text[:at]
+        elif kind == "duplicate_line":
+            start = text.rfind("\n", 0, at) + 1
+            end = text.find("\n", at)
+            line = text[start:end if end >= 0 else len(text)]
+            text = text[:start] + line + "\n" + text[start:]
+        else:
+            start = text.rfind("\n", 0, at) + 1
+            text = text[:start] + draw(st.sampled_from([" ", "   ", "\t"])) + text[start:]
+    return path.stem, text
+
+
+@settings(max_examples=300, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(case=broken_yaml())
+def test_broken_yaml_fails_clearly_with_exit_code_2(case, tmp_path, capsys):
+    name, text = case
+    path = tmp_path / f"{name}.yaml"
+    path.write_bytes(text.encode("utf-8", errors="surrogatepass"))
+    code = main([str(path)])  # must not raise
+    captured = capsys.readouterr()
+    assert code in (0, 2), code
+    assert "Traceback" not in captured.err
+    if code == 2:
+        _assert_clear(captured.err.splitlines(), str(path))
+    try:
+        load_scenario(path)
+    except ScenarioError as exc:
+        assert code == 2
+        _assert_clear(exc.problems, str(path))
+    else:
+        assert code == 0
+
+
+def test_undecodable_bytes_are_a_clear_error(tmp_path, capsys):
+    path = tmp_path / "binary.yaml"
+    path.write_bytes(b"name: x\n\xff\xfe\x00garbage: [\n")
+    assert main([str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"{path}: ") and "Traceback" not in err

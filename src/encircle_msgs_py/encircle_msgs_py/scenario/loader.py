@@ -94,6 +94,11 @@ def _read_text(path_or_name: str | Path) -> tuple[str, str]:
         raise ScenarioError([f"{label}: not UTF-8 text (invalid byte at offset {exc.start}); allowed: a UTF-8 YAML file"]) from None
 
 
+def _one_line(text: object) -> str:
+    """Return a message on one line (one problem per line on the command line)."""
+    return " ".join(str(text).split())
+
+
 def _parse_yaml(label: str, text: str) -> Any:
     try:
         data = yaml.safe_load(text)
@@ -101,9 +106,13 @@ def _parse_yaml(label: str, text: str) -> Any:
         mark = exc.problem_mark or exc.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         what = " ".join(str(s) for s in (exc.context, exc.problem) if s)
-        raise ScenarioError([f"{label}: {where}YAML syntax error: {what or exc}"]) from None
+        raise ScenarioError([f"{label}: {where}YAML syntax error: {_one_line(what or exc)}"]) from None
+    except yaml.reader.ReaderError as exc:  # a character YAML does not allow (a NUL, say)
+        raise ScenarioError([f"{label}: character {exc.position + 1}: YAML syntax error: "
+                             f"{_one_line(exc.reason)} (#x{exc.character if isinstance(exc.character, int) else 0:04x}); "
+                             "allowed: printable text"]) from None
     except (yaml.YAMLError, ValueError, OverflowError, RecursionError) as exc:
-        raise ScenarioError([f"{label}: YAML error: {type(exc).__name__}: {exc}"]) from None
+        raise ScenarioError([f"{label}: YAML error: {type(exc).__name__}: {_one_line(exc)}"]) from None
     if data is None:
         raise ScenarioError([f"{label}: the file is empty; allowed: a mapping of scenario keys (at least 'target')"])
     return data
