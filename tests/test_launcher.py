@@ -140,3 +140,28 @@ def test_the_launcher_keeps_a_domain_the_user_set_and_picks_a_private_one_otherw
 def test_the_cli_hands_topic_to_the_topic_tool(capsys):
     assert cli.main(["topic", "--help"]) == 0
     assert "echo" in capsys.readouterr().out
+
+
+def test_only_needs_a_domain_shared_by_every_host(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    command, out = launcher_command(tmp_path, 0.3, "--only", "world")
+    assert cli.main(command[3:]) == 2
+    assert "ROS_DOMAIN_ID" in capsys.readouterr().err
+    assert not (out / "logs").exists()  # nothing was started
+
+
+@pytest.mark.parametrize("ids", ["4", "1,9", "0"])
+def test_robot_ids_outside_the_roster_are_a_clear_error(tmp_path, monkeypatch, capsys, ids):
+    monkeypatch.setenv("ROS_DOMAIN_ID", "7")
+    command, _ = launcher_command(tmp_path, 0.3, "--only", "robots", "--robot-ids", ids)
+    assert cli.main(command[3:]) == 2
+    err = capsys.readouterr().err
+    assert "not in the scenario" in err and "Traceback" not in err
+
+
+def test_robot_ids_must_be_a_list_of_integers(tmp_path, capsys):
+    command, _ = launcher_command(tmp_path, 0.3, "--robot-ids", "one,two")
+    with pytest.raises(SystemExit) as info:
+        cli.main(command[3:])
+    assert info.value.code == 2
+    assert "comma-separated list of robot ids" in capsys.readouterr().err

@@ -42,6 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="ros mode: host every robot node in one process and one executor")
     run.add_argument("--realtime", action="store_true",
                      help="ros mode: the world ticks on the wall clock; a late robot keeps its last command")
+    run.add_argument("--only", choices=("world", "robots"),
+                     help="ros mode, across machines: start only the world, or only robots, on this host "
+                          "(needs ROS_DOMAIN_ID; see README, Running across machines)")
+    run.add_argument("--robot-ids", type=_id_list, metavar="ID,ID,...",
+                     help="ros mode: start only these robots on this host (default: all of the scenario's)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--report", action="store_true", help="make the report (plots, animation) at the end")
 
@@ -70,6 +75,16 @@ def build_parser() -> argparse.ArgumentParser:
     topic = sub.add_parser("topic", add_help=False, help="list, echo or measure live topics (try: topic --help)")
     topic.add_argument("topic_args", nargs=argparse.REMAINDER)
     return parser
+
+
+def _id_list(text: str) -> tuple[int, ...]:
+    try:
+        ids = tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of robot ids") from None
+    if not ids:
+        raise argparse.ArgumentTypeError("no robot ids given")
+    return ids
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -122,7 +137,7 @@ def _run(args: argparse.Namespace) -> int:
         from .launcher import run_ros
 
         code = run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
-                       realtime=args.realtime, quiet=args.quiet)
+                       realtime=args.realtime, quiet=args.quiet, only=args.only, robot_ids=args.robot_ids)
         if args.report and code != 130:
             code = max(code, _report(Path(run_dir).resolve(), None, True))
         return code

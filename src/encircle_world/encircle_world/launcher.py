@@ -8,8 +8,13 @@ progress lines the world prints on its stdout, writes every node's output to
 ``<run>/logs/<node>.log``, and on Ctrl-C (or SIGTERM) sends SIGINT to every node's group, then
 SIGTERM after a grace period, then SIGKILL; the world writes ``metrics.json`` in any case.
 
+Across machines (README, "Running across machines"): ``only="world"`` starts the world alone,
+``only="robots"`` with ``robot_ids`` some of the robots alone; each host runs its part with the
+same scenario and seed, the same ``ROS_DOMAIN_ID`` (required then: a random one would differ per
+host) and a discovery range and ``ROS_STATIC_PEERS`` that reach the other hosts.
+
 Exit status: 0 success; 1 a node died or failed, a collision happened or no metrics were
-written; 130 interrupted.
+written (by the world's host); 2 a part of the run that cannot start; 130 interrupted.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -78,9 +83,9 @@ def world_command(scenario_path: Path, run_dir: Path, realtime: bool = False) ->
             "-p", "progress:=true", "-p", f"realtime:={'true' if realtime else 'false'}"]
 
 
-def robot_command(scenario_path: Path, robot_id: int | None) -> list[str]:
-    """Return one robot node's command line, or (``robot_id`` None) that of every robot in one process."""
-    which = ["--all"] if robot_id is None else []
+def robot_command(scenario_path: Path, robot_id: int | None, ids: Sequence[int] | None = None) -> list[str]:
+    """Return one robot node's command line, or (``robot_id`` None) that of every robot (or ``ids``) in one process."""
+    which = [] if robot_id is not None else (["--ids", ",".join(str(i) for i in ids)] if ids else ["--all"])
     params = [] if robot_id is None else ["-p", f"robot_id:={robot_id}"]
     return [sys.executable, "-m", "encircle_agent.robot_node", *which, "--ros-args", *params,
             "-p", f"scenario:={scenario_path}", "-p", "use_sim_time:=true"]
@@ -151,9 +156,30 @@ def _on_sigterm(signum, frame) -> None:
     raise _Terminated
 
 
+ONLY = ("world", "robots")
+
+
 def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = False,
-            realtime: bool = False, quiet: bool = False) -> int:
-    """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status."""
+            realtime: bool = False, quiet: bool = False, only: str | None = None,
+            robot_ids: Sequence[int] | None = None) -> int:
+    """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status.
+
+    ``only``: start just the world (``"world"``) or just robots (``"robots"``) on this host;
+    ``robot_ids``: which robots this host starts (default every robot of the scenario).
+    """
+    if only is not None and only not in ONLY:
+        raise ValueError(f"only must be one of {ONLY}, got {only!r}")
+    ids = tuple(scenario.robot_ids if robot_ids is None else robot_ids)
+    unknown = sorted(set(ids) - set(scenario.robot_ids))
+    if unknown or not ids:
+        print(f"encircle: --robot-ids {','.join(map(str, ids))}: robots {unknown or 'none'} are not in the "
+              f"scenario (roster: {','.join(map(str, scenario.robot_ids))})", file=sys.stderr)
+        return 2
+    if only is not None and not os.environ.get("ROS_DOMAIN_ID"):
+        print("encircle: --only needs ROS_DOMAIN_ID set, to the same value on every host of the run",
+              file=sys.stderr)
+        return 2
+    with_world, with_robots = only != "robots", only != "world"
     run_dir = Path(run_dir).resolve()
     write_scenario(run_dir, scenario)
     scenario_path = run_dir / "scenario.yaml"
@@ -161,10 +187,14 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     logs.mkdir(parents=True, exist_ok=True)
     env = ros_environment()
     env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
-    print(f"encircle: ROS 2 run on ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {len(scenario.robot_ids)} robots "
+    parts = (["the world"] if with_world else []) + ([f"robots {','.join(map(str, ids))}"] if with_robots else [])
+    print(f"encircle: ROS 2 run on ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} "
+          f"(discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+          f"{', static peers ' + env['ROS_STATIC_PEERS'] if env.get('ROS_STATIC_PEERS') else ''}): "
+          f"{' and '.join(parts)} of {len(scenario.robot_ids)} robots "
           f"({'one process' if robots_in_one_process else 'one process each'}), "
           f"{'real time' if realtime else 'lockstep'}; logs in {logs}", file=sys.stderr)
-    bar = None if quiet else progress_bar.ProgressBar(scenario)
+    bar = None if quiet or not with_world else progress_bar.ProgressBar(scenario)
     children: list[Child] = []
     reader = None
     interrupted = False
@@ -173,18 +203,21 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     # the nodes then start with the default handlers too.
     previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        if robots_in_one_process:
-            children.append(_start("robots", robot_command(scenario_path, None), env, logs))
-        else:
-            children += [_start(f"robot_{i}", robot_command(scenario_path, i), env, logs)
-                         for i in scenario.robot_ids]
-        world = _start("world", world_command(scenario_path, run_dir, realtime), env, logs, pipe_stdout=True)
-        children.insert(0, world)
-        reader = threading.Thread(target=_read_world, args=(world.process.stdout, world.log, bar), daemon=True)
-        reader.start()
+        if with_robots and robots_in_one_process:
+            children.append(_start("robots", robot_command(scenario_path, None, ids), env, logs))
+        elif with_robots:
+            children += [_start(f"robot_{i}", robot_command(scenario_path, i), env, logs) for i in ids]
+        if with_world:
+            world = _start("world", world_command(scenario_path, run_dir, realtime), env, logs, pipe_stdout=True)
+            children.insert(0, world)
+            reader = threading.Thread(target=_read_world, args=(world.process.stdout, world.log, bar), daemon=True)
+            reader.start()
+        robots = children[1:] if with_world else children
         reported: set[str] = set()
-        while world.alive:
-            for c in children[1:]:
+        # The world's host runs until the world ends; a robots-only host until its robots exit
+        # (on the world's shutdown order, or their own timeout without a world).
+        while (world.alive if with_world else any(c.alive for c in robots)):
+            for c in robots:
                 if not c.alive and c.name not in reported:
                     reported.add(c.name)
                     print(f"\nencircle: {c.name} exited early with status {c.process.returncode}",
@@ -206,10 +239,20 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
             c.log.close()
         if bar is not None:
             bar.close()
-    return _outcome(run_dir, children, interrupted)
+    return _outcome(run_dir, children, interrupted, with_world)
 
 
-def _outcome(run_dir: Path, children: list[Child], interrupted: bool) -> int:
+def _outcome(run_dir: Path, children: list[Child], interrupted: bool, with_world: bool = True) -> int:
+    if not with_world:  # a robots-only host: the world's host holds the metrics
+        print(f"run folder: {run_dir} (robots only: metrics.json is written by the world's host)")
+        if interrupted:
+            print("encircle: interrupted", file=sys.stderr)
+            return 130
+        failed = [c for c in children if c.process.returncode != 0]
+        for c in failed:
+            print(f"encircle: {c.name} exited with status {c.process.returncode} (log: "
+                  f"{run_dir / 'logs' / (c.name + '.log')})", file=sys.stderr)
+        return 1 if failed else 0
     metrics_path = run_dir / "metrics.json"
     metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
     if metrics is not None:
