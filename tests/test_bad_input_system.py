@@ -424,6 +424,10 @@ def _corrupt_robot_node(robots) -> None:
             _corrupt_ekf(robot.agent)
 
     robot.agent.begin_step = begin_step
+    robot.warnings = []
+    logger = robot.get_logger()
+    warning = logger.warning
+    logger.warning = lambda text, **kw: (robot.warnings.append(text), warning(text, **kw))
     robot.sent_modes, robot.sent_commands = [], []
     publish_mode, publish_cmd = robot._mode_pub.publish, robot._cmd_pub.publish
     robot._mode_pub.publish = lambda m: (robot.sent_modes.append(m.data), publish_mode(m))
@@ -445,6 +449,7 @@ def test_a_non_finite_estimate_in_a_robot_node_never_reaches_cmd_vel(tmp_path):
         assert robot.sent_modes[CORRUPT_AT].startswith("stopped: non-finite estimate")
         assert "restarted from the GPS fix" in robot.sent_modes[CORRUPT_AT + 1]
         assert not robot.sent_modes[CORRUPT_AT + 2].startswith("stopped")
+        assert f"robot {CORRUPT_ROBOT} step {CORRUPT_AT}: non-finite estimate: stopping" in robot.warnings
         # The world applied every command (none was rejected) and nobody was declared failed.
         assert world.rejections.total[f"cmd_vel of robot {CORRUPT_ROBOT}"] == 0
         assert not world.world.metrics.summary()["failed_robots"]

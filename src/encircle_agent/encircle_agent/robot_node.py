@@ -14,7 +14,9 @@ the steady clock; no callback ever blocks.
    averaging methods, those not yet done for flooding). Packets travel serialised (a raw
    subscription, ``publish(bytes)``) and are checked a whole round at a time
    (``codecs.decode_packets``); early packets of later rounds or of step k+1 are
-   buffered, packets of past steps dropped. A round still incomplete after ``round_timeout_s``
+   buffered, packets of past steps dropped. Only a packet that decodes completes a round
+   (a rejected one is dropped and the round waits on for the real one); every drop is
+   counted and warned about once per topic per 5 s (``RejectionLog``). A round still incomplete after ``round_timeout_s``
    re-sends the own packet once; after a second timeout it absorbs what it has and stops
    waiting for the missing senders for the rest of the step (as it does at once for a sender
    already heard at a later step). A linked sender's re-send of an earlier round shows it is
@@ -451,6 +453,9 @@ class RobotNode(Node):
         self.agent.keep_cell_diagnostics = self._cell_stages_due()
         consensus_end_s, rounds = time.perf_counter(), self.agent.consensus_round
         command, report = self.agent.finish_step()
+        if report.mode == "stopped":  # the core stopped the robot (a non-finite estimate): say why
+            self.get_logger().warning(f"robot {self.robot_id} step {self._step}: {report.reason}",
+                                      throttle_duration_sec=WARN_PERIOD_S)
         self._cmd_pub.publish(codecs.encode_command(command, self.dynamics))
         watch = codecs.encode_report(report)
         self._estimate_pub.publish(watch.estimate)
