@@ -204,3 +204,56 @@ def test_the_world_and_the_robots_run_in_three_network_namespaces(namespaces, tm
     sent = namespaces.bridge_bytes()
     assert all(b > 10_000 for b in sent.values()), sent
     print(f"netns run: {wall_s:.1f} s wall, bytes into the bridge {sent}")
+
+
+_TALKER = """
+import sys, time, rclpy
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node(sys.argv[1])
+if sys.argv[1] == "talker":
+    pub = node.create_publisher(String, "/netns_probe", 10)
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        pub.publish(String(data="hello"))
+        rclpy.spin_once(node, timeout_sec=0.1)
+else:
+    heard = []
+    node.create_subscription(String, "/netns_probe", heard.append, 10)
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end and not heard:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    print("heard" if heard else "silence")
+"""
+
+
+def _probe(ns: Namespaces, peers: str | None, seconds: float = 6.0) -> str:
+    """Run a talker in ``world`` and a listener in ``robotsA``; return what the listener heard."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ROS_", "FASTDDS_", "FASTRTPS_"))}
+    env.update({"ROS_DOMAIN_ID": str(1 + (os.getpid() + 61) % 200), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+                "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"})
+    if peers is not None:
+        env["ROS_STATIC_PEERS"] = peers
+    run = ["ip", "netns", "exec"]
+    talker = subprocess.Popen([*run, ns.names["world"], sys.executable, "-c", _TALKER, "talker", str(seconds + 2)],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        listener = subprocess.run([*run, ns.names["robotsA"], sys.executable, "-c", _TALKER, "listener", str(seconds)],
+                                  env=env, capture_output=True, text=True, timeout=seconds + 30)
+    finally:
+        _stop(talker)
+    return listener.stdout.strip()
+
+
+def test_without_static_peers_the_namespaces_do_not_find_each_other(namespaces):
+    """The control: multicast really is dropped, so the run above found its peers by unicast only."""
+    assert _probe(namespaces, None) == "silence"
+    assert _probe(namespaces, ";".join(namespaces.address.values())) == "heard"
+
+
+def test_the_reason_to_skip_is_given_when_not_root_or_without_ip(monkeypatch):
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    assert "root" in _why_not()
+    monkeypatch.setattr(os, "geteuid", lambda: 0)
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    assert "iproute2" in _why_not()
