@@ -21,7 +21,9 @@ the steady clock; no callback ever blocks.
    averaging methods, those not yet done for flooding). Packets travel serialised (a raw
    subscription, ``publish(bytes)``) and are checked a whole round at a time
    (``codecs.decode_packets``); early packets of later rounds or of step k+1 are
-   buffered, packets of past steps dropped. A round still incomplete after ``round_timeout_s``
+   buffered, packets of past steps dropped. Only a packet that decodes completes a round
+   (a rejected one is dropped and the round waits on for the real one); every drop is
+   counted and warned about once per topic per 5 s (``RejectionLog``). A round still incomplete after ``round_timeout_s``
    re-sends the own packet once; after a second timeout it absorbs what it has and stops
    waiting for the missing senders for the rest of the step (as it does at once for a sender
    already heard at a later step). A linked sender's re-send of an earlier round shows it is
@@ -50,6 +52,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from encircle_msgs_py.codecs import Rejection
 from encircle_msgs_py.records import TARGET_ID, Detections, GpsFix, LinkTable
+from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped
 from rcl_interfaces.msg import ParameterDescriptor
@@ -74,7 +77,7 @@ WORLD_TIMEOUT_S = 30.0
 REJOIN_HOLD_STEPS = 10
 TICK_S = 0.02
 READY_PERIOD_S = 0.5
-WARN_PERIOD_S = 5.0
+MAX_PENDING_STEPS = 16  # inputs held per topic for steps not begun yet (beyond: the farthest is dropped)
 
 
 def make_executor(context: rclpy.context.Context | None = None) -> Executor:
@@ -214,8 +217,11 @@ class RobotNode(Node):
         self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
                                                        consensus_qos(scenario), raw=True)
         self._shutdown_sub = self.create_subscription(Header, topics.ROBOTS_SHUTDOWN, self._on_shutdown,
-                                                      qos.LATCHED)
+                                                      qos.LATCHED_ORDER)
 
+        self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
+        rounds = scenario.consensus.rounds + scenario.consensus.warmup_rounds
+        self._max_mailboxes = MAX_PENDING_STEPS * (rounds + 2)  # (step, round) boxes held, like the inputs
         self._gps: dict[int, GpsFix] = {}
         self._detections: dict[int, Detections] = {}
         self._links: dict[int, LinkTable] = {}
@@ -252,11 +258,22 @@ class RobotNode(Node):
     # -- inputs -----------------------------------------------------------------------------------
 
     def _rejected(self, record: object, what: str) -> bool:
+        """Drop a rejected message with a per-topic throttled warning (``RejectionLog``)."""
         if isinstance(record, Rejection):
-            self.get_logger().warning(f"dropped a malformed {what} message: {record.reason}",
-                                      throttle_duration_sec=WARN_PERIOD_S)
+            self.rejections.drop(what, record.reason)
             return True
         return False
+
+    @staticmethod
+    def _hold(buffer: dict, step: int, item: object) -> None:
+        """Buffer an input for a step not begun yet, keeping at most ``MAX_PENDING_STEPS`` steps.
+
+        The farthest step goes first: the next step to begin is the nearest, and a flood of
+        far-future stamps must neither grow the buffer nor push out the real inputs.
+        """
+        buffer[step] = item
+        if len(buffer) > MAX_PENDING_STEPS:
+            del buffer[max(buffer)]
 
     def _world_input(self) -> None:
         self._heard_world = True
@@ -268,7 +285,7 @@ class RobotNode(Node):
             return
         self._world_input()
         if fix.step > self._last_step and fix.step != self._step:
-            self._gps[fix.step] = fix
+            self._hold(self._gps, fix.step, fix)
             self._advance()
 
     def _on_detections(self, msg: DiagnosticArray) -> None:
@@ -277,7 +294,7 @@ class RobotNode(Node):
             return
         self._world_input()
         if dets.step > self._last_step and dets.step != self._step:
-            self._detections[dets.step] = dets
+            self._hold(self._detections, dets.step, dets)
             self._advance()
 
     def _on_links(self, msg: DiagnosticArray) -> None:
@@ -303,7 +320,7 @@ class RobotNode(Node):
                                     f"of step {table.step}); starting over from the prior and asking to rejoin")
             self._start_over()
             return
-        self._links[table.step] = table
+        self._hold(self._links, table.step, table)
         self._advance()
 
     def _start_over(self) -> None:
@@ -330,29 +347,66 @@ class RobotNode(Node):
             self._rejected(self._decode_packet(msg, self.roster, self._entities), "consensus")
             return
         sender, step, rnd = head
+        if sender not in self.roster:
+            self.rejections.drop("consensus", f"ConsensusPacket: sender {sender} is not a robot of the roster")
+            return
         floor = self._step if self._step is not None else self._last_step + 1
         if step < floor:
             return  # a past step
+        # Only a packet that decodes may change what the robot waits for (the rare cases below);
+        # the others are held unchecked and decoded a round at a time, in _absorb.
         if step == self._step and rnd < self.agent.consensus_round:
-            if sender in self._senders:  # a re-send: alive but held up, so start waiting anew
+            if sender in self._senders and self._valid(msg):  # a re-send: alive but held up, so wait anew
                 self._round_sent_s = time.monotonic()
                 self._resent = False
             return
-        self._mail.setdefault((step, rnd), {})[sender] = msg
+        if not self._hold_packet(step, rnd, sender, msg):
+            return
         if self._step is None:
             return  # nothing to absorb until the step begins (its inputs start it)
         if step > self._step and sender in self._senders:
-            self._lost.add(sender)  # it has moved on (real time: skipped our step)
+            if self._valid(msg):
+                self._lost.add(sender)  # it has moved on (real time: skipped our step)
         elif step != self._step or rnd != self.agent.consensus_round:
             return  # an early packet completes nothing yet
         self._advance()
+
+    def _valid(self, msg: bytes) -> bool:
+        """Decode one packet now; False (and a throttled warning) if it is rejected."""
+        return not self._rejected(self._decode_packet(msg, self.roster, self._entities), "consensus")
+
+    def _hold_packet(self, step: int, rnd: int, sender: int, msg: bytes) -> bool:
+        """Keep a packet for its (step, round); return False if it was not kept.
+
+        One packet per sender and box: a different one for a sender already held (garbage
+        with a valid-looking head, or the real packet after such garbage) decides by decoding
+        the held one, which is kept if valid. Far-future boxes are dropped first.
+        """
+        box = self._mail.setdefault((step, rnd), {})
+        held = box.get(sender)
+        if held is not None and held != msg:
+            if self._valid(held):
+                self._valid(msg)  # warn about the newcomer if it is garbage; the valid one stays
+                return False
+        box[sender] = msg
+        if len(self._mail) > self._max_mailboxes:  # far-future packets: the farthest box goes first
+            farthest = max(self._mail)
+            del self._mail[farthest]
+            if farthest == (step, rnd):
+                return False
+        return True
 
     def _on_shutdown(self, msg: Header) -> None:
         step = codecs.decode_step(msg, self.dt_s)
         if self._rejected(step, "shutdown"):
             return
         if not self._heard_world:  # latched by a world of an earlier run on this domain
-            self.get_logger().warning(f"ignored a shutdown order (step {step}) received before this run began")
+            self.rejections.drop("shutdown", f"a shutdown order (step {step}) received before this run began")
+            return
+        if step <= self._last_step or (self._step is not None and step <= self._step):
+            # The world ends a run after the last step every live robot commanded: this is stale.
+            self.rejections.drop("shutdown", f"a shutdown order for step {step}, not after this robot's "
+                                             f"step {self._step if self._step is not None else self._last_step}")
             return
         if not self.finished:
             self.get_logger().info(f"the world ended the run at step {step}; robot {self.robot_id} exits")
@@ -374,7 +428,8 @@ class RobotNode(Node):
                 box = self._mail.get((self._step, self.agent.consensus_round), {})
                 if any(s not in box and s not in self._lost for s in self.agent.consensus_awaited):
                     return
-                self._absorb(box)
+                if not self._absorb(box):
+                    return
 
     def _complete_step(self) -> int | None:
         """Return the newest step whose gps, detections and links are all held (a late robot skips)."""
@@ -416,20 +471,36 @@ class RobotNode(Node):
         self._round_sent_s = time.monotonic()
         self._resent = False
 
-    def _absorb(self, box: dict[int, bytes]) -> None:
-        self._mail.pop((self._step, self.agent.consensus_round), None)
+    def _absorb(self, box: dict[int, bytes]) -> bool:
+        """Decode the round's packets and absorb them; False if an awaited one was garbage.
+
+        A rejected packet of an awaited sender is dropped and the round waits on for the real
+        one (or the round timeout), so garbage never stands in for a neighbour.
+        """
         senders = [s for s in self._senders if s in box]  # sender order
         t0 = self._clock()
         decoded = codecs.decode_packets([box[s] for s in senders], self.agent.flooding, self.roster, self._entities)
         self._codec_s += self._clock() - t0
-        packets = {s: p for s, p in zip(senders, decoded, strict=True) if not self._rejected(p, "consensus")}
+        packets = {}
+        for s, p in zip(senders, decoded, strict=True):
+            if self._rejected(p, "consensus"):
+                del box[s]
+            else:
+                packets[s] = p
+        if any(s not in box and s not in self._lost for s in self.agent.consensus_awaited):
+            return False
+        self._mail.pop((self._step, self.agent.consensus_round), None)
         self.agent.consensus_absorb(packets)
         self._send_round()
+        return True
 
     def _finish(self) -> None:
         self.agent.keep_cell_diagnostics = self._cell_stages_due()
         consensus_end_s, rounds = time.perf_counter(), self.agent.consensus_round
         command, report = self.agent.finish_step()
+        if report.mode == "stopped":  # the core stopped the robot (a non-finite estimate): say why
+            self.get_logger().warning(f"robot {self.robot_id} step {self._step}: {report.reason}",
+                                      throttle_duration_sec=WARN_PERIOD_S)
         self._cmd_pub.publish(codecs.encode_command(command, self.dynamics))
         watch = codecs.encode_report(report)
         self._estimate_pub.publish(watch.estimate)

@@ -52,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="ros mode: a robot exits after S s without input from the world (default 30)")
     run.add_argument("--round-timeout", type=float, metavar="S",
                      help="ros mode: a robot re-sends a consensus round after S s, gives up after 2 S (default 2)")
+    run.add_argument("--only", choices=("world", "robots"),
+                     help="ros mode, across machines: start only the world, or only robots, on this host "
+                          "(needs ROS_DOMAIN_ID; see README, Running across machines)")
+    run.add_argument("--robot-ids", type=_id_list, metavar="ID,ID,...",
+                     help="ros mode: start only these robots on this host (default: all of the scenario's)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--report", action="store_true", help="make the report (plots, animation) at the end")
 
@@ -80,6 +85,16 @@ def build_parser() -> argparse.ArgumentParser:
     topic = sub.add_parser("topic", add_help=False, help="list, echo or measure live topics (try: topic --help)")
     topic.add_argument("topic_args", nargs=argparse.REMAINDER)
     return parser
+
+
+def _id_list(text: str) -> tuple[int, ...]:
+    try:
+        ids = tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of robot ids") from None
+    if not ids:
+        raise argparse.ArgumentTypeError("no robot ids given")
+    return ids
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -140,7 +155,8 @@ def _run(args: argparse.Namespace) -> int:
                                                          ("round_timeout_s", args.round_timeout)) if value is not None}
         code = run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
                        realtime=args.realtime, quiet=args.quiet, respawn=args.respawn,
-                       world_params=world_params, robot_params=robot_params)
+                       world_params=world_params, robot_params=robot_params,
+                       only=args.only, robot_ids=args.robot_ids)
         if args.report and code != 130:
             code = max(code, _report(Path(run_dir).resolve(), None, True))
         return code

@@ -14,6 +14,13 @@ launcher starts it again (at most ``MAX_RESPAWNS`` times per robot) and it rejoi
 world process ends, the robots get ``ROBOT_EXIT_S`` to obey its shutdown order (or to notice
 it is gone), then they are stopped. Nothing is waited for without a deadline.
 
+Across machines (README, "Running across machines"): ``only="world"`` starts the world alone,
+``only="robots"`` with ``robot_ids`` some of the robots alone; each host runs its part with the
+same scenario and seed, the same ``ROS_DOMAIN_ID`` (required then: a random one would differ per
+host) and a discovery range and ``ROS_STATIC_PEERS`` that reach the other hosts. A robots-only
+host exits 0 when its robots all exited 0, 1 otherwise, 130 when interrupted; the world's host
+holds the metrics and the codes below.
+
 Exit status (``EXIT_*``):
 
 * 0 — the run ended, every robot live at the end, no collision;
@@ -36,7 +43,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -104,11 +111,12 @@ def world_command(scenario_path: Path, run_dir: Path, realtime: bool = False,
             "-p", "progress:=true", "-p", f"realtime:={'true' if realtime else 'false'}", *_params(params)]
 
 
-def robot_command(scenario_path: Path, robot_id: int | None, params: Mapping[str, object] | None = None) -> list[str]:
-    """Return one robot node's command line, or (``robot_id`` None) that of every robot in one process."""
-    which = ["--all"] if robot_id is None else []
-    ids = [] if robot_id is None else ["-p", f"robot_id:={robot_id}"]
-    return [sys.executable, "-m", "encircle_agent.robot_node", *which, "--ros-args", *ids,
+def robot_command(scenario_path: Path, robot_id: int | None, params: Mapping[str, object] | None = None,
+                  ids: Sequence[int] | None = None) -> list[str]:
+    """Return one robot node's command line, or (``robot_id`` None) that of every robot (or ``ids``) in one process."""
+    which = [] if robot_id is not None else (["--ids", ",".join(str(i) for i in ids)] if ids else ["--all"])
+    robot = [] if robot_id is None else ["-p", f"robot_id:={robot_id}"]
+    return [sys.executable, "-m", "encircle_agent.robot_node", *which, "--ros-args", *robot,
             "-p", f"scenario:={scenario_path}", "-p", "use_sim_time:=true", *_params(params)]
 
 
@@ -188,16 +196,35 @@ def _describe(returncode: int) -> str:
     return f"status {returncode}"
 
 
+ONLY = ("world", "robots")
+
+
 def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = False,
             realtime: bool = False, quiet: bool = False, respawn: bool = False,
             world_params: Mapping[str, object] | None = None,
-            robot_params: Mapping[str, object] | None = None) -> int:
+            robot_params: Mapping[str, object] | None = None,
+            only: str | None = None, robot_ids: Sequence[int] | None = None) -> int:
     """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status (``EXIT_*``).
 
     ``respawn``: start a robot process again when it dies during the run (it rejoins);
     ``world_params`` / ``robot_params``: more node parameters (``command_timeout_s``,
-    ``world_timeout_s``, ``round_timeout_s``, ...).
+    ``world_timeout_s``, ``round_timeout_s``, ...);
+    ``only``: start just the world (``"world"``) or just robots (``"robots"``) on this host;
+    ``robot_ids``: which robots this host starts (default every robot of the scenario).
     """
+    if only is not None and only not in ONLY:
+        raise ValueError(f"only must be one of {ONLY}, got {only!r}")
+    ids = tuple(scenario.robot_ids if robot_ids is None else robot_ids)
+    unknown = sorted(set(ids) - set(scenario.robot_ids))
+    if unknown or not ids:
+        print(f"encircle: --robot-ids {','.join(map(str, ids))}: robots {unknown or 'none'} are not in the "
+              f"scenario (roster: {','.join(map(str, scenario.robot_ids))})", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if only is not None and not os.environ.get("ROS_DOMAIN_ID"):
+        print("encircle: --only needs ROS_DOMAIN_ID set, to the same value on every host of the run",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    with_world, with_robots = only != "robots", only != "world"
     run_dir = Path(run_dir).resolve()
     write_scenario(run_dir, scenario)
     scenario_path = run_dir / "scenario.yaml"
@@ -205,10 +232,14 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     logs.mkdir(parents=True, exist_ok=True)
     env = ros_environment()
     env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
-    print(f"encircle: ROS 2 run on ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {len(scenario.robot_ids)} robots "
+    parts = (["the world"] if with_world else []) + ([f"robots {','.join(map(str, ids))}"] if with_robots else [])
+    print(f"encircle: ROS 2 run on ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} "
+          f"(discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+          f"{', static peers ' + env['ROS_STATIC_PEERS'] if env.get('ROS_STATIC_PEERS') else ''}): "
+          f"{' and '.join(parts)} of {len(scenario.robot_ids)} robots "
           f"({'one process' if robots_in_one_process else 'one process each'}), "
           f"{'real time' if realtime else 'lockstep'}; logs in {logs}", file=sys.stderr)
-    bar = None if quiet else progress_bar.ProgressBar(scenario)
+    bar = None if quiet or not with_world else progress_bar.ProgressBar(scenario)
     children: list[Child] = []
     world: Child | None = None
     reader = None
@@ -218,25 +249,34 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     # the nodes then start with the default handlers too.
     previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        if robots_in_one_process:
-            children.append(_start("robots", robot_command(scenario_path, None, robot_params), env, logs))
-        else:
+        if with_robots and robots_in_one_process:
+            children.append(_start("robots", robot_command(scenario_path, None, robot_params, ids), env, logs))
+        elif with_robots:
             children += [_start(f"robot_{i}", robot_command(scenario_path, i, robot_params), env, logs)
-                         for i in scenario.robot_ids]
-        world = _start("world", world_command(scenario_path, run_dir, realtime, world_params), env, logs,
-                       pipe_stdout=True)
-        children.insert(0, world)
-        reader = threading.Thread(target=_read_world, args=(world.process.stdout, world.log, bar), daemon=True)
-        reader.start()
+                         for i in ids]
+        if with_world:
+            world = _start("world", world_command(scenario_path, run_dir, realtime, world_params), env, logs,
+                           pipe_stdout=True)
+            children.insert(0, world)
+            reader = threading.Thread(target=_read_world, args=(world.process.stdout, world.log, bar),
+                                      daemon=True)
+            reader.start()
+        first_robot = 1 if with_world else 0
         reported: set[int] = set()
-        while world.alive:
-            for n, c in enumerate(children[1:], start=1):
+
+        def running() -> bool:
+            # The world's host runs until the world ends; a robots-only host until its robots
+            # exit (on the world's shutdown order, or their own timeout without a world).
+            return world.alive if world is not None else any(c.alive for c in children)
+
+        while running():
+            for n, c in enumerate(children[first_robot:], start=first_robot):
                 if c.alive or c.process.pid in reported or c.process.returncode == 0:
                     continue  # a robot that exits 0 obeyed the world's shutdown order
                 reported.add(c.process.pid)
                 print(f"\nencircle: {c.name} exited early ({_describe(c.process.returncode)}); the run goes on",
                       file=sys.stderr)
-                if respawn and c.respawns < MAX_RESPAWNS and world.alive:
+                if respawn and c.respawns < MAX_RESPAWNS and running():
                     c.log.write(f"[launcher] {c.name} {_describe(c.process.returncode)}: starting it again\n")
                     c.log.close()
                     again = _start(c.name, list(c.command), env, logs)
@@ -245,7 +285,7 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
                     print(f"encircle: started {c.name} again ({again.respawns}/{MAX_RESPAWNS}); it rejoins",
                           file=sys.stderr)
             time.sleep(POLL_S)
-        if world.process.returncode != 0:
+        if world is not None and world.process.returncode != 0:
             print(f"\nencircle: the world process ended ({_describe(world.process.returncode)}); "
                   f"the robots get {ROBOT_EXIT_S:.0f} s to exit", file=sys.stderr)
         deadline = time.monotonic() + ROBOT_EXIT_S
@@ -264,6 +304,8 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
             c.log.close()
         if bar is not None:
             bar.close()
+    if not with_world:
+        return _robots_only_outcome(run_dir, children, interrupted)
     world_missing = not (run_dir / "metrics.json").exists()
     if world_missing:
         # The world died (or was stopped) before it could write anything: leave a folder that
@@ -329,6 +371,19 @@ def _outcome(run_dir: Path, world: Child | None, robots: list[Child], interrupte
     if failed or any(c.process.returncode != 0 for c in robots):
         status = EXIT_DEGRADED
     return status
+
+
+def _robots_only_outcome(run_dir: Path, children: list[Child], interrupted: bool) -> int:
+    """A robots-only host (``only="robots"``): the world's host holds the metrics."""
+    print(f"run folder: {run_dir} (robots only: metrics.json is written by the world's host)")
+    if interrupted:
+        print("encircle: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    failed = [c for c in children if c.process.returncode != 0]
+    for c in failed:
+        print(f"encircle: {c.name} exited with {_describe(c.process.returncode)} (log: "
+              f"{run_dir / 'logs' / (c.name + '.log')})", file=sys.stderr)
+    return EXIT_FAILED if failed else EXIT_OK
 
 
 def scenario_ids(metrics: dict) -> list[int]:

@@ -54,6 +54,7 @@ from encircle_agent.robot_node import (
 from encircle_agent.step_profile import StepProfile, cpu_s, profile_dir
 from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
 from encircle_msgs_py.records import Command
+from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseArray, PoseWithCovarianceStamped, TwistStamped
 from rclpy.clock import Clock, ClockType
@@ -76,7 +77,6 @@ COMMAND_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 60.0
 TICK_S = 0.02
 FINISH_LINGER_S = 2.0  # how long the world waits for the last step's watch messages
-WARN_PERIOD_S = 5.0
 LOG_EVERY_STEPS = 50
 EXIT_START_TIMEOUT = 3
 
@@ -113,6 +113,7 @@ class WorldNode(Node):
         self.recorder = Recorder(self.run_dir) if record else None
         self._output_steps: dict[tuple[int, str], int] = {}  # (robot, output) → last step recorded
         self._mode_counts: Counter[int] = Counter()
+        self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
 
         self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.SENSOR)
         self._gps_pub = {i: self.create_publisher(PoseWithCovarianceStamped, topics.gps(i), qos.SENSOR)
@@ -285,16 +286,19 @@ class WorldNode(Node):
         command = codecs.decode_command(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
         if self._rejected(command, f"cmd_vel of robot {robot_id}"):
             return
-        self._log_output(robot_id, "cmd_vel", msg, command.step)
         if self._state != RUNNING or robot_id not in self.world.live_ids:
             return
-        if self.realtime:
-            if command.step <= self.world.step:
-                self._latest[robot_id] = (command, time.monotonic())
+        if command.step > self.world.step or (not self.realtime and command.step != self.world.step):
+            self.rejections.drop(f"cmd_vel of robot {robot_id}",
+                                 f"a command for step {command.step} during step {self.world.step}")
             return
-        if command.step != self.world.step or robot_id in self._rejoining:
-            self.get_logger().warning(f"dropped robot {robot_id}'s command for step {command.step} "
-                                      f"during step {self.world.step}", throttle_duration_sec=WARN_PERIOD_S)
+        if not self.realtime and robot_id in self._rejoining:
+            self.rejections.drop(f"cmd_vel of robot {robot_id}",
+                                 f"robot {robot_id} is rejoining: it is taken back at the next step")
+            return
+        self._log_output(robot_id, "cmd_vel", msg, command.step)  # only what the world may apply
+        if self.realtime:
+            self._latest[robot_id] = (command, time.monotonic())
             return
         self._commands[robot_id] = command
         self._admitted.pop(robot_id, None)
@@ -413,9 +417,9 @@ class WorldNode(Node):
     # -- the robots' watch topics -------------------------------------------------------------------
 
     def _rejected(self, record: object, what: str) -> bool:
+        """Drop a rejected message with a per-topic throttled warning (``RejectionLog``)."""
         if isinstance(record, Rejection):
-            self.get_logger().warning(f"dropped a malformed {what} message: {record.reason}",
-                                      throttle_duration_sec=WARN_PERIOD_S)
+            self.rejections.drop(what, record.reason)
             return True
         return False
 
