@@ -19,7 +19,7 @@ def test_the_harness_bench_prints_a_table_and_writes_json(tmp_path, capsys):
     assert set(results) >= {"machine", "cases", "floors", "scale"}
     by_method = {c["method"]: c for c in results["cases"]}
     assert by_method["mdw"]["rounds_per_step"] == 50
-    assert by_method["flooding"]["rounds_per_step"] < 50  # diameter + 2 with the done packet
+    assert by_method["flooding"]["rounds_per_step"] < 50  # diameter + 1 packets, the last one done
     assert by_method["flooding"]["bytes_per_step"] < by_method["mdw"]["bytes_per_step"]
     for case in by_method.values():
         assert set(case["stage_ms"]) >= {"ekf", "consensus", "cell", "planning", "control"}

@@ -1,4 +1,4 @@
-"""Exact fusion by flooding: the centralised WLS of each component, in eccentricity + 1 rounds."""
+"""Exact fusion by flooding: the centralised WLS of each component, in eccentricity + 1 packets."""
 
 from __future__ import annotations
 
@@ -131,7 +131,7 @@ def test_flooding_equals_the_centralised_wls_of_each_component(seed):
 
 
 @pytest.mark.parametrize("seed", range(8))
-def test_every_robot_exchanges_its_eccentricity_plus_one_rounds_then_one_done_packet(seed):
+def test_every_robot_sends_its_eccentricity_plus_one_packets_the_last_one_done(seed):
     rng = np.random.default_rng(100 + seed)
     roster, edges = random_graph(rng, int(rng.integers(3, 12)), p=0.3)
     links = undirected(roster, edges)
@@ -139,13 +139,29 @@ def test_every_robot_exchanges_its_eccentricity_plus_one_rounds_then_one_done_pa
     for c in team:
         eccentricity = max(distances(links, c.own_id).values())
         sent = [p for p in channel.sent if p.sender_id == c.own_id]
-        assert [p.round for p in sent] == list(range(eccentricity + 2))
-        assert [p.done for p in sent] == [False] * (eccentricity + 1) + [True]
-        assert sent[-1].origin_ids == ()  # a done robot learned nothing new: nothing left to relay
-        assert c.rounds_done == eccentricity + 2
-    # A step takes diameter + 1 exchange rounds, plus the done packet of the most eccentric robots.
+        # Holding its whole component after round ecc − 1, a robot's next packet is its last.
+        assert [p.round for p in sent] == list(range(eccentricity + 1))
+        assert [p.done for p in sent] == [False] * eccentricity + [True]
+        assert c.rounds_done == eccentricity + 1
+    # A step takes diameter + 1 packets of the most eccentric robots.
     diameter = max(max(distances(links, i).values()) for i in roster)
-    assert max(c.rounds_done for c in team) == diameter + 2
+    assert max(c.rounds_done for c in team) == diameter + 1
+
+
+def test_a_robot_that_hears_no_new_origin_is_done_without_the_link_table_reach():
+    """The fallback for a lost sender: a round with nothing new ends the fusion just the same."""
+    roster = (1, 2, 3)
+    links = undirected(roster, [(1, 2), (2, 3)])
+    rng = np.random.default_rng(21)
+    records = random_records(rng, roster)
+    c1 = FloodingConsensus(1, roster, SPEC)
+    c1.start(0, *records[1], links, prior(roster, rng))
+    c1.packet()
+    empty = FloodPacket(2, 0, 0, (), (), np.zeros((0, 2, 2)), np.zeros((0, 2)), known_origins=(2,), done=False)
+    c1.absorb({2: empty})  # robot 2 brought nothing: 3 never arrives, yet robot 1 stops
+    assert c1.done and c1.packet().done
+    c1.absorb({})
+    assert c1.finished and c1.known_origins == (1,)
 
 
 def test_a_line_relays_each_origin_once_and_each_robot_keeps_each_record_once():
@@ -160,7 +176,7 @@ def test_a_line_relays_each_origin_once_and_each_robot_keeps_each_record_once():
     assert all(c.known_origins == roster for c in team)
     # Robot 3 hears origin 1 only from 2 and origin 5 only from 4; origin 2 reaches 3 from 2 only once.
     middle = next(c for c in team if c.own_id == 3)
-    assert middle.rounds_done == 2 + 2
+    assert middle.rounds_done == 2 + 1  # eccentricity 2: its third packet is its last
 
 
 def test_a_complete_graph_carries_records_only_in_round_zero():
@@ -169,18 +185,19 @@ def test_a_complete_graph_carries_records_only_in_round_zero():
     rng = np.random.default_rng(5)
     team, _, channel = run(roster, links, random_records(rng, roster), {i: prior(roster, rng) for i in roster})
     assert {p.round for p in channel.sent if p.origin_ids} == {0}
-    assert all(c.rounds_done == 3 for c in team)  # round 0, round 1 (nothing new: done), done packet
+    assert all(c.rounds_done == 2 for c in team)  # round 0 brings everyone: round 1's packet says done
+    assert all([p.done for p in channel.sent if p.sender_id == c.own_id] == [False, True] for c in team)
     assert all(c.records_sent == 1 for c in team)
 
 
-def test_a_lone_robot_fuses_its_own_record_in_one_round():
+def test_a_lone_robot_fuses_its_own_record_in_one_packet():
     roster = (1, 2, 3)
     links = undirected(roster, [(1, 2)])
     rng = np.random.default_rng(8)
     records = random_records(rng, roster, p_measure=0.0)
     team, fused, _ = run(roster, links, records, {i: prior(roster, rng) for i in roster})
     lone = next(c for c in team if c.own_id == 3)
-    assert lone.rounds_done == 2 and lone.known_origins == (3,)
+    assert lone.rounds_done == 1 and lone.known_origins == (3,)  # nobody can reach it: done at once
     F, a = dense(roster, records[3])
     k = entity_order(roster).index(3)
     np.testing.assert_allclose(fused[3].positions[k], np.linalg.solve(F[k], a[k]), atol=1e-12)

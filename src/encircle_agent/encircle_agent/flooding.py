@@ -8,11 +8,14 @@ each origin once, until it holds the record of every robot of its connected comp
 REFERENCE §5.2), and Z = (ΣF)⁻¹Σa is computed locally, exactly, in every robot alike.
 
 Rounds (synchronous, like the averaging rounds): after absorbing round r a robot holds every
-origin within r + 1 hops, so the first round that brings no new origin is round ecc(i), its
-eccentricity: it then knows its whole component. It sends one last packet with ``done`` (no
-records: it learned nothing new) and stops; neighbours stop waiting for a sender once its
-packet said done. So a robot exchanges ecc(i) + 1 rounds plus its done packet: at most
-diameter + 1 exchange rounds, diameter + 2 packets per step.
+origin within r + 1 hops. The step's link table, which every robot receives, says which
+robots can reach it at all (its component, over directed links): a robot that holds all of
+them is done at once, after absorbing round ecc(i) − 1 (its eccentricity; a lone robot before
+round 0). Without that knowledge (a sender lost in real time) the first round that brings no
+new origin still makes it done. Its next packet carries what it learned last (its neighbours
+may still lack it) and says ``done``; then it stops, and neighbours stop waiting for a sender
+once its packet said done. So a robot sends ecc(i) + 1 packets, the last one marked done, and
+waits for ecc(i) rounds: at most diameter + 1 packets per step, 2 on a complete graph.
 
 Relaying is suppressed where it is surely useless: an origin is left out of a packet when
 every receiver already holds it, because the receiver is the origin, is done, listed it among
@@ -35,6 +38,21 @@ from encircle_msgs_py.scenario.model import ConsensusSpec
 from .consensus import Fused, entity_order
 
 
+def reaching(links: LinkTable, robot_id: int) -> frozenset[int]:
+    """Return the robots with a directed path to ``robot_id`` over ``links`` (itself included)."""
+    seen = {robot_id}
+    frontier = [robot_id]
+    while frontier:
+        nxt = []
+        for r in frontier:
+            for s in links.senders_to(r):
+                if s not in seen:
+                    seen.add(s)
+                    nxt.append(s)
+        frontier = nxt
+    return frozenset(seen)
+
+
 class FloodingConsensus:
     """One robot's side of the flooding fusion (module docstring); same protocol as ``WlsConsensus``.
 
@@ -51,11 +69,12 @@ class FloodingConsensus:
             raise ValueError(f"robot {own_id} is not in the roster {self.robot_ids}")
         self.team_size = len(self.robot_ids)
         self._index = {e: k for k, e in enumerate(self.entity_ids)}
-        self.max_rounds = self.team_size + 1  # diameter ≤ N − 1, plus the done round: never binding
+        self.max_rounds = self.team_size + 1  # diameter ≤ N − 1, plus the done packet: never binding
         self.step = -1
         self.neighbours: tuple[int, ...] = ()
         self.receivers: tuple[int, ...] = ()
         self._links: frozenset[tuple[int, int]] = frozenset()
+        self._reach: frozenset[int] = frozenset()  # every origin with a path to this robot
         self._known: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # origin → (idx, F, a)
         self._pending: list[int] = []
         self._carried: dict[int, set[int]] = {}  # origin → senders whose last packet carried it
@@ -86,13 +105,14 @@ class FloodingConsensus:
         self.neighbours = tuple(s for s in links.senders_to(self.own_id) if s != self.own_id)
         self.receivers = tuple(r for r in links.receivers_of(self.own_id) if r != self.own_id)
         self._links = links.links
+        self._reach = reaching(links, self.own_id)
         self._known = {self.own_id: (idx, F, a)}
         self._pending = [self.own_id]
         self._carried = {}
         self._peer_known = {}
         self._peer_done = set()
         self._prior = (np.asarray(prior[0], dtype=float), np.asarray(prior[1], dtype=float))
-        self._done = False
+        self._done = self._complete()  # a lone robot: its first packet is its last
         self._rounds_done = 0
         self._finished = False
         self._packet = None
@@ -121,6 +141,9 @@ class FloodingConsensus:
         if self._finished or self._done:
             return ()
         return tuple(s for s in self.neighbours if s not in self._peer_done)
+
+    def _complete(self) -> bool:
+        return self._known.keys() >= self._reach
 
     def _covered(self, receiver: int, origin: int) -> bool:
         if receiver == origin or receiver in self._peer_done or origin in self._peer_known.get(receiver, ()):
@@ -158,8 +181,9 @@ class FloodingConsensus:
         """Advance one round with the neighbours' packets of this step and round (sender order).
 
         New origins are kept (each once: an origin's record is the same whoever relays it) and
-        queued for relaying; a round with no new origin makes this robot done. The round after,
-        its done packet is out and the step's fusion is finished. After that this does nothing.
+        queued for relaying; holding every origin that can reach this robot, or a round with no
+        new origin, makes it done. The round after, its done packet (with the last relays) is
+        out and the step's fusion is finished. After that this does nothing.
         """
         if self._finished:
             return
@@ -193,7 +217,7 @@ class FloodingConsensus:
                 new.append(o)
         self._carried = carried
         self._pending = new
-        self._done = not new
+        self._done = not new or self._complete()
         self._rounds_done += 1
         self._packet = None
 

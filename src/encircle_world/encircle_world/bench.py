@@ -330,7 +330,7 @@ def attach_floor(case: dict, floor: Mapping) -> None:
     """Add the floor for the case's rounds per step and the messaging-to-floor ratio.
 
     The plain floor (typed messages) is the target's reference; the raw one is reported beside
-    it (``raw_``). A flooding robot's rounds count its done round, which waits for nobody: the
+    it (``raw_``). A flooding robot's rounds count its done packet, whose round waits for nobody: the
     barrier rounds are one fewer.
     """
     if "rounds_per_step" not in case or not floor.get("rounds_per_s"):
