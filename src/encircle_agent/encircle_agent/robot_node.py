@@ -177,7 +177,8 @@ class RobotNode(Node):
         self.dt_s = float(scenario.dt_s)
         self.dynamics = scenario.robot(robot_id).dynamics
         self.agent = Agent(scenario, robot_id)
-        self._entities = frozenset(self.roster) | {TARGET_ID}
+        self._roster_set = frozenset(self.roster)
+        self._entities = self._roster_set | {TARGET_ID}
         # Averaging (mdw, metropolis) and flooding packets share the topic with their own layouts.
         # They go out and come in serialised: no rclpy message objects on the hot path (cdr.py).
         self._encode_packet = (codecs.serialize_flood_packet if self.agent.flooding
@@ -266,7 +267,7 @@ class RobotNode(Node):
             self._advance()
 
     def _on_links(self, msg: DiagnosticArray) -> None:
-        table = codecs.decode_link_table(msg, self.dt_s, self.roster)
+        table = codecs.decode_link_table(msg, self.dt_s, self._roster_set)
         if self._rejected(table, "link table"):
             return
         self._world_input()
@@ -288,7 +289,7 @@ class RobotNode(Node):
         head = codecs.peek_packet(msg, self.agent.flooding)  # a round's packets are checked at once, in _absorb
         self._codec_s += self._clock() - t0
         if head is None:
-            self._rejected(self._decode_packet(msg, self.roster, self._entities), "consensus")
+            self._rejected(self._decode_packet(msg, self._roster_set, self._entities), "consensus")
             return
         sender, step, rnd = head
         floor = self._step if self._step is not None else self._last_step + 1
@@ -375,7 +376,8 @@ class RobotNode(Node):
         self._mail.pop((self._step, self.agent.consensus_round), None)
         senders = [s for s in self._senders if s in box]  # sender order
         t0 = self._clock()
-        decoded = codecs.decode_packets([box[s] for s in senders], self.agent.flooding, self.roster, self._entities)
+        decoded = codecs.decode_packets([box[s] for s in senders], self.agent.flooding, self._roster_set,
+                                         self._entities)
         self._codec_s += self._clock() - t0
         packets = {s: p for s, p in zip(senders, decoded, strict=True) if not self._rejected(p, "consensus")}
         self.agent.consensus_absorb(packets)

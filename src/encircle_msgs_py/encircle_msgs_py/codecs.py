@@ -645,21 +645,38 @@ def decode_link_table(msg: DiagnosticArray, dt_s: float,
     values = _values(statuses[0], LINKS_STATUS)
     if set(values) != {"live", "links"}:
         raise _Invalid(f"keys {sorted(values)}; expected live, links")
-    if not _ID_LIST.match(values["live"]) or not _LINK_LIST.match(values["links"]):
-        raise _Invalid("live must read like '1,2,3' and links like '1>2,2>1'")
-    live = tuple(_int(int(t), "robot id", 1) for t in values["live"].split(",") if t)
+    roster = None if robot_ids is None else (
+        robot_ids if isinstance(robot_ids, frozenset) else frozenset(robot_ids))
+    parsed = _parse_links(values["live"], values["links"], roster)  # cached: the radio graph rarely changes
+    if isinstance(parsed, str):
+        raise _Invalid(parsed)
+    live, links = parsed
+    return LinkTable(step, stamp_s, live, links)
+
+
+@functools.lru_cache(maxsize=64)
+def _parse_links(live_text: str, links_text: str,
+                 roster: frozenset[int] | None) -> tuple[tuple[int, ...], frozenset[tuple[int, int]]] | str:
+    """Return a link table's live robots and links from its two texts, or why they are invalid."""
+    if not _ID_LIST.match(live_text) or not _LINK_LIST.match(links_text):
+        return "live must read like '1,2,3' and links like '1>2,2>1'"
+    try:
+        live = tuple(_int(int(t), "robot id", 1) for t in live_text.split(",") if t)
+        pairs = [tuple(_int(int(t), "robot id", 1) for t in p.split(">")) for p in links_text.split(",") if p]
+    except _Invalid as exc:
+        return str(exc)
     if len(set(live)) != len(live):
-        raise _Invalid(f"live robots {live} hold a duplicate")
-    if robot_ids is not None and not set(live) <= set(robot_ids):
-        raise _Invalid(f"live robots {sorted(set(live) - set(robot_ids))} are not in the roster")
-    pairs = [tuple(_int(int(t), "robot id", 1) for t in p.split(">")) for p in values["links"].split(",") if p]
+        return f"live robots {live} hold a duplicate"
+    if roster is not None and not set(live) <= roster:
+        return f"live robots {sorted(set(live) - roster)} are not in the roster"
     links = frozenset(pairs)
     if len(links) != len(pairs):
-        raise _Invalid("links hold a duplicate pair")
+        return "links hold a duplicate pair"
+    live_set = set(live)
     for s, r in links:
-        if s == r or s not in live or r not in live:
-            raise _Invalid(f"link {s}>{r} must join two different live robots")
-    return LinkTable(step, stamp_s, live, links)
+        if s == r or s not in live_set or r not in live_set:
+            return f"link {s}>{r} must join two different live robots"
+    return live, links
 
 
 # ---------------------------------------------------------------------------------------------
@@ -945,6 +962,45 @@ def serialize_flood_packet(packet: FloodPacket) -> bytes:
     return pack_multiarray(FLOOD_LABELS, sizes, _FLOOD_STRIDES, data)
 
 
+@functools.lru_cache(maxsize=1024)
+def _flood_ids(id_rows: bytes, known_bytes: bytes, sender: int, robot_ids: frozenset[int] | None,
+               entity_ids: frozenset[int] | None) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]] | str:
+    """Check a flood packet's (origin, entity) columns and known origins; return them as ints, or why not.
+
+    ``id_rows``: the R × 2 float64 [origin_id, entity_id] columns; ``known_bytes``: the M known
+    origins (``decode_flood_packet``). Cached by value: the ids repeat from step to step.
+    """
+    pairs = np.frombuffer(id_rows, dtype=np.float64).reshape(-1, 2)
+    known_column = np.frombuffer(known_bytes, dtype=np.float64)
+    if np.any((known_column != np.round(known_column)) | (known_column < 1) | (known_column > MAX_ID)):
+        return "known origins must be positive integers"
+    known = tuple(known_column.astype(np.int64).tolist())
+    if any(b <= a for a, b in zip(known, known[1:], strict=False)):
+        return "known origins must be ascending and unique"
+    known_set = set(known)
+    if sender not in known_set:
+        return f"the sender {sender} is not among its known origins"
+    if robot_ids is not None and not known_set <= robot_ids:
+        return f"origins {sorted(known_set - robot_ids)} are not robots of the roster"
+    origins = pairs[:, 0]
+    if np.any((origins != np.round(origins)) | (origins < 1) | (origins > MAX_ID)):
+        return "record origins must be positive integers"
+    origin_ids = tuple(origins.astype(np.int64).tolist())
+    if any(b < a for a, b in zip(origin_ids, origin_ids[1:], strict=False)):
+        return "records must be grouped by origin, origins ascending"
+    if not set(origin_ids) <= known_set:
+        return f"record origins {sorted(set(origin_ids) - known_set)} are not among the known origins"
+    column = pairs[:, 1]
+    if np.any((column != np.round(column)) | (column < 0) | (column > MAX_ID)):
+        return "entity ids must be non-negative integers"
+    ids = tuple(column.astype(np.int64).tolist())
+    if len(set(zip(origin_ids, ids, strict=True))) != len(ids):
+        return "an origin's record holds an entity twice"
+    if entity_ids is not None and not set(ids) <= entity_ids:
+        return f"entities {sorted(set(ids) - entity_ids)} are not expected"
+    return origin_ids, ids, known
+
+
 @_guard("FloodPacket")
 def decode_flood_packet(msg: Float64MultiArray | bytes, robot_ids: Collection[int] | None = None,
                         entity_ids: Collection[int] | None = None, check_blocks: bool = True) -> FloodPacket | Rejection:
@@ -966,33 +1022,13 @@ def decode_flood_packet(msg: Float64MultiArray | bytes, robot_ids: Collection[in
         raise _Invalid(f"{r} records and {m} known origins; at most {MAX_ENTITIES ** 2} and {MAX_ENTITIES}")
     data = _floats(raw, "data", FLOOD_ROW * r + m, limit=MAX_ABS_INFORMATION)
     rows = data[: FLOOD_ROW * r].reshape(r, FLOOD_ROW)
-    known_column = data[FLOOD_ROW * r:]
-    if np.any((known_column != np.round(known_column)) | (known_column < 1) | (known_column > MAX_ID)):
-        raise _Invalid("known origins must be positive integers")
-    known = tuple(known_column.astype(np.int64).tolist())
-    if any(b <= a for a, b in zip(known, known[1:], strict=False)):
-        raise _Invalid("known origins must be ascending and unique")
-    known_set = set(known)
-    if sender not in known_set:
-        raise _Invalid(f"the sender {sender} is not among its known origins")
-    if robot_ids is not None and not known_set <= set(robot_ids):
-        raise _Invalid(f"origins {sorted(known_set - set(robot_ids))} are not robots of the roster")
-    origins = rows[:, 0]
-    if np.any((origins != np.round(origins)) | (origins < 1) | (origins > MAX_ID)):
-        raise _Invalid("record origins must be positive integers")
-    origin_ids = tuple(origins.astype(np.int64).tolist())
-    if any(b < a for a, b in zip(origin_ids, origin_ids[1:], strict=False)):
-        raise _Invalid("records must be grouped by origin, origins ascending")
-    if not set(origin_ids) <= known_set:
-        raise _Invalid(f"record origins {sorted(set(origin_ids) - known_set)} are not among the known origins")
-    column = rows[:, 1]
-    if np.any((column != np.round(column)) | (column < 0) | (column > MAX_ID)):
-        raise _Invalid("entity ids must be non-negative integers")
-    ids = tuple(column.astype(np.int64).tolist())
-    if len(set(zip(origin_ids, ids, strict=True))) != r:
-        raise _Invalid("an origin's record holds an entity twice")
-    if entity_ids is not None and not set(ids) <= set(entity_ids):
-        raise _Invalid(f"entities {sorted(set(ids) - set(entity_ids))} are not expected")
+    # Every packet of a run has one of a few id layouts: their checks are cached by value.
+    roster = None if robot_ids is None else robot_ids if isinstance(robot_ids, frozenset) else frozenset(robot_ids)
+    expected = None if entity_ids is None else entity_ids if isinstance(entity_ids, frozenset) else frozenset(entity_ids)
+    checked = _flood_ids(rows[:, :2].tobytes(), data[FLOOD_ROW * r:].tobytes(), sender, roster, expected)
+    if isinstance(checked, str):
+        raise _Invalid(checked)
+    origin_ids, ids, known = checked
     if check_blocks:
         _check_information(rows[:, 2:6])
     return FloodPacket(
