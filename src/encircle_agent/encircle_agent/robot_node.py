@@ -2,7 +2,7 @@
 
 A thin adapter (ARCHITECTURE.md, "One time step k"): it buffers the world's inputs by step,
 drives ``Agent``'s consensus rounds from ``/radio/consensus`` and publishes the command and
-the watch topics. It is a state machine run by subscription callbacks and a 20 ms timer on
+the watch topics. It is a state machine run by subscription callbacks and a 100 ms timer on
 the steady clock; no callback ever blocks.
 
 1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the world's first input)
@@ -63,7 +63,7 @@ from .step_profile import StepProfile, profile_dir
 
 ROUND_TIMEOUT_S = 2.0
 WORLD_TIMEOUT_S = 30.0
-TICK_S = 0.02
+TICK_S = 0.1  # deadlines only (round timeout 2 s, ready every 0.5 s): the inputs drive the steps
 READY_PERIOD_S = 0.5
 WARN_PERIOD_S = 5.0
 
@@ -77,7 +77,7 @@ def make_executor(context: rclpy.context.Context | None = None) -> Executor:
     return EventsExecutor(context=context)
 
 
-SPIN_SLICE_S = 0.005
+SPIN_SLICE_S = 0.05  # only how soon the loop sees done(): callbacks run within a slice
 
 
 def spin_until(executor: Executor, done: Callable[[], bool], timeout_s: float | None = None,

@@ -1,7 +1,7 @@
 """The world node: the ``World`` core behind ROS 2 topics, stepping in lockstep with the robots.
 
 A thin adapter (ARCHITECTURE.md, "One time step k"), a state machine run by subscription
-callbacks and a 20 ms timer on the steady clock; no callback ever blocks.
+callbacks and a 50 ms timer on the steady clock; no callback ever blocks.
 
 1. Start-up: wait (``start_timeout_s``) until every robot announced ready on
    ``/robots/ready`` and the world's own per-robot topics are matched.
@@ -68,7 +68,7 @@ from .world import World
 
 COMMAND_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 60.0
-TICK_S = 0.02
+TICK_S = 0.05  # deadlines only: steps are driven by the commands
 FINISH_LINGER_S = 2.0  # how long the world waits for the last step's watch messages
 WARN_PERIOD_S = 5.0
 EXIT_START_TIMEOUT = 3
