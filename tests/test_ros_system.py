@@ -19,7 +19,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
-from encircle_agent.robot_node import RobotNode, make_executor, spin_until  # noqa: E402
+from encircle_agent.robot_node import ConsensusInbox, RobotNode, make_executor, spin_until  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
@@ -137,13 +137,20 @@ class SystemRun:
 
 
 def run_system(scenario, out, context, with_probe: bool = True, round_timeout_s: float = 2.0,
-               command_timeout_s: float = 10.0, stop_robot_at_step: int | None = None) -> SystemRun:
-    """Run the world and one node per robot on one executor until the world is done."""
+               command_timeout_s: float = 10.0, stop_robot_at_step: int | None = None,
+               shared_inbox: bool = False) -> SystemRun:
+    """Run the world and one node per robot on one executor until the world is done.
+
+    ``shared_inbox``: the robots share one consensus subscription (``ConsensusInbox``), as in
+    ``robot_node --all``.
+    """
     sim = Parameter("use_sim_time", value=True)
     world = WorldNode(scenario, context=context, parameter_overrides=[
         sim, Parameter("out", value=str(out)), Parameter("command_timeout_s", value=command_timeout_s)])
-    robots = [RobotNode(i, scenario, context=context, parameter_overrides=[
+    robots = [RobotNode(i, scenario, own_inbox=not shared_inbox, context=context, parameter_overrides=[
         sim, Parameter("round_timeout_s", value=round_timeout_s)]) for i in scenario.robot_ids]
+    if shared_inbox:
+        ConsensusInbox(robots)
     probe = Probe(scenario.robot_ids, context=context) if with_probe else None
     executor = make_executor(context=context)
     run = SystemRun(scenario, world, robots, probe)
@@ -332,9 +339,10 @@ def test_the_markers_draw_bodies_target_formation_obstacles_cells_and_goals(syst
     assert all(m.header.frame_id == topics.MAP_FRAME for a in arrays for m in a.markers)
 
 
-def test_a_flooding_run_reproduces_the_harness_bit_for_bit(other_domain, tmp_path):
+@pytest.mark.parametrize("shared_inbox", [False, True], ids=["own_subscriptions", "shared_inbox"])
+def test_a_flooding_run_reproduces_the_harness_bit_for_bit(other_domain, tmp_path, shared_inbox):
     scenario = tiny_scenario(4, consensus={"method": "flooding"})
-    run = run_system(scenario, tmp_path, other_domain, with_probe=False)
+    run = run_system(scenario, tmp_path, other_domain, with_probe=False, shared_inbox=shared_inbox)
     try:
         assert run.finished
         harness = run_harness(scenario)

@@ -27,6 +27,9 @@ the steady clock; no callback ever blocks.
 Run one robot: ``python -m encircle_agent.robot_node --ros-args -p robot_id:=1 -p
 scenario:=<path|name>`` (or ``ros2 run encircle_agent robot_node ...``); every robot of the
 scenario in one process and one executor: add ``--all``; some of them: ``--ids 1,2,3``.
+Several robots in one process share one ``/radio/consensus`` subscription
+(``ConsensusInbox``): each packet is taken from DDS once and handed to every node of the
+process but its sender, instead of once per node.
 """
 
 from __future__ import annotations
@@ -158,7 +161,9 @@ def declare_float(node: Node, name: str, default: float) -> float:
 class RobotNode(Node):
     """One robot: the ``Agent`` core driven by its subscriptions (module docstring)."""
 
-    def __init__(self, robot_id: int, scenario: Scenario | None = None, **node_kwargs) -> None:
+    def __init__(self, robot_id: int, scenario: Scenario | None = None, own_inbox: bool = True,
+                 **node_kwargs) -> None:
+        """``own_inbox=False``: no own consensus subscription; a ``ConsensusInbox`` feeds this node."""
         super().__init__(f"{topics.ROBOT_PREFIX}{robot_id}", **node_kwargs)
         self.robot_id = robot_id
         self.declare_parameter("robot_id", robot_id)
@@ -202,8 +207,11 @@ class RobotNode(Node):
         self._detections_sub = self.create_subscription(DiagnosticArray, topics.detections(me),
                                                         self._on_detections, qos.SENSOR)
         self._links_sub = self.create_subscription(DiagnosticArray, topics.RADIO_LINKS, self._on_links, qos.SENSOR)
-        self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
-                                                       consensus_qos(scenario), raw=True)
+        self._consensus_sub: Subscription | None = None
+        self._shared_inbox = not own_inbox
+        if own_inbox:
+            self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS,
+                                                           self._on_packet, consensus_qos(scenario), raw=True)
         self._shutdown_sub = self.create_subscription(Header, topics.ROBOTS_SHUTDOWN, self._on_shutdown,
                                                       qos.LATCHED)
 
@@ -419,7 +427,11 @@ class RobotNode(Node):
 
     def _matched(self) -> bool:
         n = len(self.roster)
-        return (self._consensus_pub.get_subscription_count() >= n
+        if self._consensus_sub is None:
+            return False
+        # One subscription per robot, or (shared inbox) per process: then every one in the graph.
+        readers = max(1, self.count_subscribers(topics.RADIO_CONSENSUS)) if self._shared_inbox else n
+        return (self._consensus_pub.get_subscription_count() >= readers
                 and publisher_count(self, self._consensus_sub) >= n
                 and self._cmd_pub.get_subscription_count() >= 1
                 and all(publisher_count(self, s) >= 1 for s in (self._gps_sub, self._detections_sub,
@@ -464,6 +476,29 @@ class RobotNode(Node):
         self._advance()
 
 
+class ConsensusInbox:
+    """One raw ``/radio/consensus`` subscription for the robot nodes of one process.
+
+    DDS delivers each packet to the process once; the inbox hands the same bytes to every
+    node but the sender (``RobotNode._on_packet``), which sorts and later checks them exactly
+    as with its own subscription.
+    """
+
+    def __init__(self, nodes: list[RobotNode]) -> None:
+        self.nodes = list(nodes)
+        host = self.nodes[0]
+        self.subscription = host.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
+                                                     consensus_qos(host.scenario), raw=True)
+        for node in self.nodes:
+            node._consensus_sub = self.subscription
+
+    def _on_packet(self, msg: bytes) -> None:
+        sender = codecs.packet_sender(msg)
+        for node in self.nodes:
+            if node.robot_id != sender:
+                node._on_packet(msg)
+
+
 def _make_nodes(all_robots: bool, some: str = "") -> list[RobotNode]:
     """Read robot_id / scenario / seed once, then create one node (one per robot with --all or --ids)."""
     boot = Node("robot_node", start_parameter_services=False, enable_rosout=False)
@@ -482,7 +517,11 @@ def _make_nodes(all_robots: bool, some: str = "") -> list[RobotNode]:
         raise ValueError("set the robot_id parameter (--ros-args -p robot_id:=<id>), or pass --all")
     else:
         ids = (robot_id,)
-    return [RobotNode(i, scenario) for i in ids]
+    if len(ids) == 1:
+        return [RobotNode(ids[0], scenario)]
+    nodes = [RobotNode(i, scenario, own_inbox=False) for i in ids]
+    ConsensusInbox(nodes)
+    return nodes
 
 
 def main(args: list[str] | None = None) -> int:
