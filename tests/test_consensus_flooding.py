@@ -130,21 +130,32 @@ def test_flooding_equals_the_centralised_wls_of_each_component(seed):
         assert fused[i].entity_ids == entities
 
 
+def silent(links: LinkTable, robot_id: int, eccentricity: dict[int, int]) -> bool:
+    """Whether no receiver of ``robot_id`` waits for its done packet (none more eccentric)."""
+    return all(eccentricity[j] <= eccentricity[robot_id] for j in links.receivers_of(robot_id))
+
+
 @pytest.mark.parametrize("seed", range(8))
-def test_every_robot_sends_its_eccentricity_plus_one_packets_the_last_one_done(seed):
+def test_every_robot_sends_its_eccentricity_plus_one_packets_the_last_one_done_if_awaited(seed):
     rng = np.random.default_rng(100 + seed)
     roster, edges = random_graph(rng, int(rng.integers(3, 12)), p=0.3)
     links = undirected(roster, edges)
     team, _, channel = run(roster, links, random_records(rng, roster), {i: prior(roster, rng) for i in roster})
+    eccentricity = {i: max(distances(links, i).values()) for i in roster}  # undirected: in = out
     for c in team:
-        eccentricity = max(distances(links, c.own_id).values())
+        e = eccentricity[c.own_id]
         sent = [p for p in channel.sent if p.sender_id == c.own_id]
-        # Holding its whole component after round ecc − 1, a robot's next packet is its last.
-        assert [p.round for p in sent] == list(range(eccentricity + 1))
-        assert [p.done for p in sent] == [False] * eccentricity + [True]
-        assert c.rounds_done == eccentricity + 1
-    # A step takes diameter + 1 packets of the most eccentric robots.
-    diameter = max(max(distances(links, i).values()) for i in roster)
+        # Holding its whole component after round e − 1, a robot's next packet is its last:
+        # marked done, or not sent at all when no receiver is more eccentric (nobody waits for it).
+        if silent(links, c.own_id, eccentricity):
+            assert [p.round for p in sent] == list(range(e))
+            assert not any(p.done for p in sent)
+        else:
+            assert [p.round for p in sent] == list(range(e + 1))
+            assert [p.done for p in sent] == [False] * e + [True]
+        assert c.rounds_done == e + 1
+    # A step takes diameter + 1 rounds of the most eccentric robots.
+    diameter = max(eccentricity.values())
     assert max(c.rounds_done for c in team) == diameter + 1
 
 
@@ -185,8 +196,10 @@ def test_a_complete_graph_carries_records_only_in_round_zero():
     rng = np.random.default_rng(5)
     team, _, channel = run(roster, links, random_records(rng, roster), {i: prior(roster, rng) for i in roster})
     assert {p.round for p in channel.sent if p.origin_ids} == {0}
-    assert all(c.rounds_done == 2 for c in team)  # round 0 brings everyone: round 1's packet says done
-    assert all([p.done for p in channel.sent if p.sender_id == c.own_id] == [False, True] for c in team)
+    assert all(c.rounds_done == 2 for c in team)  # round 0 brings everyone: all done after one exchange
+    # Nobody waits for anybody's done packet: one packet per robot and step, its own record.
+    assert sorted(p.sender_id for p in channel.sent) == list(roster)
+    assert not any(p.done for p in channel.sent)
     assert all(c.records_sent == 1 for c in team)
 
 
@@ -195,12 +208,35 @@ def test_a_lone_robot_fuses_its_own_record_in_one_packet():
     links = undirected(roster, [(1, 2)])
     rng = np.random.default_rng(8)
     records = random_records(rng, roster, p_measure=0.0)
-    team, fused, _ = run(roster, links, records, {i: prior(roster, rng) for i in roster})
+    team, fused, channel = run(roster, links, records, {i: prior(roster, rng) for i in roster})
     lone = next(c for c in team if c.own_id == 3)
     assert lone.rounds_done == 1 and lone.known_origins == (3,)  # nobody can reach it: done at once
+    assert not [p for p in channel.sent if p.sender_id == 3]  # and nobody hears it: it sends nothing
     F, a = dense(roster, records[3])
     k = entity_order(roster).index(3)
     np.testing.assert_allclose(fused[3].positions[k], np.linalg.solve(F[k], a[k]), atol=1e-12)
+
+
+def test_a_robot_that_lost_a_packet_does_not_wait_for_silent_neighbours():
+    """Complete graph of 3: everyone is silent after round 0; robot 3 missed robot 1's packet."""
+    roster = (1, 2, 3)
+    links = undirected(roster, [(1, 2), (1, 3), (2, 3)])
+    rng = np.random.default_rng(12)
+    records = random_records(rng, roster)
+    c3 = FloodingConsensus(3, roster, SPEC)
+    c3.start(0, *records[3], links, prior(roster, rng))
+    assert c3.awaited == (1, 2)
+    c3.packet()
+    ids, F, a = records[2]
+    from_2 = FloodPacket(2, 0, 0, (2,) * len(ids), tuple(ids), F, a, known_origins=(2,))
+    c3.absorb({2: from_2})  # robot 1's round-0 packet was lost (given up on in real time)
+    assert not c3.done and c3.known_origins == (2, 3)
+    assert c3.awaited == ()  # 1 and 2 send nothing after round 0: nobody to wait for
+    c3.packet()
+    c3.absorb({})
+    assert c3.done and c3.packet() is None  # nobody waits for robot 3's done packet either
+    c3.absorb({})
+    assert c3.finished and c3.known_origins == (2, 3)
 
 
 def test_a_done_neighbour_is_no_longer_awaited():

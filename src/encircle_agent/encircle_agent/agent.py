@@ -201,8 +201,8 @@ class Agent:
         """Return the linked senders whose packet of this round the consensus still needs."""
         return self._consensus.awaited
 
-    def consensus_packet(self) -> ConsensusPacket | FloodPacket:
-        """Return this round's outgoing packet."""
+    def consensus_packet(self) -> ConsensusPacket | FloodPacket | None:
+        """Return this round's outgoing packet (None: nothing to send this round, flooding only)."""
         t0 = self.clock()
         packet = self._consensus.packet()
         self.stage_s["consensus"] += self.clock() - t0

@@ -384,7 +384,9 @@ def run_consensus(consensus: WlsConsensus, radio: Radio) -> Fused:
     uses ``run_lockstep``.
     """
     while not consensus.finished:
-        radio.send(consensus.packet())
+        packet = consensus.packet()
+        if packet is not None:  # a flooding robot's unneeded done packet
+            radio.send(packet)
         consensus.absorb(radio.receive(consensus.step, consensus.rounds_done))
     return consensus.result()
 
@@ -393,8 +395,8 @@ def run_lockstep(team: Sequence[WlsConsensus], radios: Mapping[int, Radio]) -> d
     """Run a whole team's rounds in lockstep (every robot sends, then every robot absorbs)."""
     while not all(c.finished for c in team):
         for c in team:
-            if not c.finished:
-                radios[c.own_id].send(c.packet())
+            if not c.finished and (packet := c.packet()) is not None:
+                radios[c.own_id].send(packet)
         for c in team:
             if not c.finished:
                 c.absorb(radios[c.own_id].receive(c.step, c.rounds_done))

@@ -15,7 +15,13 @@ round 0). Without that knowledge (a sender lost in real time) the first round th
 new origin still makes it done. Its next packet carries what it learned last (its neighbours
 may still lack it) and says ``done``; then it stops, and neighbours stop waiting for a sender
 once its packet said done. So a robot sends ecc(i) + 1 packets, the last one marked done, and
-waits for ecc(i) rounds: at most diameter + 1 packets per step, 2 on a complete graph.
+waits for ecc(i) rounds: at most diameter + 1 packets per step.
+
+That last packet is only needed by a receiver still waiting in round ecc(i), i.e. one of
+larger eccentricity. When no receiver has one (the link table tells every robot everybody's
+eccentricity), the robot stays silent instead, and its neighbours know from the same table
+not to wait for it from that round on: on a complete graph every robot sends one packet per
+step (its own record) and is done after one exchange round.
 
 Relaying is suppressed where it is surely useless: an origin is left out of a packet when
 every receiver already holds it, because the receiver is the origin, is done, listed it among
@@ -29,6 +35,7 @@ Entities no robot of the component measured this step keep the robot's own stale
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -38,19 +45,54 @@ from encircle_msgs_py.scenario.model import ConsensusSpec
 from .consensus import Fused, entity_order
 
 
-def reaching(links: LinkTable, robot_id: int) -> frozenset[int]:
-    """Return the robots with a directed path to ``robot_id`` over ``links`` (itself included)."""
-    seen = {robot_id}
-    frontier = [robot_id]
-    while frontier:
-        nxt = []
-        for r in frontier:
-            for s in links.senders_to(r):
-                if s not in seen:
-                    seen.add(s)
-                    nxt.append(s)
-        frontier = nxt
-    return frozenset(seen)
+class Schedule:
+    """What a step's directed links imply for every robot when nothing is lost.
+
+    ``reach[i]``: the robots with a directed path to i (i included), the origins it can hold;
+    ``ecc[i]``: the longest such path, in hops (i holds ``reach[i]`` after absorbing round
+    ecc[i] − 1; its done packet is round ecc[i]); ``silent[i]``: no receiver of i has a larger
+    eccentricity, so nobody waits for i's done packet and i does not send it. A robot absent
+    from the links has reach {i}, eccentricity 0, and is silent.
+    """
+
+    def __init__(self, links: frozenset[tuple[int, int]]) -> None:
+        senders: dict[int, list[int]] = {}
+        receivers: dict[int, list[int]] = {}
+        for s, r in links:
+            senders.setdefault(r, []).append(s)
+            receivers.setdefault(s, []).append(r)
+        self.reach: dict[int, frozenset[int]] = {}
+        self.ecc: dict[int, int] = {}
+        for robot in senders.keys() | receivers.keys():
+            hops = {robot: 0}
+            frontier = [robot]
+            while frontier:
+                nxt = []
+                for r in frontier:
+                    for s in senders.get(r, ()):
+                        if s not in hops:
+                            hops[s] = hops[r] + 1
+                            nxt.append(s)
+                frontier = nxt
+            self.reach[robot] = frozenset(hops)
+            self.ecc[robot] = max(hops.values())
+        self.silent = {i: all(self.ecc[j] <= self.ecc[i] for j in receivers.get(i, ())) for i in self.ecc}
+
+    def reach_of(self, robot_id: int) -> frozenset[int]:
+        return self.reach.get(robot_id, frozenset((robot_id,)))
+
+    def ecc_of(self, robot_id: int) -> int:
+        return self.ecc.get(robot_id, 0)
+
+    def silent_from(self, robot_id: int) -> int | None:
+        """Return the round from which ``robot_id`` sends nothing more (None: it says done)."""
+        return self.ecc.get(robot_id, 0) if self.silent.get(robot_id, True) else None
+
+
+@functools.lru_cache(maxsize=16)
+def schedule(links: frozenset[tuple[int, int]]) -> Schedule:
+    """Return the step's ``Schedule`` (cached: the radio graph rarely changes between steps)."""
+    return Schedule(links)
 
 
 class FloodingConsensus:
@@ -75,6 +117,8 @@ class FloodingConsensus:
         self.receivers: tuple[int, ...] = ()
         self._links: frozenset[tuple[int, int]] = frozenset()
         self._reach: frozenset[int] = frozenset()  # every origin with a path to this robot
+        self._silent_from: dict[int, int] = {}  # neighbour → the round from which it sends nothing
+        self._own_silent_from: int | None = None
         self._known: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # origin → (idx, F, a)
         self._pending: list[int] = []
         self._carried: dict[int, set[int]] = {}  # origin → senders whose last packet carried it
@@ -105,7 +149,10 @@ class FloodingConsensus:
         self.neighbours = tuple(s for s in links.senders_to(self.own_id) if s != self.own_id)
         self.receivers = tuple(r for r in links.receivers_of(self.own_id) if r != self.own_id)
         self._links = links.links
-        self._reach = reaching(links, self.own_id)
+        plan = schedule(links.links)
+        self._reach = plan.reach_of(self.own_id)
+        self._own_silent_from = plan.silent_from(self.own_id)
+        self._silent_from = {s: r for s in self.neighbours if (r := plan.silent_from(s)) is not None}
         self._known = {self.own_id: (idx, F, a)}
         self._pending = [self.own_id]
         self._carried = {}
@@ -137,10 +184,15 @@ class FloodingConsensus:
 
     @property
     def awaited(self) -> tuple[int, ...]:
-        """Return the linked senders whose packet of this round is needed: none once done."""
+        """Return the linked senders whose packet of this round is needed: none once done.
+
+        Not those done, nor those that stay silent from this round on (``Schedule``).
+        """
         if self._finished or self._done:
             return ()
-        return tuple(s for s in self.neighbours if s not in self._peer_done)
+        r = self._rounds_done
+        return tuple(s for s in self.neighbours
+                     if s not in self._peer_done and r < self._silent_from.get(s, r + 1))
 
     def _complete(self) -> bool:
         return self._known.keys() >= self._reach
@@ -150,8 +202,13 @@ class FloodingConsensus:
             return True
         return any((s, receiver) in self._links for s in self._carried.get(origin, ()))
 
-    def packet(self) -> FloodPacket:
-        """Return this round's packet: the pending records some receiver may lack, the known origins."""
+    def packet(self) -> FloodPacket | None:
+        """Return this round's packet: the pending records some receiver may lack, the known origins.
+
+        None for the done packet nobody waits for (``Schedule.silent``): send nothing.
+        """
+        if self._done and self._own_silent_from is not None and self._rounds_done >= self._own_silent_from:
+            return None
         if self._packet is None:
             relay = [o for o in sorted(self._pending)
                      if not all(self._covered(j, o) for j in self.receivers)]

@@ -371,6 +371,8 @@ class RobotNode(Node):
         if self.agent.consensus_finished:
             return
         packet = self.agent.consensus_packet()
+        if packet is None:
+            return  # a flooding done packet nobody waits for
         t0 = self._clock()
         self._own_packet = self._encode_packet(packet)
         self._codec_s += self._clock() - t0

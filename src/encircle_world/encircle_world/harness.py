@@ -125,7 +125,9 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
         while not all(agents[i].consensus_finished for i in live):
             running = [i for i in live if not agents[i].consensus_finished]
             for i in running:
-                endpoints[i].send(agents[i].consensus_packet())
+                packet = agents[i].consensus_packet()
+                if packet is not None:  # None: a flooding robot's done packet nobody waits for
+                    endpoints[i].send(packet)
             for i in running:
                 a = agents[i]
                 a.consensus_absorb(endpoints[i].receive(world.step, a.consensus_round))
