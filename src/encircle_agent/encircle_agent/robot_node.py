@@ -5,7 +5,7 @@ drives ``Agent``'s consensus rounds from ``/radio/consensus`` and publishes the 
 the watch topics. It is a state machine run by subscription callbacks and a 100 ms timer on
 the steady clock; no callback ever blocks.
 
-1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the world's first input)
+1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until its first step begins)
    once the consensus topic is matched with every robot (publishers and subscriptions) and
    the world's topics are matched.
 2. Step k: once gps(k), detections(k) and links(k) are held, ``begin_step``; per round r,
@@ -443,7 +443,10 @@ class RobotNode(Node):
         if self.finished:
             return
         now = time.monotonic()
-        if not self._heard_world and now - self._last_ready_s >= READY_PERIOD_S and self._matched():
+        # Until its first step begins: a stray input (a watcher's message on our gps topic) must
+        # not end the announcements before the world has heard one.
+        unstarted = self._step is None and self._last_step < 0
+        if unstarted and now - self._last_ready_s >= READY_PERIOD_S and self._matched():
             self._ready_pub.publish(codecs.encode_ready(self.robot_id))
             self._last_ready_s = now
             if not self._announced:
