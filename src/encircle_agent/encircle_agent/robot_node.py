@@ -2,7 +2,7 @@
 
 A thin adapter (ARCHITECTURE.md, "One time step k"): it buffers the world's inputs by step,
 drives ``Agent``'s consensus rounds from ``/radio/consensus`` and publishes the command and
-the watch topics. It is a state machine run by subscription callbacks and a 20 ms timer on
+the watch topics. It is a state machine run by subscription callbacks and a 100 ms timer on
 the steady clock; no callback ever blocks.
 
 1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the first step begins),
@@ -37,6 +37,9 @@ the steady clock; no callback ever blocks.
 Run one robot: ``python -m encircle_agent.robot_node --ros-args -p robot_id:=1 -p
 scenario:=<path|name>`` (or ``ros2 run encircle_agent robot_node ...``); every robot of the
 scenario in one process and one executor: add ``--all``; some of them: ``--ids 1,2,3``.
+Several robots in one process share one ``/radio/consensus`` subscription
+(``ConsensusInbox``): each packet is taken from DDS once and handed to every node of the
+process but its sender, instead of once per node.
 """
 
 from __future__ import annotations
@@ -75,7 +78,7 @@ from .step_profile import StepProfile, profile_dir
 ROUND_TIMEOUT_S = 2.0
 WORLD_TIMEOUT_S = 30.0
 REJOIN_HOLD_STEPS = 10
-TICK_S = 0.02
+TICK_S = 0.1  # deadlines only (round timeout 2 s, ready every 0.5 s): the inputs drive the steps
 READY_PERIOD_S = 0.5
 MAX_PENDING_STEPS = 16  # inputs held per topic for steps not begun yet (beyond: the farthest is dropped)
 
@@ -89,7 +92,7 @@ def make_executor(context: rclpy.context.Context | None = None) -> Executor:
     return EventsExecutor(context=context)
 
 
-SPIN_SLICE_S = 0.005
+SPIN_SLICE_S = 0.05  # only how soon the loop sees done(): callbacks run within a slice
 
 
 def spin_until(executor: Executor, done: Callable[[], bool], timeout_s: float | None = None,
@@ -170,7 +173,9 @@ def declare_float(node: Node, name: str, default: float) -> float:
 class RobotNode(Node):
     """One robot: the ``Agent`` core driven by its subscriptions (module docstring)."""
 
-    def __init__(self, robot_id: int, scenario: Scenario | None = None, **node_kwargs) -> None:
+    def __init__(self, robot_id: int, scenario: Scenario | None = None, own_inbox: bool = True,
+                 **node_kwargs) -> None:
+        """``own_inbox=False``: no own consensus subscription; a ``ConsensusInbox`` feeds this node."""
         super().__init__(f"{topics.ROBOT_PREFIX}{robot_id}", **node_kwargs)
         self.robot_id = robot_id
         self.declare_parameter("robot_id", robot_id)
@@ -190,7 +195,8 @@ class RobotNode(Node):
         self.dt_s = float(scenario.dt_s)
         self.dynamics = scenario.robot(robot_id).dynamics
         self.agent = Agent(scenario, robot_id)
-        self._entities = frozenset(self.roster) | {TARGET_ID}
+        self._roster_set = frozenset(self.roster)
+        self._entities = self._roster_set | {TARGET_ID}
         # Averaging (mdw, metropolis) and flooding packets share the topic with their own layouts.
         # They go out and come in serialised: no rclpy message objects on the hot path (cdr.py).
         self._encode_packet = (codecs.serialize_flood_packet if self.agent.flooding
@@ -214,8 +220,11 @@ class RobotNode(Node):
         self._detections_sub = self.create_subscription(DiagnosticArray, topics.detections(me),
                                                         self._on_detections, qos.SENSOR)
         self._links_sub = self.create_subscription(DiagnosticArray, topics.RADIO_LINKS, self._on_links, qos.SENSOR)
-        self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
-                                                       consensus_qos(scenario), raw=True)
+        self._consensus_sub: Subscription | None = None
+        self._shared_inbox = not own_inbox
+        if own_inbox:
+            self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS,
+                                                           self._on_packet, consensus_qos(scenario), raw=True)
         self._shutdown_sub = self.create_subscription(Header, topics.ROBOTS_SHUTDOWN, self._on_shutdown,
                                                       qos.LATCHED_ORDER)
 
@@ -298,7 +307,7 @@ class RobotNode(Node):
             self._advance()
 
     def _on_links(self, msg: DiagnosticArray) -> None:
-        table = codecs.decode_link_table(msg, self.dt_s, self.roster)
+        table = codecs.decode_link_table(msg, self.dt_s, self._roster_set)
         if self._rejected(table, "link table"):
             return
         self._world_input()
@@ -344,7 +353,7 @@ class RobotNode(Node):
         head = codecs.peek_packet(msg, self.agent.flooding)  # a round's packets are checked at once, in _absorb
         self._codec_s += self._clock() - t0
         if head is None:
-            self._rejected(self._decode_packet(msg, self.roster, self._entities), "consensus")
+            self._rejected(self._decode_packet(msg, self._roster_set, self._entities), "consensus")
             return
         sender, step, rnd = head
         if sender not in self.roster:
@@ -462,6 +471,8 @@ class RobotNode(Node):
         if self.agent.consensus_finished:
             return
         packet = self.agent.consensus_packet()
+        if packet is None:
+            return  # a flooding done packet nobody waits for
         t0 = self._clock()
         self._own_packet = self._encode_packet(packet)
         self._codec_s += self._clock() - t0
@@ -479,7 +490,8 @@ class RobotNode(Node):
         """
         senders = [s for s in self._senders if s in box]  # sender order
         t0 = self._clock()
-        decoded = codecs.decode_packets([box[s] for s in senders], self.agent.flooding, self.roster, self._entities)
+        decoded = codecs.decode_packets([box[s] for s in senders], self.agent.flooding, self._roster_set,
+                                         self._entities)
         self._codec_s += self._clock() - t0
         packets = {}
         for s, p in zip(senders, decoded, strict=True):
@@ -534,7 +546,11 @@ class RobotNode(Node):
     def _matched(self) -> bool:
         live = self.roster if self._live_roster is None else set(self._live_roster) | {self.robot_id}
         n = len(live)
-        return (self._consensus_pub.get_subscription_count() >= n
+        if self._consensus_sub is None:
+            return False
+        # One subscription per robot, or (shared inbox) per process: then every one in the graph.
+        readers = max(1, self.count_subscribers(topics.RADIO_CONSENSUS)) if self._shared_inbox else n
+        return (self._consensus_pub.get_subscription_count() >= readers
                 and publisher_count(self, self._consensus_sub) >= n
                 and self._cmd_pub.get_subscription_count() >= 1
                 and all(publisher_count(self, s) >= 1 for s in (self._gps_sub, self._detections_sub,
@@ -544,6 +560,8 @@ class RobotNode(Node):
         if self.finished:
             return
         now = time.monotonic()
+        # Until its first step begins (``joined_at``; reset when the world declared it failed): a
+        # stray input (a watcher's message on our gps topic) must not end the announcements.
         if self.joined_at is None and now - self._last_ready_s >= READY_PERIOD_S and self._matched():
             self._ready_pub.publish(codecs.encode_ready(self.robot_id, self.incarnation_s))
             self._last_ready_s = now
@@ -579,6 +597,29 @@ class RobotNode(Node):
         self._advance()
 
 
+class ConsensusInbox:
+    """One raw ``/radio/consensus`` subscription for the robot nodes of one process.
+
+    DDS delivers each packet to the process once; the inbox hands the same bytes to every
+    node but the sender (``RobotNode._on_packet``), which sorts and later checks them exactly
+    as with its own subscription.
+    """
+
+    def __init__(self, nodes: list[RobotNode]) -> None:
+        self.nodes = list(nodes)
+        host = self.nodes[0]
+        self.subscription = host.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
+                                                     consensus_qos(host.scenario), raw=True)
+        for node in self.nodes:
+            node._consensus_sub = self.subscription
+
+    def _on_packet(self, msg: bytes) -> None:
+        sender = codecs.packet_sender(msg)
+        for node in self.nodes:
+            if node.robot_id != sender:
+                node._on_packet(msg)
+
+
 def _make_nodes(all_robots: bool, some: str = "") -> list[RobotNode]:
     """Read robot_id / scenario / seed once, then create one node (one per robot with --all or --ids)."""
     boot = Node("robot_node", start_parameter_services=False, enable_rosout=False)
@@ -597,7 +638,11 @@ def _make_nodes(all_robots: bool, some: str = "") -> list[RobotNode]:
         raise ValueError("set the robot_id parameter (--ros-args -p robot_id:=<id>), or pass --all")
     else:
         ids = (robot_id,)
-    return [RobotNode(i, scenario) for i in ids]
+    if len(ids) == 1:
+        return [RobotNode(ids[0], scenario)]
+    nodes = [RobotNode(i, scenario, own_inbox=False) for i in ids]
+    ConsensusInbox(nodes)
+    return nodes
 
 
 def main(args: list[str] | None = None) -> int:
