@@ -371,6 +371,7 @@ def test_a_flood_on_one_topic_leaves_the_others_warnings_alone():
     robot = RobotNode(1, scenario, context=ctx)
     lines: list[str] = []
     robot.rejections._warn = lines.append
+    robot.rejections.period_s = 600.0  # the flood may outlast 5 s on a loaded machine
     pub = Node("flood", context=ctx)
     gps = pub.create_publisher(PoseWithCovarianceStamped, topics.gps(1), qos.SENSOR)
     links = pub.create_publisher(DiagnosticArray, topics.RADIO_LINKS, qos.SENSOR)
