@@ -55,11 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--no-animation", action="store_true", help="plots only, no GIF/MP4")
 
     experiment = sub.add_parser("experiment", help="run one of the paper's experiments over many seeds")
-    experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "all"))
-    experiment.add_argument("--seeds", type=int, help="how many seeds (default: 20 for fig5/table1, 10 for tables)")
+    experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "safety", "all"))
+    experiment.add_argument("--seeds", type=int,
+                            help="how many seeds (default: 20 for fig5/table1/safety, 10 for tables)")
     experiment.add_argument("--jobs", type=int, help="parallel processes (default: every core)")
     experiment.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
-    experiment.add_argument("--tiny", action="store_true", help="a few steps and two seeds (for tests)")
+    experiment.add_argument("--tiny", "--quick", action="store_true", help="a few steps and two seeds (for tests)")
     experiment.add_argument("--quiet", action="store_true", help="no progress line")
 
     bench = sub.add_parser("bench", help="benchmark the harness and the ROS layouts against the raw round floor")
@@ -201,7 +202,7 @@ def _experiment(args: argparse.Namespace) -> int:
         return 2
     names = [args.name] if args.name != "all" else ["fig5", "table1", "table2", "table3", "fig7"]
     for name in names:
-        print((args.out / name / f"{name}.md").read_text())
+        print((args.out / name / ("summary.md" if name == "safety" else f"{name}.md")).read_text())
     print(f"results in {folder.parent if args.name == 'all' else folder}")
     return 0
 

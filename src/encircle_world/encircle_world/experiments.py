@@ -7,12 +7,14 @@
 | ``table2`` | the paper's metrics, five linear robots (Table II) | harness, ``table2_linear`` per seed |
 | ``table3`` | the same, mixed team (Table III) | harness, ``table3_mixed`` per seed |
 | ``fig7`` | linear and unicycle paths to a goal (Fig. 7, REFERENCE §10.7) | controller + dynamics, deterministic |
+| ``safety`` | collisions and minimum clearance, every shipped scenario × both noise conventions (``safety.py``) | harness, per scenario, convention and seed |
 
 Seeds run in parallel on the machine's cores (``ProcessPoolExecutor``) with a progress line.
 Each experiment writes ``<out>/<name>/<name>.png`` (the figure), ``<name>.md`` (paper value
 against ours as mean ± std over seeds, and the noise convention used) and ``<name>.json``
 (configuration, per-seed raw numbers and the summary). ``tiny`` shrinks every experiment to a
-few steps and two seeds, for the test suite.
+few steps and two seeds, for the test suite. ``safety`` writes its own files (``safety.py``) and
+is not part of ``all``.
 """
 
 from __future__ import annotations
@@ -559,8 +561,12 @@ def run_experiment(name: str, seeds: int | None = None, jobs: int | None = None,
         for each in EXPERIMENTS:
             folder = run_experiment(each, seeds, jobs, out, tiny, progress)
         return folder
+    if name == "safety":
+        from .safety import experiment_safety
+
+        return experiment_safety(seeds, jobs, out, tiny, progress)
     if name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)} or all")
+        raise ValueError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)}, safety or all")
     n_seeds = seeds if seeds is not None else (2 if tiny else DEFAULT_SEEDS[name])
     if n_seeds < 1:
         raise ValueError(f"seeds must be ≥ 1, got {n_seeds}")
