@@ -24,6 +24,7 @@ from encircle_msgs_py.records import (
     AgentReport,
     Command,
     ConsensusPacket,
+    Detection,
     Detections,
     Estimate,
     FloodPacket,
@@ -113,6 +114,7 @@ class Agent:
         self.step = -1
         self.stamp_s = 0.0
         self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._seen: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # robots: z, C relative to x̂
         self._obstacle_generators: list[Generator] = []
         self._obstacle_shapes: list[ObstacleShape] = []
         self._links: LinkTable | None = None
@@ -140,6 +142,7 @@ class Agent:
         heading = self.estimator.heading
         cov = self.estimator.covariance
         self._measured = {}
+        self._seen = {}
         self._obstacle_generators = []
         self._obstacle_shapes = []
         for det in detections.items if detections is not None else ():
@@ -150,6 +153,7 @@ class Agent:
                     Generator(z, c, "obstacle", max_step_m=speed * self.dt_s))
             elif det.kind == "robot" and det.entity_id in self.roster and det.entity_id != self.robot_id:
                 self._measured[det.entity_id] = (z, c)
+                self._seen[det.entity_id] = (z, _relative_covariance(det, position, heading, cov))
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
         for outline in detections.outlines if detections is not None else ():
@@ -240,6 +244,17 @@ class Agent:
         for j in sorted(visible_robots):
             k = index[j]
             generators.append(Generator(fused.positions[k], fused.covariances[k], "robot"))
+            if j in self._seen:
+                # The cell's guarantee needs a covariance that bounds the generator's error. The
+                # consensus covariance does so only once the averaging has converged (50 MDW
+                # rounds do not at 50 robots: errors of 5σ), so a robot seen this step also
+                # bounds the cell with its own detection z = x̂_i + m. Relative to x̂_i, around
+                # which the cell is built and from which the command is taken, z is off by the
+                # camera noise and the heading error only, not by x̂_i's error, so no λ_P pull:
+                # two robots that see each other then keep apart whatever their EKF and
+                # consensus errors. The cell lies in both half-planes: never larger than the
+                # paper's, and it binds only where the consensus block is worse than the camera.
+                generators.append(Generator(*self._seen[j], "robot", relative=True))
         if TARGET_ID in self._measured or _known(target_cov, self.scenario.planner.lost_threshold_m2):
             if np.linalg.norm(target_pos - position) <= self.spec.comm_range_m:
                 generators.append(Generator(target_pos, target_cov, "target",
@@ -296,6 +311,15 @@ class Agent:
         if self.diagnostics is None:
             return False
         return bool(self.diagnostics.cell.polygon.buffer(1e-9).contains(Point(point)))
+
+
+def _relative_covariance(det: Detection, position: np.ndarray, heading: float | None,
+                         cov: np.ndarray) -> np.ndarray:
+    """Return the covariance of a detection relative to x̂: R C_cam Rᵀ plus the heading's part."""
+    own = np.zeros_like(np.asarray(cov, dtype=float))
+    if own.shape == (3, 3):
+        own[2, 2] = cov[2, 2]
+    return project_detection(det, position, heading, own)[1]
 
 
 def _known(cov: np.ndarray, threshold_m2: float) -> bool:

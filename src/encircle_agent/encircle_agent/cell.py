@@ -53,12 +53,17 @@ class Generator:
     ``max_step_m`` is the largest one-step displacement of a non-cooperating mover (the
     target: v_T·dt, a dynamic obstacle: v_o·dt); 0 for static obstacles and for robots,
     which stay in their own cells.
+
+    ``relative``: the position is x̂ plus a fresh relative measurement (a camera detection), so
+    its error with respect to x̂ is the covariance alone and x̂'s own error cancels: the pull
+    by the robot's uncertainty (eq. 11) does not apply to it.
     """
 
     position_m: np.ndarray  # (2,)
     covariance_m2: np.ndarray  # (2, 2)
     kind: GeneratorKind
     max_step_m: float = 0.0
+    relative: bool = False
 
 
 @dataclass(frozen=True)
@@ -287,7 +292,8 @@ def _compensate(
         # after one step is (D − d + λ_j + 2λ_P + 2δ)/2 ≥ δ + λ_j + λ_P while D ≥ d + λ_j.
         # A 2·d shift would be safe too but leaves the robot slower than the target it chases.
         s = s - np.clip(step, 0.0, None)
-    s = s - 2.0 * lam_p  # eq. 11: our own uncertainty moves the bisector by λ_P
+    relative = np.array([bool(g.relative) for g in generators])
+    s = s - 2.0 * lam_p * ~relative  # eq. 11: our own uncertainty moves the bisector by λ_P
     fires = 0.5 * s < encumbrance_threshold_m(params) if delta > 0.0 else np.zeros(len(s), bool)
     s = s - 2.0 * delta * fires  # eq. 13
     # REFERENCE §6.2d flip guard (capped at half the raw distance so that two robots never overlap).

@@ -1,0 +1,71 @@
+"""A robot seen by the camera bounds the safe cell by the detection, whatever the consensus says.
+
+Regression of `crowded` with 50 robots and 50 MDW rounds: the averaging had not converged, so a
+neighbour's consensus covariance was 5× too small for its error (σ 0.012 m, error 0.06 m) and two
+robots whose own EKF errors sat at the edge of their coverage touched (−8 cm at steps 250 and 254).
+The cell's guarantee assumes every generator's covariance bounds its error; a fresh detection's
+C = P_i + C_cam does so without any consensus.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from encircle_agent.agent import Agent
+from encircle_agent.cell import build_cell
+from encircle_msgs_py.records import Detection, Detections, GpsFix, LinkTable
+from encircle_msgs_py.scenario import load_scenario
+from encircle_msgs_py.scenario.loader import with_robot_count
+
+CAM = 0.01 * np.eye(2)
+
+
+def _agent_with_wrong_consensus(shift_m: float) -> tuple[Agent, np.ndarray]:
+    """Robot 1 sees robot 2 1.2 m away; the consensus puts robot 2 ``shift_m`` farther, overconfident."""
+    scenario = with_robot_count(load_scenario("table2_linear"), 2)
+    agent = Agent(scenario, 1)
+    x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
+    rel = np.array([1.2, 0.0])
+    links = LinkTable(0, 0.0, (1, 2), frozenset({(1, 2), (2, 1)}))
+    gps = GpsFix(1, 0, 0.0, x1.copy(), 0.04 * np.eye(2))
+    seen = Detections(1, 0, 0.0, (Detection("robot", 2, rel, CAM, "map"),))
+    agent.begin_step(0, 0.0, gps, seen, links)
+    while not agent.consensus_finished:
+        agent.consensus_absorb({})
+    fused = agent.consensus.result()
+    k = fused.index(2)
+    positions, covariances = fused.positions.copy(), fused.covariances.copy()
+    positions[k] = x1 + rel + np.array([shift_m, 0.0])  # wrong by 200σ
+    covariances[k] = 1e-4 * np.eye(2)
+    wrong = dataclasses.replace(fused, positions=positions, covariances=covariances)
+    agent.consensus.result = lambda: wrong  # what a non-converged averaging may hand over
+    return agent, x1 + rel
+
+
+def test_a_seen_robot_bounds_the_cell_even_when_the_consensus_is_overconfident_and_wrong():
+    agent, x2 = _agent_with_wrong_consensus(shift_m=2.0)
+    agent.finish_step()
+    cell = agent.diagnostics.cell.polygon
+    x1 = agent.estimator.position
+    delta = agent.spec.radius_m
+    reach = np.asarray(cell.exterior.coords)[:, 0].max() - x1[0]
+    # Robot 1 may not advance beyond the midpoint toward what it saw, minus its body.
+    assert reach < 0.5 * (x2[0] - x1[0]) - delta
+    # The consensus block alone (the paper's generator) would have let it drive into robot 2.
+    params = agent._cell_params
+    fused = agent.diagnostics.fused
+    k = fused.index(2)
+    from encircle_agent.cell import Generator
+
+    alone = build_cell(x1, agent.estimator.position_covariance,
+                       [Generator(fused.positions[k], fused.covariances[k], "robot")], [], params,
+                       with_diagnostics=False).polygon
+    assert np.asarray(alone.exterior.coords)[:, 0].max() - x1[0] > x2[0] - x1[0] - delta
+
+
+def test_an_honest_consensus_leaves_the_cell_as_the_detection_allows():
+    agent, x2 = _agent_with_wrong_consensus(shift_m=0.0)
+    agent.finish_step()
+    cell = agent.diagnostics.cell.polygon
+    assert cell.area > 0.0 and agent.contains(agent.estimator.position)
