@@ -62,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
     experiment.add_argument("--tiny", "--quick", action="store_true", help="a few steps and two seeds (for tests)")
     experiment.add_argument("--quiet", action="store_true", help="no progress line")
+    experiment.add_argument("--resume", action="store_true",
+                            help="safety: keep the run records already written and run only the missing ones")
 
     bench = sub.add_parser("bench", help="benchmark the harness and the ROS layouts against the raw round floor")
     from .bench import add_arguments as add_bench_arguments
@@ -193,7 +195,7 @@ def _experiment(args: argparse.Namespace) -> int:
 
     try:
         folder = run_experiment(args.name, seeds=args.seeds, jobs=args.jobs, out=args.out, tiny=args.tiny,
-                                progress=not args.quiet)
+                                progress=not args.quiet, resume=args.resume)
     except KeyboardInterrupt:
         print("\nencircle: interrupted", file=sys.stderr)
         return 130

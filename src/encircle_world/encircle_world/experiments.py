@@ -554,7 +554,7 @@ def experiment_fig7(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[
 
 
 def run_experiment(name: str, seeds: int | None = None, jobs: int | None = None, out: Path = Path("results"),
-                   tiny: bool = False, progress: bool = True) -> Path:
+                   tiny: bool = False, progress: bool = True, resume: bool = False) -> Path:
     """Run one experiment (or ``all``) and write its figure, table and data; return the (last) folder."""
     if name == "all":
         folder = Path(out)
@@ -564,7 +564,7 @@ def run_experiment(name: str, seeds: int | None = None, jobs: int | None = None,
     if name == "safety":
         from .safety import experiment_safety
 
-        return experiment_safety(seeds, jobs, out, tiny, progress)
+        return experiment_safety(seeds, jobs, out, tiny, progress, resume=resume)
     if name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)}, safety or all")
     n_seeds = seeds if seeds is not None else (2 if tiny else DEFAULT_SEEDS[name])

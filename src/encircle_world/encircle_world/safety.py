@@ -68,9 +68,14 @@ def class_summary(values: np.ndarray) -> dict:
             **{f"p{p}_m": float(np.percentile(v, p)) for p in PERCENTILES}, "hist": counts.tolist()}
 
 
-def run_one(task: tuple[str, str, int, dict | None]) -> dict:
-    """Run one scenario, convention and seed in the harness; return its safety record."""
-    name, convention, seed, overrides = task
+def run_file(folder: Path, name: str, convention: str, seed: int) -> Path:
+    """Return the path of one run's record under ``folder`` (``<out>/safety``)."""
+    return Path(folder) / "runs" / f"{name}_{convention}_{seed:02d}.json"
+
+
+def run_one(task: tuple[str, str, int, dict | None, str | None]) -> dict:
+    """Run one scenario, convention and seed in the harness; write its record (if a folder is given) and return it."""
+    name, convention, seed, overrides, folder = task
     merged = {**(overrides or {}), "noise": {"convention": convention}}
     scenario = load_scenario(name, seed=seed, overrides=merged)
     probe = ClearanceProbe()
@@ -78,17 +83,25 @@ def run_one(task: tuple[str, str, int, dict | None]) -> dict:
     result = run_harness(scenario, observer=probe)
     wall = time.perf_counter() - t0
     m = result.metrics
-    return {
+    record = {
         "scenario": name, "convention": convention, "seed": seed, "robots": len(scenario.robot_ids),
         "steps": int(m["steps"]), "wall_s": wall,
         "collisions": int(m["collisions"]), "collision_events": m["collision_events"],
+        "min_clearance_m": m["min_clearance_m"],  # metrics.json's: robot to anything
         "classes": {c: class_summary(np.array(probe.series[c])) for c in CLASSES},
+        "tiny": overrides is not None,
     }
+    if folder is not None:  # written as it finishes, so an interrupted experiment can resume
+        path = run_file(Path(folder), name, convention, seed)
+        path.write_text(json.dumps(json_ready(record), sort_keys=True) + "\n")
+    return record
 
 
-def _tasks(scenarios, seeds: int, tiny: bool) -> list[tuple[str, str, int, dict | None]]:
+def _tasks(scenarios, seeds: int, tiny: bool, folder: Path) -> list[tuple[str, str, int, dict | None, str]]:
+    """Return the runs seed by seed (the longest scenario first), so that a partial run covers whole seeds."""
     overrides = TINY_OVERRIDES if tiny else None
-    return [(name, conv, s, overrides) for name in scenarios for conv in CONVENTIONS for s in range(seeds)]
+    order = sorted(scenarios, key=lambda n: n != "crowded")
+    return [(name, conv, s, overrides, str(folder)) for s in range(seeds) for name in order for conv in CONVENTIONS]
 
 
 def _pooled(runs: list[dict], cls: str) -> dict:
@@ -167,7 +180,9 @@ def summary_table(data: dict) -> str:
         lines += ["", "Contacts:", ""]
         lines += [f"- {n} / {c} / seed {sd}: step {e['step']} {e['kind']} robot {e['robot_id']} – "
                   f"{e['other_id']}, clearance {e['clearance_m']:+.3f} m" for n, c, sd, e in events]
-    lines += ["", f"Wall time {cfg['wall_s']:.0f} s on {cfg['jobs']} worker process(es)."]
+    lines += ["", f"Wall time {cfg['wall_s']:.0f} s on {cfg['jobs']} worker process(es)"
+              + (f" (runs resumed from earlier records counted as their run time / {cfg['jobs']})"
+                 if cfg.get("resumed") else "") + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -228,8 +243,12 @@ def _write_runs_csv(path: Path, runs: list[dict]) -> None:
 
 
 def experiment_safety(seeds: int | None = None, jobs: int | None = None, out: Path = Path("results"),
-                      tiny: bool = False, progress: bool = True, scenarios=None) -> Path:
-    """Run the safety experiment and write ``<out>/safety/``; return that folder."""
+                      tiny: bool = False, progress: bool = True, scenarios=None, resume: bool = False) -> Path:
+    """Run the safety experiment and write ``<out>/safety/``; return that folder.
+
+    ``resume``: keep the run records already in ``<out>/safety/runs`` (of the same tiny-ness)
+    and run only the missing ones; otherwise the folder's old records are removed first.
+    """
     from .experiments import DPI, run_tasks
 
     n_seeds = seeds if seeds is not None else (2 if tiny else DEFAULT_SEEDS)
@@ -237,21 +256,30 @@ def experiment_safety(seeds: int | None = None, jobs: int | None = None, out: Pa
         raise ValueError(f"seeds must be ≥ 1, got {n_seeds}")
     n_jobs = jobs if jobs is not None else min(2, os.cpu_count() or 1)
     names = list(scenarios) if scenarios is not None else available_scenarios()
-    t0 = time.perf_counter()
-    # Longest runs first, so that the workers finish together.
-    tasks = sorted(_tasks(names, n_seeds, tiny), key=lambda t: t[0] != "crowded")
-    runs = run_tasks(run_one, tasks, n_jobs, NAME, progress)
-    runs.sort(key=lambda r: (names.index(r["scenario"]), CONVENTIONS.index(r["convention"]), r["seed"]))
-    wall = time.perf_counter() - t0
-    data = {"config": {"scenarios": names, "conventions": list(CONVENTIONS), "seeds": n_seeds, "tiny": tiny,
-                       "jobs": n_jobs, "wall_s": wall, "overrides": TINY_OVERRIDES if tiny else None,
-                       "hist_edges_m": HIST_EDGES_M.tolist(), "classes": list(CLASSES)},
-            "summary": summarise(runs), "runs": runs}
     folder = Path(out) / NAME
     (folder / "runs").mkdir(parents=True, exist_ok=True)
-    for r in runs:
-        path = folder / "runs" / f"{r['scenario']}_{r['convention']}_{r['seed']:02d}.json"
-        path.write_text(json.dumps(json_ready(r), sort_keys=True) + "\n")
+    kept: list[dict] = []
+    tasks = []
+    for task in _tasks(names, n_seeds, tiny, folder):
+        path = run_file(folder, *task[:3])
+        if resume and path.is_file():
+            record = json.loads(path.read_text())
+            if record.get("tiny") == tiny:
+                kept.append(record)
+                continue
+        tasks.append(task)
+    if not resume:
+        for old in (folder / "runs").glob("*.json"):
+            old.unlink()
+    t0 = time.perf_counter()
+    runs = kept + run_tasks(run_one, tasks, n_jobs, NAME, progress)
+    runs.sort(key=lambda r: (names.index(r["scenario"]), CONVENTIONS.index(r["convention"]), r["seed"]))
+    wall = time.perf_counter() - t0 + sum(r["wall_s"] for r in kept) / max(n_jobs, 1)
+    data = {"config": {"scenarios": names, "conventions": list(CONVENTIONS), "seeds": n_seeds, "tiny": tiny,
+                       "jobs": n_jobs, "wall_s": wall, "overrides": TINY_OVERRIDES if tiny else None,
+                       "hist_edges_m": HIST_EDGES_M.tolist(), "classes": list(CLASSES),
+                       "resumed": len(kept)},
+            "summary": summarise(runs), "runs": runs}
     _write_runs_csv(folder / "runs.csv", runs)
     lean = {**data, "runs": [{**r, "classes": {c: {k: v for k, v in r["classes"][c].items() if k != "hist"}
                                                for c in CLASSES}} for r in runs]}  # histograms: runs/*.json
