@@ -70,12 +70,18 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--no-animation", action="store_true", help="plots only, no GIF/MP4")
 
     experiment = sub.add_parser("experiment", help="run one of the paper's experiments over many seeds")
-    experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "all"))
-    experiment.add_argument("--seeds", type=int, help="how many seeds (default: 20 for fig5/table1, 10 for tables, 5 per level for loss)")
+    experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "safety", "all"))
+    experiment.add_argument("--seeds", type=int,
+                            help="how many seeds (default: 20 for fig5/table1/safety, 10 for tables, "
+                                 "5 per level for loss)")
     experiment.add_argument("--jobs", type=int, help="parallel processes (default: every core)")
     experiment.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
-    experiment.add_argument("--tiny", action="store_true", help="a few steps and two seeds (for tests)")
+    experiment.add_argument("--tiny", "--quick", action="store_true", help="a few steps and two seeds (for tests)")
     experiment.add_argument("--quiet", action="store_true", help="no progress line")
+    experiment.add_argument("--detection-bound", action="store_true",
+                            help="safety: run with cell.detection_bound on (beyond the paper; see README)")
+    experiment.add_argument("--resume", action="store_true",
+                            help="safety: keep the run records already written and run only the missing ones")
 
     bench = sub.add_parser("bench", help="benchmark the harness and the ROS layouts against the raw round floor")
     from .bench import add_arguments as add_bench_arguments
@@ -242,7 +248,8 @@ def _experiment(args: argparse.Namespace) -> int:
 
     try:
         folder = run_experiment(args.name, seeds=args.seeds, jobs=args.jobs, out=args.out, tiny=args.tiny,
-                                progress=not args.quiet)
+                                progress=not args.quiet, resume=args.resume,
+                                detection_bound=args.detection_bound)
     except KeyboardInterrupt:
         print("\nencircle: interrupted", file=sys.stderr)
         return 130
@@ -253,7 +260,7 @@ def _experiment(args: argparse.Namespace) -> int:
 
     names = [args.name] if args.name != "all" else list(EXPERIMENTS)
     for name in names:
-        print((args.out / name / f"{name}.md").read_text())
+        print((args.out / name / ("summary.md" if name == "safety" else f"{name}.md")).read_text())
     print(f"results in {folder.parent if args.name == 'all' else folder}")
     return 0
 

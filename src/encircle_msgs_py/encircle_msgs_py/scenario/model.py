@@ -195,6 +195,9 @@ class CellSpec(Strict):
     """``faithful_vector`` reproduces the unicycle v_max vector bug (REFERENCE §6.2c, §11.5)."""
     closing_radius_m: PositiveFloat | None = None
     """R_s; None means R_cam / 2."""
+    detection_bound: bool = False
+    """Beyond the paper: a robot seen this step also bounds the cell by its camera detection,
+    relative to x̂ (no λ_P pull), besides its fused block; guards against unconverged consensus."""
 
 
 class PlannerSpec(Strict):
