@@ -13,3 +13,19 @@ else:
     # Fast DDS accepts domain ids up to 232; derive one from the pid so that parallel
     # sessions on one machine do not meet.
     os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 200)
+
+
+import pytest  # noqa: E402  (after the environment: rclpy must see it first)
+
+
+@pytest.fixture(scope="module")
+def context():
+    """A private rclpy context for one test module's in-process nodes, shut down after it."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)

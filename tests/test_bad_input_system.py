@@ -273,14 +273,6 @@ class Garbage(Node):
 # The runs
 
 
-@pytest.fixture(scope="module")
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def run_system(scenario, out, context, garbage: bool, corrupt=None):
     """Run world + robots (+ garbage) on one executor; return (world, robots, garbage, finished, wall s)."""
     sim = Parameter("use_sim_time", value=True)

@@ -180,14 +180,6 @@ def run_system(scenario, out, context, with_probe: bool = True, round_timeout_s:
 
 
 @pytest.fixture(scope="module")
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture(scope="module")
 def system(context, tmp_path_factory):
     scenario = tiny_scenario()
     run = run_system(scenario, tmp_path_factory.mktemp("ros_run"), context)
