@@ -173,7 +173,7 @@ def summary_table(data: dict) -> str:
         "# Safety evidence: collisions and minimum clearance", "",
         f"{s['runs']} harness runs: every shipped scenario × {cfg['seeds']} seeds (0..{cfg['seeds'] - 1}) × noise "
         f"convention `reference` and `paper`" + (" (tiny: 1 s, 3 rounds)" if cfg["tiny"] else "")
-        + (", with `cell.detection_bound` on" if cfg.get("detection_bound", True) else "")
+        + (", with `cell.detection_bound` on" if cfg["detection_bound"] else "")
         + f"; {s['robot_steps']} robot-steps. **Collisions: {s['collisions_total']}.**", "",
         *rows, "",
         "Clearance = distance minus the radii involved (robots δ_i, points 0, polygons by signed distance). "
@@ -271,7 +271,7 @@ def experiment_safety(seeds: int | None = None, jobs: int | None = None, out: Pa
         path = run_file(folder, *task[:3])
         if resume and path.is_file():
             record = json.loads(path.read_text())
-            if record.get("tiny") == tiny and record.get("detection_bound", True) == detection_bound:
+            if record.get("tiny") == tiny and record.get("detection_bound") == detection_bound:
                 kept.append(record)
                 continue
         tasks.append(task)
