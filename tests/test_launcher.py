@@ -35,7 +35,7 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent
 RUN_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 15.0
-SCHEMA_KEYS = {"schema_version", "scenario", "seed", "steps", "duration_s", "noise_convention", "pairing",
+SCHEMA_KEYS = {"schema_version", "scenario", "seed", "steps", "duration_s", "noise_convention", "process_noise_on", "pairing",
                "distance_filter", "collisions", "collision_events", "min_clearance_m", "min_robot_clearance_m",
                "min_obstacle_clearance_m", "time_to_encircle_s", "failed_robots", "robots"}
 

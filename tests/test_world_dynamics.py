@@ -119,7 +119,8 @@ def test_world_missing_command_means_standing_still_and_saturation_applies():
 
 def test_world_process_noise_moves_the_truth_with_covariance_q():
     sc = Scenario(target=TargetSpec(path=WaypointPath(waypoints_m=[(30.0, 0.0), (40.0, 0.0)])),
-                  robots=[RobotSpec(id=1, position_m=(0.0, 0.0))], noise=NoiseSpec(model_sigma_m=0.5),
+                  robots=[RobotSpec(id=1, position_m=(0.0, 0.0))],
+                  noise=NoiseSpec(model_sigma_m=0.5, process_noise_on="truth"),
                   end={"kind": "duration", "duration_s": 1000.0})
     w = World(sc)
     steps = []
@@ -129,3 +130,41 @@ def test_world_process_noise_moves_the_truth_with_covariance_q():
         steps.append(w.truth().robot_positions_m[0] - before)
     cov = np.cov(np.array(steps).T)
     np.testing.assert_allclose(cov, 0.25 * np.eye(2), atol=0.03)
+
+
+def test_process_noise_on_the_estimate_leaves_the_truth_exact_and_kicks_the_ekf_prediction():
+    """REFERENCE §4.2: the truth executes the command exactly, the robot adds w ~ N(0, Q) to its prediction."""
+    from encircle_agent.ekf import make_estimator
+    from encircle_msgs_py.scenario.noise import entity_rng, robot_noise, sample_gaussian
+
+    sc = Scenario(target=TargetSpec(path=WaypointPath(waypoints_m=[(30.0, 0.0), (40.0, 0.0)])),
+                  robots=[RobotSpec(id=1, position_m=(0.0, 0.0))], noise=NoiseSpec(model_sigma_m=0.5),
+                  end={"kind": "duration", "duration_s": 1000.0})
+    assert sc.noise.process_noise_on == "estimate"  # the paper convention's default
+    w = World(sc)
+    for _ in range(50):
+        w.apply({})
+    np.testing.assert_array_equal(w.truth().robot_positions_m[0], [0.0, 0.0])
+    noise = robot_noise(sc, 1)
+    rng = entity_rng(sc.seed, "estimate_motion", 1)
+    steps = []
+    ekf = make_estimator("linear", np.zeros(2), None, noise, 1.0)
+    for _ in range(2000):
+        before = ekf.position.copy()
+        ekf.predict(None, sc.dt_s, sample_gaussian(rng, noise.process))
+        steps.append(ekf.position - before)
+    np.testing.assert_allclose(np.cov(np.array(steps).T), 0.25 * np.eye(2), atol=0.03)
+
+
+def test_process_noise_placement_follows_the_noise_convention_unless_set():
+    target = TargetSpec(path=WaypointPath(waypoints_m=[(30.0, 0.0), (40.0, 0.0)]))
+    robots = [RobotSpec(id=1, position_m=(0.0, 0.0))]
+    assert Scenario(target=target, robots=robots, noise={"convention": "reference"}).noise.process_noise_on == "truth"
+    assert Scenario(target=target, robots=robots, noise={"convention": "paper"}).noise.process_noise_on == "estimate"
+    chosen = Scenario(target=target, robots=robots, noise={"convention": "paper", "process_noise_on": "truth"})
+    assert chosen.noise.process_noise_on == "truth"
+    # and the cell's coverage convention follows the noise convention unless the file sets it
+    assert Scenario(target=target, robots=robots, noise={"convention": "paper"}).cell.coverage_convention == "paper"
+    assert Scenario(target=target, robots=robots, noise={"convention": "reference"}).cell.coverage_convention == "reference"
+    kept = Scenario(target=target, robots=robots, noise={"convention": "paper"}, cell={"coverage_convention": "reference"})
+    assert kept.cell.coverage_convention == "reference"

@@ -180,7 +180,7 @@ def test_metrics_json_has_the_schema_and_null_for_nan(tmp_path):
     assert "NaN" not in text and "Infinity" not in text
     data = json.loads(text)
     assert set(data) == {
-        "schema_version", "scenario", "seed", "steps", "duration_s", "noise_convention", "pairing",
+        "schema_version", "scenario", "seed", "steps", "duration_s", "noise_convention", "process_noise_on", "pairing",
         "distance_filter", "collisions", "collision_events", "min_clearance_m", "min_robot_clearance_m",
         "min_obstacle_clearance_m", "time_to_encircle_s", "failed_robots", "rejoined_robots", "live_at_end",
         "robots",

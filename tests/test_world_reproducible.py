@@ -24,6 +24,7 @@ def _scenario(seed: int) -> Scenario:
                             PunctualObstacleSpec(id=2, position_m=(-8, -8))],
         extended_obstacles=[ExtendedObstacleSpec(id=1, polygon_m=[(10, 5), (14, 5), (14, 7), (10, 7)])],
         radio=RadioSpec(packet_loss=0.2),
+        noise={"process_noise_on": "truth"},  # the truth's own noise is what this file checks
     )
 
 

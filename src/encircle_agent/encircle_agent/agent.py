@@ -33,12 +33,14 @@ from encircle_msgs_py.records import (
     TargetEstimate,
 )
 from encircle_msgs_py.scenario import Scenario, entity_rng, robot_noise
+from encircle_msgs_py.scenario.noise import sample_gaussian
 from shapely.geometry import Point, Polygon
 
-from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell
+from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell, coverage_radius
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_velocity
 from .ekf import make_estimator
+from .evade import EvadeParams, check_command, target_velocity
 from .flooding import FloodingConsensus
 from .planner import Planner
 from .relative import project_detection, project_points
@@ -89,7 +91,11 @@ class Agent:
             max_turn_rate_radps=self.spec.max_turn_rate_radps,
             compensate_moving_generators=scenario.cell.compensate_moving_generators,
             map_bounds=(m.x_min_m, m.y_min_m, m.x_max_m, m.y_max_m),
+            obstacle_uncertainty_m=self._obstacle_uncertainty(scenario),
         )
+        horizon = int(round(scenario.control.target_avoidance_horizon_s / self.dt_s))
+        self._evade = EvadeParams(self.unicycle, self.spec.max_speed_mps, self.spec.max_turn_rate_radps,
+                                  self.dt_s, horizon, self._target_speed_mps) if horizon > 0 else None
         self.reset()
 
     # -- life cycle -------------------------------------------------------------------------
@@ -111,6 +117,8 @@ class Agent:
             entity_rng(self.scenario.seed, "agent", self.robot_id),
         )
         self.last_command: Command | None = None
+        self._estimate_rng = entity_rng(self.scenario.seed, "estimate_motion", self.robot_id)
+        self._previous_target: np.ndarray | None = None  # last step's T̂, for the target's velocity
         self.step = -1
         self.stamp_s = 0.0
         self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -151,7 +159,10 @@ class Agent:
         if gps is not None and not (np.all(np.isfinite(gps.position_m)) and np.all(np.isfinite(gps.covariance_m2))):
             gps = None  # a fix that is not a number is no fix (the codecs never deliver one)
         if self._started:
-            self.estimator.predict(self.last_command, self.dt_s)
+            disturbance = None
+            if self.scenario.noise.process_noise_on == "estimate":  # REFERENCE §4.2
+                disturbance = sample_gaussian(self._estimate_rng, self.noise.process)
+            self.estimator.predict(self.last_command, self.dt_s, disturbance)
         if gps is not None and self.estimator.is_finite():
             self.estimator.update_gps(gps)
         self._fault = self._check_estimator(gps)
@@ -301,11 +312,20 @@ class Agent:
                 # two robots that see each other then keep apart whatever their EKF and
                 # consensus errors. The cell lies in both half-planes: never larger than the
                 # paper's, and it binds only where the consensus block is worse than the camera.
-                generators.append(Generator(*self._seen[j], "robot", relative=True))
+                # A detection whose own pull exceeds the fused block's (a unicycle that does not
+                # know its heading yet: 5 m away, σ_θ = 1 rad is a 9 m coverage radius) would
+                # collapse the cell onto x̂ and freeze the robot in the target's way: left out.
+                z_rel, c_rel = self._seen[j]
+                if self._pull(c_rel) <= self._pull(fused.covariances[k]) + 2.0 * self._pull(pos_cov):
+                    generators.append(Generator(z_rel, c_rel, "robot", relative=True))
+        target_bounds = False
         if TARGET_ID in self._measured or _known(target_cov, self.scenario.planner.lost_threshold_m2):
             if np.linalg.norm(target_pos - position) <= self.spec.comm_range_m:
+                target_bounds = True
                 generators.append(Generator(target_pos, target_cov, "target",
                                             max_step_m=self._target_speed_mps * self.dt_s))
+        previous_target = self._previous_target
+        self._previous_target = target_pos.copy() if target_bounds else None
         cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params,
                           with_diagnostics=self.keep_cell_diagnostics)
         t2 = self.clock()
@@ -338,6 +358,10 @@ class Agent:
             else:
                 linear = linear_velocity(position, goal, self.spec.max_speed_mps, kp)
                 angular = 0.0
+            if self._evade is not None and target_bounds:
+                linear, angular, reason = self._avoid_target(position, heading, pos_cov, linear, angular,
+                                                             target_pos, target_cov, previous_target,
+                                                             cell.polygon, reason)
             if not (np.all(np.isfinite(linear)) and np.isfinite(angular)):
                 linear, angular, mode = np.zeros(2), 0.0, "stopped"
                 reason = "non-finite command: stopping"
@@ -352,6 +376,35 @@ class Agent:
         self.diagnostics = StepDiagnostics(cell, fused, tuple(sorted(self._measured)))
         self.stage_s["control"] = self.clock() - t3
         return command, report
+
+    def _obstacle_uncertainty(self, scenario: Scenario) -> float | None:
+        """Return the extended obstacles' margin besides δ + λ_CAM (``cell.obstacle_margin``).
+
+        ``relative``: the outline is seen from x̂ this step, so only the truth's own drift over
+        the step is left, λ(Q_xy), and nothing when the process noise is on the estimate.
+        """
+        if scenario.cell.obstacle_margin == "paper":
+            return None
+        if scenario.noise.process_noise_on != "truth":
+            return 0.0
+        return float(coverage_radius(self.noise.process[:2, :2], scenario.cell.coverage_factor,
+                                     scenario.cell.coverage_convention))
+
+    def _pull(self, covariance: np.ndarray) -> float:
+        """Return the coverage radius λ of a covariance under the cell's convention."""
+        p = self._cell_params
+        return float(coverage_radius(covariance, p.coverage_factor, p.coverage_convention))
+
+    def _avoid_target(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
+                      previous_target, cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
+        """Replace the command by an escape if it would bring the robot too near the target (evade.py)."""
+        margin = self.spec.radius_m + self._target_speed_mps * self.dt_s + self._pull(pos_cov) + self._pull(target_cov)
+        velocity = target_velocity(previous_target, target_pos, self.dt_s, self._target_speed_mps)
+        result = check_command(position, heading, linear, angular, target_pos, velocity, margin, cell, self._evade)
+        if not result.evading:
+            return linear, angular, reason
+        why = f"evading the target (predicted distance {result.predicted_clearance_m:.2f} m, safe {margin:.2f} m)"
+        return result.linear_mps, result.angular_radps, f"{reason}; {why}" if reason else why
 
     def _stop(self, fused: Fused, reason: str, t1: float) -> tuple[Command, AgentReport]:
         """Return a zero command and a ``stopped`` report: this step's estimate is not finite.

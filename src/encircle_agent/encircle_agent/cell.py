@@ -99,6 +99,10 @@ class CellParams:
     max_turn_rate_radps: float | None = None
     compensate_moving_generators: bool = True
     map_bounds: tuple[float, float, float, float] | None = None
+    obstacle_uncertainty_m: float | None = None
+    """Uncertainty margin of the extended obstacles besides δ and λ_CAM. None: λ_P, in tenths
+    while x̂ lies inside (the paper, REFERENCE §6.5). A number (``obstacle_margin: relative``):
+    that margin, and never an inflation beyond x̂'s current distance."""
 
     @classmethod
     def from_spec(
@@ -333,7 +337,9 @@ def _construct(
         cell = cell.intersection(_shrunk_bounds(x, params.map_bounds, delta + lam_p))
     notes: list[str] = []
     if obstacles and not cell.is_empty:
-        cell = _remove_obstacles(cell, x, obstacles, delta + lam_p, kappa, params, radius, notes)
+        relative = params.obstacle_uncertainty_m is not None
+        margin = delta + (params.obstacle_uncertainty_m if relative else lam_p)
+        cell = _remove_obstacles(cell, x, obstacles, margin, kappa, params, radius, notes, continuous=relative)
     return _piece_containing(cell, x), z, notes
 
 
@@ -395,8 +401,13 @@ def _remove_obstacles(
     params: CellParams,
     radius: float,
     notes: list[str],
+    continuous: bool = False,
 ) -> Polygon:
-    """Remove every inflated obstacle and its shadow from x̂: cell ← cell ∩ visibility polygon (§11.7)."""
+    """Remove every inflated obstacle and its shadow from x̂: cell ← cell ∩ visibility polygon (§11.7).
+
+    When x̂ lies within an obstacle's inflation, it is scaled down in tenths (the reference) or,
+    ``continuous``, to x̂'s distance from the obstacle, so that no step brings x̂ nearer.
+    """
     robot = Point(x)
     frame = box(*cell.bounds).buffer(1e-6, join_style="mitre")
     reach = 4.0 * radius + 1.0  # far ends of the shadows, beyond the cell (which lies in the disc)
@@ -410,17 +421,24 @@ def _remove_obstacles(
         inflation = margin_m + lam_cam  # δ + λ_P + λ_CAM (§IV-D)
         if not np.isfinite(inflation):
             raise _Degenerate(f"obstacle {k}: non-finite covariance")
-        for f in INFLATION_FACTORS:
+        factors = INFLATION_FACTORS
+        if continuous and inflation > 0.0:
+            gap = float(shape.distance(robot))
+            factors = (1.0,) if gap > inflation else (max(gap - 10.0 * CONTAINS_TOLERANCE_M, 0.0) / inflation, 0.0)
+        for f in factors:
             inflated = shape
             if f * inflation > 0.0:
                 with np.errstate(all="ignore"):  # GEOS flags subnormal coordinates; the result is checked below
-                    inflated = shape.buffer(f * inflation, join_style="mitre", mitre_limit=2.0)
+                    if continuous:  # round joins: exactly the points within the distance, never x̂
+                        inflated = shape.buffer(f * inflation, quad_segs=4)
+                    else:
+                        inflated = shape.buffer(f * inflation, join_style="mitre", mitre_limit=2.0)
             if inflated.distance(robot) > CONTAINS_TOLERANCE_M:
                 break
         else:
             raise _Degenerate(f"robot's estimate inside obstacle {k}")
         if f < 1.0 and inflation > 0.0:
-            notes.append(f"obstacle {k}: inflation scaled to {f:.1f} (estimate within the margin)")
+            notes.append(f"obstacle {k}: inflation scaled to {f:.2f} (estimate within the margin)")
         local = inflated.intersection(frame)  # exact: the cell is star-shaped from x̂ (see module doc)
         if local.is_empty or not local.intersects(cell):
             continue

@@ -149,14 +149,23 @@ class SelfEstimator:
         self._ekf.x_prior, self._ekf.P_prior = self._ekf.x.copy(), p0.copy()
         self._ekf.x_post, self._ekf.P_post = self._ekf.x.copy(), p0.copy()
 
-    def predict(self, command: Command | None, dt_s: float) -> None:
-        """Predict with the robot's own last command (None: no motion) (eq. 1/2, eq. 9)."""
+    def predict(self, command: Command | None, dt_s: float, disturbance: np.ndarray | None = None) -> None:
+        """Predict with the robot's own last command (None: no motion) (eq. 1/2, eq. 9).
+
+        ``disturbance``: a drawn w added to the predicted state, for process noise on the
+        estimate (REFERENCE §4.2, scenario ``noise.process_noise_on: estimate``).
+        """
         u = command_input(self.dynamics, command, dt_s)
         if self.unicycle:
             self._ekf.F = unicycle_jacobian(self._ekf.x[:, 0], u, self.jacobian)
         else:
             self._ekf.F = np.eye(2)
         self._ekf.predict(u)  # x = f(x, u) via predict_x, P = F P Fᵀ + Q (eq. 9)
+        if disturbance is not None:
+            self._ekf.x = self._ekf.x + np.asarray(disturbance, dtype=float).reshape(-1, 1)
+            if self.unicycle:
+                self._ekf.x[2, 0] = wrap_angle(self._ekf.x[2, 0])
+            self._ekf.x_prior = self._ekf.x.copy()
         self._ekf.P = _symmetrise(self._ekf.P)
         self._ekf.P_prior = self._ekf.P.copy()
 

@@ -33,6 +33,7 @@ Definitions (T the true target, R the formation radius, ε its tolerance):
     steps: int                    # recorded steps
     duration_s: float             # sim time of the last recorded truth
     noise_convention: "paper" | "reference"
+    process_noise_on: "truth" | "estimate"
     pairing: "same_time" | "one_step_offset"
     distance_filter: "in_range" | "all"
     collisions: int               # contact onsets
@@ -214,6 +215,7 @@ class MetricsRecorder:
             "steps": self._steps,
             "duration_s": self._last_t_s,
             "noise_convention": s.noise.convention,
+            "process_noise_on": s.noise.process_noise_on,
             "pairing": self._pairing,
             "distance_filter": self._filter,
             "collisions": len(self._events),

@@ -92,6 +92,8 @@ def run_one(task: tuple[str, str, int, dict | None, str | None]) -> dict:
         "min_clearance_m": m["min_clearance_m"],  # metrics.json's: robot to anything
         "classes": {c: class_summary(np.array(probe.series[c])) for c in CLASSES},
         "tiny": overrides is not None, "detection_bound": bool(detection_bound),
+        "process_noise_on": scenario.noise.process_noise_on,
+        "coverage_convention": scenario.cell.coverage_convention,
     }
     if folder is not None:  # written as it finishes, so an interrupted experiment can resume
         path = run_file(Path(folder), name, convention, seed)
@@ -179,7 +181,13 @@ def summary_table(data: dict) -> str:
         "Clearance = distance minus the radii involved (robots δ_i, points 0, polygons by signed distance). "
         "min: the smallest over all steps of all runs; p1/p5/p50: percentiles of the per-step team minimum, "
         "pooled over the runs (upper edge of its 0.05 m bin). Robot–target is the robot's body to the target "
-        "point; with R = 3 m the formation keeps it near 3 m − δ.",
+        "point; with R = 3 m the formation keeps it near 3 m − δ.", "",
+        "Conventions as the scenario resolves them: `reference` = the original code's random covariances, "
+        "process noise on the truth, coverage λ = √(3λmax); `paper` = the paper's σ (GPS 3 m, model 0.5 m "
+        "per step, camera 0.3 m), process noise on the estimate (as the code behind the paper's figures; on "
+        "the truth it would be ~5 m/s of random motion), coverage λ = 3σ. Per run: "
+        + ", ".join(sorted({f"{r['convention']}: noise on {r.get('process_noise_on', '?')}, "
+                            f"coverage {r.get('coverage_convention', '?')}" for r in data["runs"]})) + ".",
     ]
     if events:
         lines += ["", "Contacts:", ""]

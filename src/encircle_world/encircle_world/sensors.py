@@ -27,26 +27,9 @@ from collections.abc import Sequence
 
 import numpy as np
 from encircle_msgs_py.records import TARGET_ID, Detection, Detections, GpsFix, ObstacleOutline
+from encircle_msgs_py.scenario.noise import gaussian_factor, sample_gaussian  # noqa: F401 (re-exported)
 
 from .obstacles import ExtendedObstacles
-
-
-def gaussian_factor(covariance: np.ndarray) -> np.ndarray:
-    """Return L with L·Lᵀ = covariance (Cholesky, or an eigen factor if only semi-definite)."""
-    cov = np.asarray(covariance, dtype=float)
-    try:
-        return np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
-        w, v = np.linalg.eigh(0.5 * (cov + cov.T))
-        return v * np.sqrt(np.clip(w, 0.0, None))
-
-
-def sample_gaussian(rng: np.random.Generator, covariance: np.ndarray, count: int | None = None) -> np.ndarray:
-    """Draw N(0, covariance) samples: shape (d,) or (count, d); a zero covariance gives zeros."""
-    factor = gaussian_factor(covariance)
-    d = factor.shape[0]
-    z = rng.standard_normal(d if count is None else (count, d))
-    return z @ factor.T
 
 
 def gps_fix(robot_id: int, step: int, stamp_s: float, true_position: np.ndarray, covariance: np.ndarray,

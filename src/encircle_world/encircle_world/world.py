@@ -63,6 +63,7 @@ class World:
         self.robot_ids: tuple[int, ...] = scenario.robot_ids
         self._specs = [scenario.robot(i) for i in self.robot_ids]
         self._noise = {i: robot_noise(scenario, i) for i in self.robot_ids}
+        self._noise_on_truth = scenario.noise.process_noise_on == "truth"
         seed = scenario.seed
         self._motion_rng = {i: entity_rng(seed, "motion", i) for i in self.robot_ids}
         self._gps_rng = {i: entity_rng(seed, "gps", i) for i in self.robot_ids}
@@ -187,7 +188,9 @@ class World:
             linear = np.zeros(2) if cmd is None else cmd.linear_mps
             angular = 0.0 if cmd is None else cmd.angular_radps
             v, w = saturate_command(spec, linear, angular)
-            noise = sample_gaussian(self._motion_rng[i], self._noise[i].process)  # §11.1: on the truth
+            noise = None  # process_noise_on "estimate": the robot's EKF draws it (REFERENCE §4.2)
+            if self._noise_on_truth:
+                noise = sample_gaussian(self._motion_rng[i], self._noise[i].process)  # §11.1: on the truth
             if spec.dynamics == "linear":
                 self._positions[n] = step_linear(self._positions[n], v, dt, noise)  # eq. 1
             else:

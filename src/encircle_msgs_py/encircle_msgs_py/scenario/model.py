@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 # Paper §II-A, §IV-A and REFERENCE_ALGORITHM.md §1.1.
 TARGET_SPEED_MPS = 20.0 / 3.6  # 5.556 m/s
@@ -68,6 +68,22 @@ class NoiseSpec(Strict):
     camera_sigma_m: PositiveFloat = 0.3
     heading_prior_sigma_rad: PositiveFloat = 1.0
     """Prior σ of a unicycle's heading (P0 = I as in the paper §IV-A2)."""
+    process_noise_on: Literal["truth", "estimate"] = "truth"
+    """Where the process noise w ~ N(0, Q) enters. ``truth``: the world adds it to the true
+    motion (paper eq. 1–2, REFERENCE §11.1). ``estimate``: the truth executes the command
+    exactly and each robot adds w to its own EKF prediction, as the original code that made
+    the paper's figures did (REFERENCE §4.2). Unset: ``truth`` under ``reference`` noise
+    (σ ≈ 0.07 m per step) and ``estimate`` under ``paper`` noise, whose σ_model = 0.5 m per
+    step on the truth would be ~5 m/s of random motion that no cell can bound (README,
+    "Safety evidence")."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _process_noise_follows_convention(cls, data):
+        if isinstance(data, dict) and data.get("process_noise_on") is None:
+            truth = data.get("convention", "paper") == "reference"
+            data = {**data, "process_noise_on": "truth" if truth else "estimate"}
+        return data
 
 
 class RobotSpec(Strict):
@@ -188,7 +204,9 @@ class CellSpec(Strict):
 
     coverage_factor: NonNegativeFloat = 3.0
     coverage_convention: Literal["paper", "reference"] = "reference"
-    """``paper``: λ = κ·√λmax (3σ); ``reference``: λ = √(κ·λmax) (REFERENCE §1.3)."""
+    """``paper``: λ = κ·√λmax (3σ); ``reference``: λ = √(κ·λmax) (REFERENCE §1.3). Unset in a
+    scenario: the noise convention's (the paper's σ with the paper's 3σ, the original code's
+    covariances with its √3σ)."""
     compensate_moving_generators: bool = True
     """Shift the target and dynamic obstacles by their largest one-step displacement (§11.8)."""
     body_compensation: Literal["scalar", "faithful_vector"] = "scalar"
@@ -198,6 +216,13 @@ class CellSpec(Strict):
     detection_bound: bool = False
     """Beyond the paper: a robot seen this step also bounds the cell by its camera detection,
     relative to x̂ (no λ_P pull), besides its fused block; guards against unconverged consensus."""
+    obstacle_margin: Literal["relative", "paper"] = "relative"
+    """How far an extended obstacle is inflated. ``paper``: δ + λ_P + λ_CAM (§IV-D), with the
+    inflation scaled down in tenths while x̂ lies inside it (REFERENCE §6.5), which lets a
+    robot with a large λ_P touch the obstacle. ``relative`` (beyond the paper): the outline is
+    this step's camera view placed at x̂, so x̂'s error cancels: δ + λ_CAM + λ(Q) (the truth's
+    drift over one step, when process noise is on the truth), and while x̂ is inside that
+    margin the inflation is the current distance: the robot may not come nearer."""
 
 
 class PlannerSpec(Strict):
@@ -228,6 +253,10 @@ class ControlSpec(Strict):
     """Proportional gain; None means 1/dt, the largest allowed (eq. 19)."""
     unicycle_speed_weighting: Literal["cosine", "none"] = "cosine"
     """eq. 21's cos γ (reversing allowed) or the unweighted variant of Fig. 7b."""
+    target_avoidance_horizon_s: NonNegativeFloat = 1.0
+    """Beyond the paper (``encircle_agent/evade.py``): predict the target straight on over this
+    horizon and, if the command would bring the robot within δ + λ_P + λ_T + v_T·dt of it,
+    take the in-cell command that keeps farthest. 0 disables it (the paper's controller)."""
 
 
 class RadioSpec(Strict):
@@ -276,6 +305,25 @@ class Scenario(Strict):
     radio: RadioSpec = RadioSpec()
     camera: CameraSpec = CameraSpec()
     metrics: MetricsSpec = MetricsSpec()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _coverage_follows_noise(cls, data):
+        """Fill ``cell.coverage_convention`` from ``noise.convention`` when the file leaves it out."""
+        if not isinstance(data, dict):
+            return data
+        cell, noise = data.get("cell"), data.get("noise")
+        if not (cell is None or isinstance(cell, dict)) or (cell or {}).get("coverage_convention") is not None:
+            return data
+        if isinstance(noise, NoiseSpec):
+            convention = noise.convention
+        elif noise is None or isinstance(noise, dict):
+            convention = (noise or {}).get("convention", "paper")
+        else:
+            return data
+        if convention not in ("paper", "reference"):
+            return data  # NoiseSpec reports it
+        return {**data, "cell": {**(cell or {}), "coverage_convention": convention}}
 
     @property
     def robot_ids(self) -> tuple[int, ...]:

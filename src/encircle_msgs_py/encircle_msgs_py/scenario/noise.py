@@ -24,6 +24,7 @@ STREAMS = {
     "obstacle": 6,
     "agent": 7,
     "generator": 8,
+    "estimate_motion": 9,
 }
 
 
@@ -81,3 +82,21 @@ def robot_noise(scenario: Scenario, robot_id: int) -> RobotNoise:
     else:
         process = q_xy
     return RobotNoise(process=process, gps=gps, camera=cam)
+
+
+def gaussian_factor(covariance: np.ndarray) -> np.ndarray:
+    """Return L with L·Lᵀ = covariance (Cholesky, or an eigen factor if only semi-definite)."""
+    cov = np.asarray(covariance, dtype=float)
+    try:
+        return np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+        return v * np.sqrt(np.clip(w, 0.0, None))
+
+
+def sample_gaussian(rng: np.random.Generator, covariance: np.ndarray, count: int | None = None) -> np.ndarray:
+    """Draw N(0, covariance) samples: shape (d,) or (count, d); a zero covariance gives zeros."""
+    factor = gaussian_factor(covariance)
+    d = factor.shape[0]
+    z = rng.standard_normal(d if count is None else (count, d))
+    return z @ factor.T

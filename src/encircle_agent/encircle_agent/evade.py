@@ -1,0 +1,139 @@
+"""Keep out of the target's way: a short-horizon check of the command against the target's motion.
+
+Beyond the paper. The target ignores the robots (REFERENCE §11.8), and the cell alone does not
+keep a robot safe from it: the cell's motion compensation assumes the robot can always step
+away, but a unicycle side-on to the target cannot step sideways (eq. 3), and a robot whose goal
+lies across the target's path moves slowly under eq. 21's cos γ. Measured in this project:
+every robot–target contact in the safety and packet-loss sweeps was a robot standing in the
+target's path while the target came on (after a corner, or from behind).
+
+Each step, after the nominal command (eq. 20–22), the robot predicts the target straight on at
+its estimated velocity over a horizon of H steps, and itself under a constant command. If the
+nominal command's predicted clearance falls below a safe distance, it picks among a small set of
+commands the one that keeps the largest predicted clearance (capped at the safe distance, so
+that among the safe ones it takes the one nearest the nominal command), among those whose
+first step stays in its cell: the cell still bounds every other robot and obstacle.
+
+Written by hand: it is a dozen array operations over ~50 candidate commands (no library
+does this "dynamic window" step for two robot models in a shapely cell).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from shapely.geometry import LineString, Point, Polygon
+
+from .control import CELL_TOLERANCE_M
+
+
+@dataclass(frozen=True)
+class EvadeParams:
+    """What the check needs to know of the robot and the target."""
+
+    unicycle: bool
+    max_speed_mps: float
+    max_turn_rate_radps: float
+    dt_s: float
+    horizon_steps: int
+    target_speed_mps: float
+
+
+@dataclass(frozen=True)
+class EvadeResult:
+    """The command to apply and whether it differs from the nominal one (and why)."""
+
+    linear_mps: np.ndarray  # (2,): map frame for linear robots, (v, 0) for unicycles
+    angular_radps: float
+    evading: bool
+    predicted_clearance_m: float
+
+
+def target_velocity(previous_m: np.ndarray | None, current_m: np.ndarray, dt_s: float, max_speed_mps: float) -> np.ndarray:
+    """Return the target's velocity from two consecutive estimates, its norm capped at the known top speed."""
+    if previous_m is None or not np.all(np.isfinite(previous_m)):
+        return np.zeros(2)
+    v = (np.asarray(current_m, float) - np.asarray(previous_m, float)) / dt_s
+    speed = float(np.linalg.norm(v))
+    if not math.isfinite(speed):
+        return np.zeros(2)
+    if speed > max_speed_mps:
+        v *= max_speed_mps / speed
+    return v
+
+
+def _candidates(p: EvadeParams) -> tuple[np.ndarray, np.ndarray]:
+    """Return candidate commands: (K, 2) linear parts and (K,) angular rates, the zero command first."""
+    if p.unicycle:
+        speeds = np.linspace(-p.max_speed_mps, p.max_speed_mps, 9)
+        turns = np.linspace(-p.max_turn_rate_radps, p.max_turn_rate_radps, 5)
+        v, w = np.meshgrid(speeds, turns, indexing="ij")
+        lin = np.stack([v.ravel(), np.zeros(v.size)], axis=1)
+        return np.vstack([[0.0, 0.0], lin]), np.concatenate([[0.0], w.ravel()])
+    angles = np.linspace(0.0, 2.0 * math.pi, 16, endpoint=False)
+    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    lin = np.vstack([[0.0, 0.0], dirs * p.max_speed_mps, dirs * (0.5 * p.max_speed_mps)])
+    return lin, np.zeros(len(lin))
+
+
+def _paths(x: np.ndarray, heading: float | None, lin: np.ndarray, ang: np.ndarray, p: EvadeParams) -> np.ndarray:
+    """Return the robot's predicted positions (K, H, 2) under each constant command (eq. 1 / eq. 2 by Euler)."""
+    h = p.horizon_steps
+    k = np.arange(1, h + 1)
+    if not p.unicycle:
+        return x[None, None, :] + lin[:, None, :] * (k[None, :, None] * p.dt_s)
+    theta = float(heading) + ang[:, None] * (np.arange(h)[None, :] * p.dt_s)  # heading before each step
+    step = lin[:, 0:1] * p.dt_s
+    dx = np.cumsum(step * np.cos(theta), axis=1)
+    dy = np.cumsum(step * np.sin(theta), axis=1)
+    return x[None, None, :] + np.stack([dx, dy], axis=2)
+
+
+def _first_step_in_cell(cell: Polygon, x: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """Return, per candidate, whether its first step (a straight segment) lies in the cell."""
+    tolerant = cell.buffer(CELL_TOLERANCE_M)
+    ok = np.zeros(len(first), dtype=bool)
+    for n, end in enumerate(first):
+        seg = Point(x) if np.allclose(end, x) else LineString([x, end])
+        ok[n] = tolerant.covers(seg)
+    return ok
+
+
+def check_command(
+    position_m: np.ndarray,
+    heading_rad: float | None,
+    linear_mps: np.ndarray,
+    angular_radps: float,
+    target_m: np.ndarray,
+    target_velocity_mps: np.ndarray,
+    safe_distance_m: float,
+    cell: Polygon,
+    params: EvadeParams,
+) -> EvadeResult:
+    """Return the nominal command if it keeps the predicted target distance ≥ ``safe_distance_m``, else the best escape."""
+    x = np.asarray(position_m, float).reshape(2)
+    t = np.asarray(target_m, float).reshape(2)
+    vt = np.asarray(target_velocity_mps, float).reshape(2)
+    nominal_lin = np.asarray(linear_mps, float).reshape(2)
+    k = np.arange(1, params.horizon_steps + 1)
+    target_path = t[None, :] + vt[None, :] * (k[:, None] * params.dt_s)  # (H, 2)
+    nominal = _paths(x, heading_rad, nominal_lin[None, :], np.array([angular_radps]), params)
+    nominal_clear = float(np.linalg.norm(nominal[0] - target_path, axis=1).min())
+    if nominal_clear >= safe_distance_m or cell.is_empty:
+        return EvadeResult(nominal_lin, float(angular_radps), False, nominal_clear)
+    lin, ang = _candidates(params)
+    lin = np.vstack([nominal_lin, lin])
+    ang = np.concatenate([[angular_radps], ang])
+    paths = _paths(x, heading_rad, lin, ang, params)  # (K, H, 2)
+    clear = np.linalg.norm(paths - target_path[None, :, :], axis=2).min(axis=1)
+    ok = _first_step_in_cell(cell, x, paths[:, 0, :])
+    ok[:2] = True  # the nominal command was checked against the cell by the controller; standing still moves nothing
+    score = np.where(ok, np.minimum(clear, safe_distance_m), -np.inf)
+    best = np.flatnonzero(score >= score.max() - 1e-9)
+    # Among the equally good, the one nearest the nominal command (speed and turn in units of their maxima).
+    change = (np.linalg.norm(lin[best] - nominal_lin, axis=1) / params.max_speed_mps
+              + np.abs(ang[best] - angular_radps) / max(params.max_turn_rate_radps, 1e-9))
+    pick = int(best[np.argmin(change)])
+    return EvadeResult(lin[pick].copy(), float(ang[pick]), pick != 0, float(clear[pick]))
