@@ -23,7 +23,7 @@ CAM = 0.01 * np.eye(2)
 
 def _agent_with_wrong_consensus(shift_m: float, detection_bound: bool = True) -> tuple[Agent, np.ndarray]:
     """Robot 1 sees robot 2 1.2 m away; the consensus puts robot 2 ``shift_m`` farther, overconfident."""
-    overrides = {"cell": {"detection_bound": True}} if detection_bound else None
+    overrides = {"cell": {"detection_bound": detection_bound}}
     scenario = with_robot_count(load_scenario("table2_linear", overrides=overrides), 2)
     agent = Agent(scenario, 1)
     x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
@@ -73,8 +73,8 @@ def test_an_honest_consensus_leaves_the_cell_as_the_detection_allows():
 
 
 
-def test_the_detection_bound_is_off_by_default_as_in_the_paper():
-    assert load_scenario("table2_linear").cell.detection_bound is False
+def test_the_detection_bound_is_on_by_default_and_off_gives_the_papers_cell():
+    assert load_scenario("table2_linear").cell.detection_bound is True
     agent, x2 = _agent_with_wrong_consensus(shift_m=2.0, detection_bound=False)
     agent.finish_step()
     x1 = agent.estimator.position

@@ -89,10 +89,10 @@ def test_the_detection_bound_option_reaches_every_run_and_the_summary(folder, tm
     from encircle_world.safety import experiment_safety
 
     data = json.loads((folder / "safety.json").read_text())
-    assert data["config"]["detection_bound"] is False
-    assert all(r["detection_bound"] is False for r in data["runs"])
+    assert data["config"]["detection_bound"] is True
+    assert all(r["detection_bound"] is True for r in data["runs"])
     out = experiment_safety(1, 1, tmp_path, tiny=True, progress=False, scenarios=["table2_linear"],
-                            detection_bound=True)
+                            detection_bound=False)
     runs = json.loads((out / "safety.json").read_text())["runs"]
-    assert runs and all(r["detection_bound"] is True for r in runs)
-    assert "detection_bound` on" in (out / "summary.md").read_text()
+    assert runs and all(r["detection_bound"] is False for r in runs)
+    assert "detection_bound` off" in (out / "summary.md").read_text()

@@ -78,8 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
     experiment.add_argument("--tiny", "--quick", action="store_true", help="a few steps and two seeds (for tests)")
     experiment.add_argument("--quiet", action="store_true", help="no progress line")
-    experiment.add_argument("--detection-bound", action="store_true",
-                            help="safety: run with cell.detection_bound on (beyond the paper; see README)")
+    experiment.add_argument("--no-detection-bound", dest="detection_bound", action="store_false",
+                            help="safety: run with cell.detection_bound off (the paper's cell; see README)")
     experiment.add_argument("--resume", action="store_true",
                             help="safety: keep the run records already written and run only the missing ones")
 

@@ -646,7 +646,7 @@ def experiment_loss(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[
 
 def run_experiment(name: str, seeds: int | None = None, jobs: int | None = None, out: Path = Path("results"),
                    tiny: bool = False, progress: bool = True, resume: bool = False,
-                   detection_bound: bool = False) -> Path:
+                   detection_bound: bool = True) -> Path:
     """Run one experiment (or ``all``) and write its figure, table and data; return the (last) folder."""
     if name == "all":
         folder = Path(out)

@@ -77,8 +77,7 @@ def run_one(task: tuple[str, str, int, dict | None, str | None]) -> dict:
     """Run one scenario, convention and seed in the harness; write its record (if a folder is given) and return it."""
     name, convention, seed, overrides, folder, detection_bound = task
     merged = {**(overrides or {}), "noise": {"convention": convention}}
-    if detection_bound:
-        merged["cell"] = {"detection_bound": True}
+    merged["cell"] = {"detection_bound": bool(detection_bound)}
     scenario = load_scenario(name, seed=seed, overrides=merged)
     probe = ClearanceProbe()
     t0 = time.perf_counter()
@@ -91,7 +90,7 @@ def run_one(task: tuple[str, str, int, dict | None, str | None]) -> dict:
         "collisions": int(m["collisions"]), "collision_events": m["collision_events"],
         "min_clearance_m": m["min_clearance_m"],  # metrics.json's: robot to anything
         "classes": {c: class_summary(np.array(probe.series[c])) for c in CLASSES},
-        "tiny": overrides is not None, "detection_bound": bool(detection_bound),
+        "tiny": overrides is not None, "detection_bound": scenario.cell.detection_bound,
         "process_noise_on": scenario.noise.process_noise_on,
         "coverage_convention": scenario.cell.coverage_convention,
     }
@@ -102,7 +101,7 @@ def run_one(task: tuple[str, str, int, dict | None, str | None]) -> dict:
 
 
 def _tasks(scenarios, seeds: int, tiny: bool, folder: Path,
-           detection_bound: bool = False) -> list[tuple[str, str, int, dict | None, str, bool]]:
+           detection_bound: bool = True) -> list[tuple[str, str, int, dict | None, str, bool]]:
     """Return the runs seed by seed (the longest scenario first), so that a partial run covers whole seeds."""
     overrides = TINY_OVERRIDES if tiny else None
     order = sorted(scenarios, key=lambda n: n != "crowded")
@@ -175,7 +174,7 @@ def summary_table(data: dict) -> str:
         "# Safety evidence: collisions and minimum clearance", "",
         f"{s['runs']} harness runs: every shipped scenario × {cfg['seeds']} seeds (0..{cfg['seeds'] - 1}) × noise "
         f"convention `reference` and `paper`" + (" (tiny: 1 s, 3 rounds)" if cfg["tiny"] else "")
-        + (", with `cell.detection_bound` on" if cfg["detection_bound"] else "")
+        + ("" if cfg["detection_bound"] else ", with `cell.detection_bound` off")
         + f"; {s['robot_steps']} robot-steps. **Collisions: {s['collisions_total']}.**", "",
         *rows, "",
         "Clearance = distance minus the radii involved (robots δ_i, points 0, polygons by signed distance). "
@@ -257,12 +256,12 @@ def _write_runs_csv(path: Path, runs: list[dict]) -> None:
 
 def experiment_safety(seeds: int | None = None, jobs: int | None = None, out: Path = Path("results"),
                       tiny: bool = False, progress: bool = True, scenarios=None, resume: bool = False,
-                      detection_bound: bool = False) -> Path:
+                      detection_bound: bool = True) -> Path:
     """Run the safety experiment and write ``<out>/safety/``; return that folder.
 
     ``resume``: keep the run records already in ``<out>/safety/runs`` (of the same tiny-ness
     and cell option) and run only the missing ones; otherwise the folder's old records are
-    removed first. ``detection_bound``: run with ``cell.detection_bound`` on (beyond the paper).
+    removed first. ``detection_bound``: ``cell.detection_bound`` (on, the default; off: the paper's cell).
     """
     from .experiments import DPI, run_tasks
 

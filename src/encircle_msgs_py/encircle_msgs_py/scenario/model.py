@@ -213,9 +213,11 @@ class CellSpec(Strict):
     """``faithful_vector`` reproduces the unicycle v_max vector bug (REFERENCE §6.2c, §11.5)."""
     closing_radius_m: PositiveFloat | None = None
     """R_s; None means R_cam / 2."""
-    detection_bound: bool = False
+    detection_bound: bool = True
     """Beyond the paper: a robot seen this step also bounds the cell by its camera detection,
-    relative to x̂ (no λ_P pull), besides its fused block; guards against unconverged consensus."""
+    relative to x̂ (no λ_P pull), besides its fused block. It guards against an unconverged
+    consensus (50 robots) and against blocks whose uncertainty exceeds the distance (the
+    paper's σ: the fused half-plane then flips and points anywhere). False: the paper's cell."""
     obstacle_margin: Literal["relative", "paper"] = "relative"
     """How far an extended obstacle is inflated. ``paper``: δ + λ_P + λ_CAM (§IV-D), with the
     inflation scaled down in tenths while x̂ lies inside it (REFERENCE §6.5), which lets a
