@@ -1,0 +1,91 @@
+"""Target avoidance (evade.py) and the relative obstacle margin (cell.py): the two fixes of the safety sweep."""
+
+import math
+
+import numpy as np
+from encircle_agent.cell import CellParams, ObstacleShape, build_cell
+from encircle_agent.evade import EvadeParams, check_command, target_velocity
+from shapely.geometry import Point, box
+
+TARGET_SPEED = 20.0 / 3.6
+UNICYCLE = EvadeParams(unicycle=True, max_speed_mps=8.9, max_turn_rate_radps=1.3, dt_s=0.1, horizon_steps=10,
+                       target_speed_mps=TARGET_SPEED)
+LINEAR = EvadeParams(unicycle=False, max_speed_mps=6.0, max_turn_rate_radps=0.0, dt_s=0.1, horizon_steps=10,
+                     target_speed_mps=TARGET_SPEED)
+OPEN = Point(0.0, 0.0).buffer(6.0)
+
+
+def test_target_velocity_is_the_difference_of_estimates_capped_at_the_top_speed():
+    np.testing.assert_allclose(target_velocity(np.zeros(2), np.array([0.3, 0.4]), 0.1, 10.0), [3.0, 4.0])
+    v = target_velocity(np.zeros(2), np.array([3.0, 4.0]), 0.1, TARGET_SPEED)
+    assert math.isclose(float(np.linalg.norm(v)), TARGET_SPEED)
+    np.testing.assert_array_equal(target_velocity(None, np.ones(2), 0.1, 5.0), [0.0, 0.0])
+    np.testing.assert_array_equal(target_velocity(np.array([np.nan, 0.0]), np.ones(2), 0.1, 5.0), [0.0, 0.0])
+
+
+def test_a_side_on_unicycle_in_the_targets_path_backs_out_of_it():
+    # The default-scenario contact (30 % loss, seed 3): the target turned a corner onto a robot
+    # heading across its new path, whose own goal lay ahead of the target (cos γ ≈ 0: v ≈ 0).
+    x, heading = np.array([0.0, 0.0]), 0.0
+    target, velocity = np.array([0.0, -1.5]), np.array([0.0, TARGET_SPEED])
+    result = check_command(x, heading, np.array([0.05, 0.0]), 1.3, target, velocity, 1.2, OPEN, UNICYCLE)
+    assert result.evading
+    assert abs(result.linear_mps[0]) > 0.5 * UNICYCLE.max_speed_mps  # runs along its axis, off the path
+    assert result.predicted_clearance_m >= 1.2 - 1e-9
+
+
+def test_a_safe_command_is_left_alone():
+    x = np.array([0.0, 0.0])
+    result = check_command(x, None, np.array([1.0, 0.0]), 0.0, np.array([0.0, -3.0]), np.array([TARGET_SPEED, 0.0]),
+                           1.2, OPEN, LINEAR)
+    assert not result.evading
+    np.testing.assert_array_equal(result.linear_mps, [1.0, 0.0])
+
+
+def test_the_escape_stays_in_the_cell():
+    # The target comes from below; the only free side is the left (x < 0) half-strip of the cell.
+    x = np.array([0.0, 0.0])
+    cell = box(-3.0, -0.2, 0.05, 0.2)
+    result = check_command(x, None, np.zeros(2), 0.0, np.array([0.0, -1.6]), np.array([0.0, TARGET_SPEED]),
+                           1.3, cell, LINEAR)
+    assert result.evading
+    end = x + result.linear_mps * LINEAR.dt_s
+    assert cell.buffer(1e-9).covers(Point(end))
+    assert result.linear_mps[0] < 0.0
+
+
+def _wall_cell(x, uncertainty):
+    wall = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0]]), 0.0001 * np.eye(2))
+    params = CellParams(body_radius_m=0.3, obstacle_uncertainty_m=uncertainty)
+    return build_cell(np.asarray(x, float), 4.0 * np.eye(2), [], [wall], params, with_diagnostics=False)
+
+
+def test_a_relative_obstacle_margin_ignores_the_robots_own_uncertainty():
+    # λ_P = √(3·4) ≈ 3.5 m would swallow the robot; the outline is seen from x̂, so δ + λ_CAM suffices.
+    cell = _wall_cell([0.0, 0.0], 0.0).polygon
+    assert cell.bounds[2] <= 1.0 - 0.3 + 1e-6
+    assert cell.bounds[2] >= 1.0 - 0.3 - 0.05
+
+
+def test_inside_the_margin_no_step_brings_the_estimate_nearer_the_obstacle():
+    # x̂ is 0.2 m from the wall, inside δ = 0.3: the paper's way scales the inflation in tenths down
+    # to 0 (the robot may then touch); the relative margin inflates by the current distance instead.
+    result = _wall_cell([0.8, 0.0], 0.0)
+    assert result.fallback and "inflation scaled" in result.reason
+    assert result.polygon.bounds[2] <= 0.8 + 1e-6
+    paper = _wall_cell([0.8, 0.0], None).polygon
+    assert paper.bounds[2] > 0.8  # what the relative margin prevents
+
+
+def test_the_default_scenarios_loss_contact_is_gone_and_comes_back_with_the_papers_cell_and_controller():
+    """default, 30 % packet loss, seed 3: a unicycle met the target after a corner (−0.04 m) before evade.py."""
+    from encircle_msgs_py.scenario import load_scenario
+    from encircle_world.harness import run_harness
+
+    with_avoidance = run_harness(load_scenario("default", seed=3, overrides={"radio": {"packet_loss": 0.3}}),
+                                 max_steps=130).metrics
+    without = run_harness(load_scenario("default", seed=3, overrides={  # the paper's cell and controller
+        "radio": {"packet_loss": 0.3}, "control": {"target_avoidance_horizon_s": 0.0},
+        "cell": {"detection_bound": False, "obstacle_margin": "paper"}}), max_steps=130).metrics
+    assert with_avoidance["collisions"] == 0
+    assert any(e["kind"] == "robot_target" for e in without["collision_events"])
