@@ -21,31 +21,9 @@ from encircle_msgs_py.records import TARGET_ID, ConsensusPacket, Detection
 from encircle_msgs_py.scenario.model import ConsensusSpec
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from radio_channel import Channel
 
 # -- helpers --------------------------------------------------------------------------------
-
-
-class Channel:
-    """An in-memory radio over fixed undirected links, with every packet kept."""
-
-    def __init__(self, edges):
-        self.links = {(i, j) for i, j in edges} | {(j, i) for i, j in edges}
-        self.box: dict[tuple[int, int], dict[int, ConsensusPacket]] = {}
-
-    def endpoint(self, robot_id):
-        return _Endpoint(self, robot_id)
-
-
-class _Endpoint:
-    def __init__(self, channel, robot_id):
-        self.channel, self.robot_id = channel, robot_id
-
-    def send(self, packet):
-        self.channel.box.setdefault((packet.step, packet.round), {})[packet.sender_id] = packet
-
-    def receive(self, step, round):
-        got = self.channel.box.get((step, round), {})
-        return {s: p for s, p in got.items() if (s, self.robot_id) in self.channel.links}
 
 
 def _neighbours(edges, i):

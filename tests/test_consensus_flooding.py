@@ -10,33 +10,9 @@ from encircle_agent.consensus import Belief, centralised_wls, entity_order, run_
 from encircle_agent.flooding import FloodingConsensus
 from encircle_msgs_py.records import TARGET_ID, FloodPacket, LinkTable
 from encircle_msgs_py.scenario.model import ConsensusSpec
+from radio_channel import Channel
 
 SPEC = ConsensusSpec(method="flooding")
-
-
-class Channel:
-    """An in-memory radio over a link table's directed links, with every packet kept."""
-
-    def __init__(self, links: LinkTable):
-        self.links = links
-        self.box: dict[tuple[int, int], dict[int, FloodPacket]] = {}
-        self.sent: list[FloodPacket] = []
-
-    def endpoint(self, robot_id):
-        return _Endpoint(self, robot_id)
-
-
-class _Endpoint:
-    def __init__(self, channel, robot_id):
-        self.channel, self.robot_id = channel, robot_id
-
-    def send(self, packet):
-        self.channel.box.setdefault((packet.step, packet.round), {})[packet.sender_id] = packet
-        self.channel.sent.append(packet)
-
-    def receive(self, step, round):
-        got = self.channel.box.get((step, round), {})
-        return {s: p for s, p in got.items() if s in self.channel.links.senders_to(self.robot_id)}
 
 
 def undirected(roster, edges, step=0) -> LinkTable:

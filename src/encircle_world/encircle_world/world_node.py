@@ -148,6 +148,7 @@ class WorldNode(Node):
         self._ready: set[int] = set()
         self._incarnation: dict[int, int] = {}  # robot → the stamp of its process's ready announcements
         self._rejoining: set[int] = set()  # asked to rejoin; live again from the next step
+        self.rejoin_commands_ignored: Counter[int] = Counter()  # per robot: commands sent while rejoining
         self._admitted: dict[int, int] = {}  # rejoined robot → its first step, until its first command
         self._step_inputs: dict[int, tuple] = {}  # robot → (gps, detections) messages of the current step
         self._links_msg = None
@@ -293,8 +294,11 @@ class WorldNode(Node):
                                  f"a command for step {command.step} during step {self.world.step}")
             return
         if not self.realtime and robot_id in self._rejoining:
-            self.rejections.drop(f"cmd_vel of robot {robot_id}",
-                                 f"robot {robot_id} is rejoining: it is taken back at the next step")
+            # Not a bad message: the restarted robot ran the step it was re-sent, and is taken
+            # back at the next one. Counted apart from the rejections, logged at debug level.
+            self.rejoin_commands_ignored[robot_id] += 1
+            self.get_logger().debug(f"robot {robot_id} is rejoining: its command of step {command.step} "
+                                    "is not applied; it is taken back at the next step")
             return
         self._log_output(robot_id, "cmd_vel", msg, command.step)  # only what the world may apply
         if self.realtime:
