@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "safety", "all"))
     experiment.add_argument("--seeds", type=int,
                             help="how many seeds (default: 20 for fig5/table1/safety, 10 for tables, "
-                                 "5 per level for loss)")
+                                 "10 per level for loss)")
     experiment.add_argument("--jobs", type=int, help="parallel processes (default: every core)")
     experiment.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
     experiment.add_argument("--tiny", "--quick", action="store_true", help="a few steps and two seeds (for tests)")

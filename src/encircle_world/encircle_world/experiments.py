@@ -48,7 +48,7 @@ from .harness import HarnessObserver, InMemoryRadio, run_harness
 from .metrics import json_ready
 
 EXPERIMENTS = ("fig5", "table1", "table2", "table3", "fig7", "loss")
-DEFAULT_SEEDS = {"fig5": 20, "table1": 20, "table2": 10, "table3": 10, "fig7": 1, "loss": 5}
+DEFAULT_SEEDS = {"fig5": 20, "table1": 20, "table2": 10, "table3": 10, "fig7": 1, "loss": 10}
 LOSS_LEVELS = (0.0, 0.1, 0.3, 0.5)
 LOSS_SCENARIO = "default"
 DPI = 100
