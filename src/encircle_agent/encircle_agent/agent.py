@@ -122,7 +122,7 @@ class Agent:
         self.step = -1
         self.stamp_s = 0.0
         self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._seen: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # robots: z, C relative to x̂
+        self._seen: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # robots and target: z, C relative to x̂
         self._obstacle_generators: list[Generator] = []
         self._obstacle_shapes: list[ObstacleShape] = []
         self._links: LinkTable | None = None
@@ -189,6 +189,7 @@ class Agent:
                 self._seen[det.entity_id] = (z, _relative_covariance(det, position, heading, cov))
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
+                self._seen[TARGET_ID] = (z, _relative_covariance(det, position, heading, cov))
         for outline in detections.outlines if detections is not None and not lost else ():
             points, _ = project_points(outline.vertices_m, outline.frame, position, heading, cov,
                                        outline.covariance_m2)
@@ -301,29 +302,13 @@ class Agent:
         visible_robots = set(self.neighbours) | {j for j in self._measured if j != TARGET_ID}
         for j in sorted(visible_robots):
             k = index[j]
-            generators.append(Generator(fused.positions[k], fused.covariances[k], "robot"))
-            if self.scenario.cell.detection_bound and j in self._seen:
-                # The cell's guarantee needs a covariance that bounds the generator's error. The
-                # consensus covariance does so only once the averaging has converged (50 MDW
-                # rounds do not at 50 robots: errors of 5σ), so a robot seen this step also
-                # bounds the cell with its own detection z = x̂_i + m. Relative to x̂_i, around
-                # which the cell is built and from which the command is taken, z is off by the
-                # camera noise and the heading error only, not by x̂_i's error, so no λ_P pull:
-                # two robots that see each other then keep apart whatever their EKF and
-                # consensus errors. The cell lies in both half-planes: never larger than the
-                # paper's, and it binds only where the consensus block is worse than the camera.
-                # A detection whose own pull exceeds the fused block's (a unicycle that does not
-                # know its heading yet: 5 m away, σ_θ = 1 rad is a 9 m coverage radius) would
-                # collapse the cell onto x̂ and freeze the robot in the target's way: left out.
-                z_rel, c_rel = self._seen[j]
-                if self._pull(c_rel) <= self._pull(fused.covariances[k]) + 2.0 * self._pull(pos_cov):
-                    generators.append(Generator(z_rel, c_rel, "robot", relative=True))
+            self._bound_by(generators, j, fused.positions[k], fused.covariances[k], "robot", position, pos_cov)
         target_bounds = False
         if TARGET_ID in self._measured or _known(target_cov, self.scenario.planner.lost_threshold_m2):
             if np.linalg.norm(target_pos - position) <= self.spec.comm_range_m:
                 target_bounds = True
-                generators.append(Generator(target_pos, target_cov, "target",
-                                            max_step_m=self._target_speed_mps * self.dt_s))
+                self._bound_by(generators, TARGET_ID, target_pos, target_cov, "target", position, pos_cov,
+                               self._target_speed_mps * self.dt_s)
         previous_target = self._previous_target
         self._previous_target = target_pos.copy() if target_bounds else None
         cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params,
@@ -389,6 +374,44 @@ class Agent:
             return 0.0
         return float(coverage_radius(self.noise.process[:2, :2], scenario.cell.coverage_factor,
                                      scenario.cell.coverage_convention))
+
+    def _bound_by(self, generators: list[Generator], entity: int, z: np.ndarray, cov: np.ndarray, kind: str,
+                  position: np.ndarray, pos_cov: np.ndarray, max_step_m: float = 0.0) -> None:
+        """Add the generators of one robot or the target: its fused block and, if seen, its detection.
+
+        ``cell.detection_bound``: the cell's guarantee needs a covariance that bounds the
+        generator's error. The consensus covariance does so only once the averaging has
+        converged (50 MDW rounds do not at 50 robots: errors of 5σ), so an entity seen this
+        step also bounds the cell with its own detection z = x̂_i + m. Relative to x̂_i, around
+        which the cell is built and from which the command is taken, z is off by the camera
+        noise and the heading error only, not by x̂_i's error, so no λ_P pull: two robots that
+        see each other keep apart whatever their EKF and consensus errors.
+
+        Both half-planes are kept (the cell is never larger than the paper's), with two
+        exceptions. A detection whose own pull exceeds the fused block's (a unicycle that does
+        not know its heading yet: 5 m away, σ_θ = 1 rad is a 9 m coverage radius) would
+        collapse the cell onto x̂ and freeze the robot: left out. A fused block whose pulls
+        exceed the distance (λ_j + 2λ_P ≥ ‖ẑ − x̂‖: the paper's σ, P0 = I at the start) has
+        no valid bisector: its half-plane is put through x̂ facing a direction its errors make
+        arbitrary, and with three such the cell is a sliver. It is left out where the
+        detection, which does not flip, stands in for it.
+        """
+        fused = Generator(z, cov, kind, max_step_m=max_step_m)
+        seen = self._seen.get(entity) if self.scenario.cell.detection_bound else None
+        if seen is None:
+            generators.append(fused)
+            return
+        z_rel, c_rel = seen
+        lam_p = self._pull(pos_cov)
+        fused_pull = self._pull(cov) + 2.0 * lam_p
+        if self._pull(c_rel) > fused_pull:
+            generators.append(fused)
+            return
+        relative = Generator(z_rel, c_rel, kind, max_step_m=max_step_m, relative=True)
+        gap = float(np.linalg.norm(np.asarray(z, float) - position)) - fused_pull - max_step_m
+        if gap > 2.0 * self.spec.radius_m:  # eq. 10–13 leave a positive s: a valid bisector
+            generators.append(fused)
+        generators.append(relative)
 
     def _pull(self, covariance: np.ndarray) -> float:
         """Return the coverage radius λ of a covariance under the cell's convention."""
