@@ -81,3 +81,34 @@ def test_the_detection_bound_is_on_by_default_and_off_gives_the_papers_cell():
     reach = np.asarray(agent.diagnostics.cell.polygon.exterior.coords)[:, 0].max() - x1[0]
     # Only the (wrong) fused block bounds the cell: it reaches past the midpoint to what was seen.
     assert reach > 0.5 * (x2[0] - x1[0])
+
+
+def _agent_unsure_of_itself(detection_bound: bool) -> Agent:
+    """Robot 1 (P = 4 I: λ_P = 6 m with 3σ) sees robots 2 and 3 about 1.5 m away, left and right."""
+    scenario = with_robot_count(load_scenario("table2_linear", overrides={
+        "cell": {"detection_bound": detection_bound, "coverage_convention": "paper"}}), 3)
+    agent = Agent(scenario, 1)
+    x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
+    links = LinkTable(0, 0.0, (1, 2, 3), frozenset({(1, 2), (2, 1), (1, 3), (3, 1)}))
+    gps = GpsFix(1, 0, 0.0, x1.copy(), 100.0 * np.eye(2))  # an uninformative fix: P stays ≈ P0 = I
+    seen = Detections(1, 0, 0.0, (Detection("robot", 2, np.array([1.5, 0.0]), CAM, "map"),
+                                  Detection("robot", 3, np.array([-1.4, 0.3]), CAM, "map")))
+    agent.begin_step(0, 0.0, gps, seen, links)
+    while not agent.consensus_finished:
+        agent.consensus_absorb({})
+    agent.finish_step()
+    return agent
+
+
+def test_a_fused_block_whose_margins_exceed_the_distance_gives_way_to_the_detection():
+    # With the paper's σ a robot's own λ_P exceeds the spacing: the fused bisectors flip and the
+    # paper's cell shrinks to slivers through x̂ (crowded, paper noise, seed 6: a robot in the
+    # target's path could not move). The detections, relative to x̂, still give a valid cell.
+    fused_only = _agent_unsure_of_itself(detection_bound=False).diagnostics.cell.polygon
+    agent = _agent_unsure_of_itself(detection_bound=True)
+    cell = agent.diagnostics.cell.polygon
+    x1 = agent.estimator.position
+    assert cell.area > 3.0 * fused_only.area  # with the flipped half-planes kept it could not exceed it
+    corners = np.asarray(cell.exterior.coords)
+    for rel in (np.array([1.5, 0.0]), np.array([-1.4, 0.3])):  # on x̂'s side of both detections' bisectors
+        assert np.all((corners - (x1 + 0.5 * rel)) @ rel <= 1e-9)
