@@ -28,16 +28,16 @@ def test_a_side_on_unicycle_in_the_targets_path_backs_out_of_it():
     # heading across its new path, whose own goal lay ahead of the target (cos γ ≈ 0: v ≈ 0).
     x, heading = np.array([0.0, 0.0]), 0.0
     target, velocity = np.array([0.0, -1.5]), np.array([0.0, TARGET_SPEED])
-    result = check_command(x, heading, np.array([0.05, 0.0]), 1.3, target, velocity, 1.2, OPEN, UNICYCLE)
+    result = check_command(x, heading, np.array([0.05, 0.0]), 1.3, target[None], velocity[None], [1.2], OPEN, UNICYCLE)
     assert result.evading
     assert abs(result.linear_mps[0]) > 0.5 * UNICYCLE.max_speed_mps  # runs along its axis, off the path
-    assert result.predicted_clearance_m >= 1.2 - 1e-9
+    assert result.predicted_slack_m >= -1e-9
 
 
 def test_a_safe_command_is_left_alone():
     x = np.array([0.0, 0.0])
-    result = check_command(x, None, np.array([1.0, 0.0]), 0.0, np.array([0.0, -3.0]), np.array([TARGET_SPEED, 0.0]),
-                           1.2, OPEN, LINEAR)
+    result = check_command(x, None, np.array([1.0, 0.0]), 0.0, np.array([[0.0, -3.0]]), np.array([[TARGET_SPEED, 0.0]]),
+                           [1.2], OPEN, LINEAR)
     assert not result.evading
     np.testing.assert_array_equal(result.linear_mps, [1.0, 0.0])
 
@@ -46,8 +46,8 @@ def test_the_escape_stays_in_the_cell():
     # The target comes from below; the only free side is the left (x < 0) half-strip of the cell.
     x = np.array([0.0, 0.0])
     cell = box(-3.0, -0.2, 0.05, 0.2)
-    result = check_command(x, None, np.zeros(2), 0.0, np.array([0.0, -1.6]), np.array([0.0, TARGET_SPEED]),
-                           1.3, cell, LINEAR)
+    result = check_command(x, None, np.zeros(2), 0.0, np.array([[0.0, -1.6]]), np.array([[0.0, TARGET_SPEED]]),
+                           [1.3], cell, LINEAR)
     assert result.evading
     end = x + result.linear_mps * LINEAR.dt_s
     assert cell.buffer(1e-9).covers(Point(end))
@@ -58,6 +58,18 @@ def _wall_cell(x, uncertainty):
     wall = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0]]), 0.0001 * np.eye(2))
     params = CellParams(body_radius_m=0.3, obstacle_uncertainty_m=uncertainty)
     return build_cell(np.asarray(x, float), 4.0 * np.eye(2), [], [wall], params, with_diagnostics=False)
+
+
+def test_every_mover_counts_a_moving_obstacle_as_much_as_the_target():
+    # A slow obstacle coming from the left and the target passing far below: the obstacle decides.
+    x = np.array([0.0, 0.0])
+    movers = np.array([[-1.2, 0.0], [0.0, -6.0]])
+    velocities = np.array([[2.8, 0.0], [TARGET_SPEED, 0.0]])
+    result = check_command(x, None, np.zeros(2), 0.0, movers, velocities, [0.9, 1.2], OPEN, LINEAR)
+    assert result.evading and result.predicted_slack_m >= -1e-9
+    assert abs(result.linear_mps[1]) > 0.0 or result.linear_mps[0] > 0.0  # off the obstacle's line, or ahead of it
+    alone = check_command(x, None, np.zeros(2), 0.0, movers[1:], velocities[1:], [1.2], OPEN, LINEAR)
+    assert not alone.evading
 
 
 def test_a_relative_obstacle_margin_ignores_the_robots_own_uncertainty():

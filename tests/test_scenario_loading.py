@@ -234,3 +234,14 @@ def test_unknown_name_lists_the_available_scenarios():
     assert line.startswith("no_such_scenario: no packaged scenario")
     for name in SHIPPED:
         assert name in line
+
+
+def test_the_generator_keeps_robots_off_the_targets_first_seconds_of_path():
+    from shapely.geometry import LineString, Point
+
+    head = LineString([(-40.0, -40.0), (-40.0 + 2.0 * 20.0 / 3.6, -40.0)])  # crowded: 2 s along +x
+    for seed in range(6):
+        sc = load_scenario("crowded", seed=seed)
+        assert min(head.distance(Point(r.position_m)) - r.radius_m for r in sc.robots) >= 1.5 - 1e-9
+    loose = load_scenario("crowded", seed=11, overrides={"robot_generator": {"target_path_clearance_m": 0.0}})
+    assert min(head.distance(Point(r.position_m)) - r.radius_m for r in loose.robots) < 1.5

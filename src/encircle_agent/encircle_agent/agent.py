@@ -119,6 +119,8 @@ class Agent:
         self.last_command: Command | None = None
         self._estimate_rng = entity_rng(self.scenario.seed, "estimate_motion", self.robot_id)
         self._previous_target: np.ndarray | None = None  # last step's T̂, for the target's velocity
+        self._moving_obstacles: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}  # id → z, C, top speed
+        self._previous_obstacles: dict[int, np.ndarray] = {}  # last step's z, for their velocities
         self.step = -1
         self.stamp_s = 0.0
         self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -173,6 +175,8 @@ class Agent:
         cov = self.estimator.covariance
         self._measured = {}
         self._seen = {}
+        self._previous_obstacles = {i: z for i, (z, _, _) in self._moving_obstacles.items()}
+        self._moving_obstacles = {}
         self._obstacle_generators = []
         self._obstacle_shapes = []
         lost = bool(self._fault) and not self.estimator.is_finite()
@@ -184,6 +188,8 @@ class Agent:
                 speed = self._obstacle_speeds.get(det.entity_id, 0.0)
                 self._obstacle_generators.append(
                     Generator(z, c, "obstacle", max_step_m=speed * self.dt_s))
+                if speed > 0.0:
+                    self._moving_obstacles[det.entity_id] = (z, c, speed)
             elif det.kind == "robot" and det.entity_id in self.roster and det.entity_id != self.robot_id:
                 self._measured[det.entity_id] = (z, c)
                 self._seen[det.entity_id] = (z, _relative_covariance(det, position, heading, cov))
@@ -343,10 +349,10 @@ class Agent:
             else:
                 linear = linear_velocity(position, goal, self.spec.max_speed_mps, kp)
                 angular = 0.0
-            if self._evade is not None and target_bounds:
-                linear, angular, reason = self._avoid_target(position, heading, pos_cov, linear, angular,
-                                                             target_pos, target_cov, previous_target,
-                                                             cell.polygon, reason)
+            if self._evade is not None:
+                linear, angular, reason = self._avoid_movers(position, heading, pos_cov, linear, angular,
+                                                             target_pos if target_bounds else None, target_cov,
+                                                             previous_target, cell.polygon, reason)
             if not (np.all(np.isfinite(linear)) and np.isfinite(angular)):
                 linear, angular, mode = np.zeros(2), 0.0, "stopped"
                 reason = "non-finite command: stopping"
@@ -418,15 +424,34 @@ class Agent:
         p = self._cell_params
         return float(coverage_radius(covariance, p.coverage_factor, p.coverage_convention))
 
-    def _avoid_target(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
+    def _avoid_movers(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
                       previous_target, cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
-        """Replace the command by an escape if it would bring the robot too near the target (evade.py)."""
-        margin = self.spec.radius_m + self._target_speed_mps * self.dt_s + self._pull(pos_cov) + self._pull(target_cov)
-        velocity = target_velocity(previous_target, target_pos, self.dt_s, self._target_speed_mps)
-        result = check_command(position, heading, linear, angular, target_pos, velocity, margin, cell, self._evade)
+        """Replace the command by an escape if it would bring the robot too near a mover (evade.py).
+
+        Movers: the target (when it bounds the cell) and every moving obstacle seen this step.
+        Safe distance δ + λ + v·dt: λ of the detection (relative to x̂, so no λ_P) for what is
+        seen this step, λ_P + λ_T for the fused target estimate otherwise.
+        """
+        movers, velocities, safe = [], [], []
+        if target_pos is not None:
+            seen = self._seen.get(TARGET_ID) if self.scenario.cell.detection_bound else None
+            z, lam = target_pos, self._pull(pos_cov) + self._pull(target_cov)
+            if seen is not None and self._pull(seen[1]) < lam:
+                z, lam = seen[0], self._pull(seen[1])
+            movers.append(z)
+            velocities.append(target_velocity(previous_target, target_pos, self.dt_s, self._target_speed_mps))
+            safe.append(self.spec.radius_m + lam + self._target_speed_mps * self.dt_s)
+        for i, (z, c, speed) in sorted(self._moving_obstacles.items()):
+            movers.append(z)
+            velocities.append(target_velocity(self._previous_obstacles.get(i), z, self.dt_s, speed))
+            safe.append(self.spec.radius_m + self._pull(c) + speed * self.dt_s)
+        if not movers:
+            return linear, angular, reason
+        result = check_command(position, heading, linear, angular, np.array(movers), np.array(velocities),
+                               np.array(safe), cell, self._evade)
         if not result.evading:
             return linear, angular, reason
-        why = f"evading the target (predicted distance {result.predicted_clearance_m:.2f} m, safe {margin:.2f} m)"
+        why = f"evading a mover (predicted slack {result.predicted_slack_m:+.2f} m)"
         return result.linear_mps, result.angular_radps, f"{reason}; {why}" if reason else why
 
     def _stop(self, fused: Fused, reason: str, t1: float) -> tuple[Command, AgentReport]:

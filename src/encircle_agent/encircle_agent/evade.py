@@ -1,4 +1,4 @@
-"""Keep out of the target's way: a short-horizon check of the command against the target's motion.
+"""Keep out of the movers' way: a short-horizon check of the command against the target and moving obstacles.
 
 Beyond the paper. The target ignores the robots (REFERENCE §11.8), and the cell alone does not
 keep a robot safe from it: the cell's motion compensation assumes the robot can always step
@@ -7,12 +7,12 @@ lies across the target's path moves slowly under eq. 21's cos γ. Measured in th
 every robot–target contact in the safety and packet-loss sweeps was a robot standing in the
 target's path while the target came on (after a corner, or from behind).
 
-Each step, after the nominal command (eq. 20–22), the robot predicts the target straight on at
-its estimated velocity over a horizon of H steps, and itself under a constant command. If the
-nominal command's predicted clearance falls below a safe distance, it picks among a small set of
-commands the one that keeps the largest predicted clearance (capped at the safe distance, so
-that among the safe ones it takes the one nearest the nominal command), among those whose
-first step stays in its cell: the cell still bounds every other robot and obstacle.
+Each step, after the nominal command (eq. 20–22), the robot predicts the target and every
+moving obstacle it sees straight on at their estimated velocities over a horizon of H steps,
+and itself under a constant command. If the nominal command comes within a mover's safe
+distance, it picks among a small set of commands the one with the largest worst slack (capped
+at 0, so that among the safe ones it takes the one nearest the nominal command), among those
+whose first step stays in its cell: the cell still bounds every other robot and obstacle.
 
 Written by hand: it is a dozen array operations over ~50 candidate commands (no library
 does this "dynamic window" step for two robot models in a shapely cell).
@@ -48,7 +48,7 @@ class EvadeResult:
     linear_mps: np.ndarray  # (2,): map frame for linear robots, (v, 0) for unicycles
     angular_radps: float
     evading: bool
-    predicted_clearance_m: float
+    predicted_slack_m: float  # worst predicted (distance − safe distance) over movers and horizon
 
 
 def target_velocity(previous_m: np.ndarray | None, current_m: np.ndarray, dt_s: float, max_speed_mps: float) -> np.ndarray:
@@ -106,34 +106,45 @@ def check_command(
     heading_rad: float | None,
     linear_mps: np.ndarray,
     angular_radps: float,
-    target_m: np.ndarray,
-    target_velocity_mps: np.ndarray,
-    safe_distance_m: float,
+    movers_m: np.ndarray,
+    velocities_mps: np.ndarray,
+    safe_distances_m: np.ndarray,
     cell: Polygon,
     params: EvadeParams,
 ) -> EvadeResult:
-    """Return the nominal command if it keeps the predicted target distance ≥ ``safe_distance_m``, else the best escape."""
+    """Return the nominal command if it keeps every mover at its safe distance over the horizon, else the best escape.
+
+    ``movers_m`` (M, 2), ``velocities_mps`` (M, 2), ``safe_distances_m`` (M,): the target and
+    the moving obstacles, each predicted straight on. A candidate's score is its worst slack,
+    min over movers and steps of (distance − safe distance), capped at 0.
+    """
     x = np.asarray(position_m, float).reshape(2)
-    t = np.asarray(target_m, float).reshape(2)
-    vt = np.asarray(target_velocity_mps, float).reshape(2)
+    movers = np.asarray(movers_m, float).reshape(-1, 2)
+    vel = np.asarray(velocities_mps, float).reshape(-1, 2)
+    safe = np.asarray(safe_distances_m, float).reshape(-1)
     nominal_lin = np.asarray(linear_mps, float).reshape(2)
     k = np.arange(1, params.horizon_steps + 1)
-    target_path = t[None, :] + vt[None, :] * (k[:, None] * params.dt_s)  # (H, 2)
+    paths_m = movers[:, None, :] + vel[:, None, :] * (k[None, :, None] * params.dt_s)  # (M, H, 2)
+
+    def slack(robot_paths: np.ndarray) -> np.ndarray:  # (K, H, 2) → (K,)
+        d = np.linalg.norm(robot_paths[:, None, :, :] - paths_m[None, :, :, :], axis=3)  # (K, M, H)
+        return (d - safe[None, :, None]).min(axis=(1, 2))
+
     nominal = _paths(x, heading_rad, nominal_lin[None, :], np.array([angular_radps]), params)
-    nominal_clear = float(np.linalg.norm(nominal[0] - target_path, axis=1).min())
-    if nominal_clear >= safe_distance_m or cell.is_empty:
-        return EvadeResult(nominal_lin, float(angular_radps), False, nominal_clear)
+    nominal_slack = float(slack(nominal)[0]) if len(movers) else math.inf
+    if nominal_slack >= 0.0 or cell.is_empty:
+        return EvadeResult(nominal_lin, float(angular_radps), False, nominal_slack)
     lin, ang = _candidates(params)
     lin = np.vstack([nominal_lin, lin])
     ang = np.concatenate([[angular_radps], ang])
     paths = _paths(x, heading_rad, lin, ang, params)  # (K, H, 2)
-    clear = np.linalg.norm(paths - target_path[None, :, :], axis=2).min(axis=1)
+    margin = slack(paths)
     ok = _first_step_in_cell(cell, x, paths[:, 0, :])
     ok[:2] = True  # the nominal command was checked against the cell by the controller; standing still moves nothing
-    score = np.where(ok, np.minimum(clear, safe_distance_m), -np.inf)
+    score = np.where(ok, np.minimum(margin, 0.0), -np.inf)
     best = np.flatnonzero(score >= score.max() - 1e-9)
     # Among the equally good, the one nearest the nominal command (speed and turn in units of their maxima).
     change = (np.linalg.norm(lin[best] - nominal_lin, axis=1) / params.max_speed_mps
               + np.abs(ang[best] - angular_radps) / max(params.max_turn_rate_radps, 1e-9))
     pick = int(best[np.argmin(change)])
-    return EvadeResult(lin[pick].copy(), float(ang[pick]), pick != 0, float(clear[pick]))
+    return EvadeResult(lin[pick].copy(), float(ang[pick]), pick != 0, float(margin[pick]))

@@ -27,10 +27,12 @@ import shapely
 import yaml
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
+from shapely.geometry import LineString
+from shapely.ops import substring
 
 from .model import RobotSpec, Scenario
 from .noise import entity_rng
-from .validation import Problem, obstacle_polygons, target_start_m, validate_scenario
+from .validation import Problem, obstacle_polygons, path_points_m, target_start_m, validate_scenario
 
 PACKAGE = "encircle_msgs_py"
 SCENARIO_FOLDER = "scenarios"
@@ -361,6 +363,10 @@ def _generate_robots(sc: Scenario) -> tuple[list[RobotSpec], list[Problem]]:
     fixed_xy = np.asarray(fixed, dtype=float).reshape(-1, 2)
     walls = shapely.union_all(obstacle_polygons(sc.extended_obstacles)) if sc.extended_obstacles else None
     clearance = gen.min_spacing_m / 2.0
+    path_head = None
+    if gen.target_path_clearance_m > 0.0:
+        line = LineString(path_points_m(sc.target.path))
+        path_head = substring(line, 0.0, min(line.length, sc.target.speed_mps * gen.target_path_lookahead_s))
     made: list[RobotSpec] = []
     for k in range(gen.count):
         unicycle = bool(rng.random() < gen.unicycle_share)
@@ -379,6 +385,8 @@ def _generate_robots(sc: Scenario) -> tuple[list[RobotSpec], list[Problem]]:
             ok &= (gap >= delta + clearance).all(axis=1)
             if walls is not None:
                 ok &= shapely.distance(shapely.points(cand), walls) >= delta + clearance
+            if path_head is not None:
+                ok &= shapely.distance(shapely.points(cand), path_head) >= delta + gen.target_path_clearance_m
             if ok.any():
                 position = cand[int(np.argmax(ok))]
                 break

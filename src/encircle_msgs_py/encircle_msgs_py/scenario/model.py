@@ -117,6 +117,12 @@ class RobotGeneratorSpec(Strict):
     camera_range_m: PositiveFloat = 12.0
     min_spacing_m: PositiveFloat = 1.5
     first_id: Annotated[int, Field(ge=1)] = 1
+    target_path_clearance_m: NonNegativeFloat = 0.0
+    """Keep every robot at least δ + this from the first ``target_path_lookahead_s`` of the
+    target's path (0: only the target's start point is kept clear). A robot drawn on the path
+    just ahead of the target, boxed in by its teammates, has no way out (crowded, paper noise,
+    seed 11: a unicycle 3.2 m ahead, heading across the path)."""
+    target_path_lookahead_s: NonNegativeFloat = 2.0
 
 
 class WaypointPath(Strict):

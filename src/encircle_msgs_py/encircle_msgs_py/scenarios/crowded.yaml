@@ -21,6 +21,7 @@ robot_generator:
   radius_range_m: [0.2, 0.4]
   speed_ratio_range: [1.0, 2.5]
   min_spacing_m: 1.5
+  target_path_clearance_m: 1.5  # nobody starts boxed in on the target's first 2 s of path
 
 target:
   path:
