@@ -397,7 +397,9 @@ def _generate_robots(sc: Scenario) -> tuple[list[RobotSpec], list[Problem]]:
                     "robot_generator",
                     f"could not place robot {k + 1} of {gen.count} in region {list(gen.region)} after {tries} tries; "
                     f"allowed: a region with room for every robot (min_spacing_m {gen.min_spacing_m:g} apart, "
-                    f"radius_m + {clearance:g} m from obstacles and the target's start)",
+                    f"radius_m + {clearance:g} m from obstacles and the target's start"
+                    + (f", radius_m + target_path_clearance_m {gen.target_path_clearance_m:g} m from the target's "
+                       f"first {gen.target_path_lookahead_s:g} s of path" if path_head is not None else "") + ")",
                 )
             ]
         robots_xy.append(position)
