@@ -4,23 +4,21 @@ import math
 
 import numpy as np
 from encircle_agent.cell import CellParams, ObstacleShape, build_cell
-from encircle_agent.evade import EvadeParams, check_command, target_velocity
+from encircle_agent.evade import EvadeParams, check_command, mover_velocity
 from shapely.geometry import Point, box
 
 TARGET_SPEED = 20.0 / 3.6
-UNICYCLE = EvadeParams(unicycle=True, max_speed_mps=8.9, max_turn_rate_radps=1.3, dt_s=0.1, horizon_steps=10,
-                       target_speed_mps=TARGET_SPEED)
-LINEAR = EvadeParams(unicycle=False, max_speed_mps=6.0, max_turn_rate_radps=0.0, dt_s=0.1, horizon_steps=10,
-                     target_speed_mps=TARGET_SPEED)
+UNICYCLE = EvadeParams(unicycle=True, max_speed_mps=8.9, max_turn_rate_radps=1.3, dt_s=0.1, horizon_steps=10)
+LINEAR = EvadeParams(unicycle=False, max_speed_mps=6.0, max_turn_rate_radps=0.0, dt_s=0.1, horizon_steps=10)
 OPEN = Point(0.0, 0.0).buffer(6.0)
 
 
-def test_target_velocity_is_the_difference_of_estimates_capped_at_the_top_speed():
-    np.testing.assert_allclose(target_velocity(np.zeros(2), np.array([0.3, 0.4]), 0.1, 10.0), [3.0, 4.0])
-    v = target_velocity(np.zeros(2), np.array([3.0, 4.0]), 0.1, TARGET_SPEED)
+def test_mover_velocity_is_the_difference_of_estimates_capped_at_the_top_speed():
+    np.testing.assert_allclose(mover_velocity(np.zeros(2), np.array([0.3, 0.4]), 0.1, 10.0), [3.0, 4.0])
+    v = mover_velocity(np.zeros(2), np.array([3.0, 4.0]), 0.1, TARGET_SPEED)
     assert math.isclose(float(np.linalg.norm(v)), TARGET_SPEED)
-    np.testing.assert_array_equal(target_velocity(None, np.ones(2), 0.1, 5.0), [0.0, 0.0])
-    np.testing.assert_array_equal(target_velocity(np.array([np.nan, 0.0]), np.ones(2), 0.1, 5.0), [0.0, 0.0])
+    np.testing.assert_array_equal(mover_velocity(None, np.ones(2), 0.1, 5.0), [0.0, 0.0])
+    np.testing.assert_array_equal(mover_velocity(np.array([np.nan, 0.0]), np.ones(2), 0.1, 5.0), [0.0, 0.0])
 
 
 def test_a_side_on_unicycle_in_the_targets_path_backs_out_of_it():

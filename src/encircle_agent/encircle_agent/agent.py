@@ -40,7 +40,7 @@ from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell, 
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_velocity
 from .ekf import make_estimator
-from .evade import EvadeParams, check_command, target_velocity
+from .evade import EvadeParams, check_command, mover_velocity
 from .flooding import FloodingConsensus
 from .planner import Planner
 from .relative import project_detection, project_points
@@ -95,7 +95,7 @@ class Agent:
         )
         horizon = int(round(scenario.control.target_avoidance_horizon_s / self.dt_s))
         self._evade = EvadeParams(self.unicycle, self.spec.max_speed_mps, self.spec.max_turn_rate_radps,
-                                  self.dt_s, horizon, self._target_speed_mps) if horizon > 0 else None
+                                  self.dt_s, horizon) if horizon > 0 else None
         self.reset()
 
     # -- life cycle -------------------------------------------------------------------------
@@ -439,11 +439,11 @@ class Agent:
             if seen is not None and self._pull(seen[1]) < lam:
                 z, lam = seen[0], self._pull(seen[1])
             movers.append(z)
-            velocities.append(target_velocity(previous_target, target_pos, self.dt_s, self._target_speed_mps))
+            velocities.append(mover_velocity(previous_target, target_pos, self.dt_s, self._target_speed_mps))
             safe.append(self.spec.radius_m + lam + self._target_speed_mps * self.dt_s)
         for i, (z, c, speed) in sorted(self._moving_obstacles.items()):
             movers.append(z)
-            velocities.append(target_velocity(self._previous_obstacles.get(i), z, self.dt_s, speed))
+            velocities.append(mover_velocity(self._previous_obstacles.get(i), z, self.dt_s, speed))
             safe.append(self.spec.radius_m + self._pull(c) + speed * self.dt_s)
         if not movers:
             return linear, angular, reason

@@ -38,7 +38,6 @@ class EvadeParams:
     max_turn_rate_radps: float
     dt_s: float
     horizon_steps: int
-    target_speed_mps: float
 
 
 @dataclass(frozen=True)
@@ -51,8 +50,8 @@ class EvadeResult:
     predicted_slack_m: float  # worst predicted (distance − safe distance) over movers and horizon
 
 
-def target_velocity(previous_m: np.ndarray | None, current_m: np.ndarray, dt_s: float, max_speed_mps: float) -> np.ndarray:
-    """Return the target's velocity from two consecutive estimates, its norm capped at the known top speed."""
+def mover_velocity(previous_m: np.ndarray | None, current_m: np.ndarray, dt_s: float, max_speed_mps: float) -> np.ndarray:
+    """Return a mover's velocity from two consecutive estimates, its norm capped at its known top speed."""
     if previous_m is None or not np.all(np.isfinite(previous_m)):
         return np.zeros(2)
     v = (np.asarray(current_m, float) - np.asarray(previous_m, float)) / dt_s

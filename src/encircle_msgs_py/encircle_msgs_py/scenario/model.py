@@ -262,9 +262,10 @@ class ControlSpec(Strict):
     unicycle_speed_weighting: Literal["cosine", "none"] = "cosine"
     """eq. 21's cos γ (reversing allowed) or the unweighted variant of Fig. 7b."""
     target_avoidance_horizon_s: NonNegativeFloat = 1.0
-    """Beyond the paper (``encircle_agent/evade.py``): predict the target straight on over this
-    horizon and, if the command would bring the robot within δ + λ_P + λ_T + v_T·dt of it,
-    take the in-cell command that keeps farthest. 0 disables it (the paper's controller)."""
+    """Beyond the paper (``encircle_agent/evade.py``): predict the target and the moving obstacles
+    in sight straight on over this horizon and, if the command would bring the robot within a
+    mover's δ + λ + v·dt, take the in-cell command with the largest worst slack. 0 disables it
+    (the paper's controller)."""
 
 
 class RadioSpec(Strict):
