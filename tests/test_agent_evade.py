@@ -5,7 +5,7 @@ import math
 import numpy as np
 from encircle_agent.cell import CellParams, ObstacleShape, build_cell
 from encircle_agent.evade import EvadeParams, check_command, mover_velocity
-from shapely.geometry import Point, box
+from shapely.geometry import Point, Polygon, box
 
 TARGET_SPEED = 20.0 / 3.6
 UNICYCLE = EvadeParams(unicycle=True, max_speed_mps=8.9, max_turn_rate_radps=1.3, dt_s=0.1, horizon_steps=10)
@@ -13,12 +13,34 @@ LINEAR = EvadeParams(unicycle=False, max_speed_mps=6.0, max_turn_rate_radps=0.0,
 OPEN = Point(0.0, 0.0).buffer(6.0)
 
 
-def test_mover_velocity_is_the_difference_of_estimates_capped_at_the_top_speed():
-    np.testing.assert_allclose(mover_velocity(np.zeros(2), np.array([0.3, 0.4]), 0.1, 10.0), [3.0, 4.0])
-    v = mover_velocity(np.zeros(2), np.array([3.0, 4.0]), 0.1, TARGET_SPEED)
+def test_mover_velocity_is_the_least_squares_slope_capped_at_the_top_speed():
+    steps = np.arange(10.0)
+    line = np.stack([0.3 * steps, 0.4 * steps], axis=1)
+    np.testing.assert_allclose(mover_velocity(steps[:2], line[:2], 0.1, 10.0), [3.0, 4.0])
+    np.testing.assert_allclose(mover_velocity(steps, line, 0.1, 10.0), [3.0, 4.0])
+    v = mover_velocity(steps[:2], 10.0 * line[:2], 0.1, TARGET_SPEED)
     assert math.isclose(float(np.linalg.norm(v)), TARGET_SPEED)
-    np.testing.assert_array_equal(mover_velocity(None, np.ones(2), 0.1, 5.0), [0.0, 0.0])
-    np.testing.assert_array_equal(mover_velocity(np.array([np.nan, 0.0]), np.ones(2), 0.1, 5.0), [0.0, 0.0])
+    np.testing.assert_array_equal(mover_velocity(steps[:1], line[:1], 0.1, 5.0), [0.0, 0.0])  # first seen: standing
+    gap = line.copy()
+    gap[3] = np.nan  # a non-finite sample is left out, not spread
+    np.testing.assert_allclose(mover_velocity(steps, gap, 0.1, 10.0), [3.0, 4.0])
+
+
+def test_mover_velocity_over_the_window_keeps_the_direction_of_noisy_estimates():
+    # Crowded, paper noise, seed 16: fused target estimates ~1 m off each step. Two of them give a
+    # velocity of any direction; the slope over the window points along the true motion.
+    rng = np.random.default_rng(3)
+    steps = np.arange(10.0)
+    truth = np.stack([np.zeros(10), TARGET_SPEED * 0.1 * steps], axis=1)
+    window = pair = 0
+    for _ in range(200):
+        z = truth + rng.normal(0.0, 1.0, truth.shape)
+        for name, v in (("window", mover_velocity(steps, z, 0.1, TARGET_SPEED)),
+                        ("pair", mover_velocity(steps[-2:], z[-2:], 0.1, TARGET_SPEED))):
+            within_45 = v[1] / np.linalg.norm(v) > math.cos(math.radians(45.0))
+            window += int(within_45 and name == "window")
+            pair += int(within_45 and name == "pair")
+    assert window >= 190 and pair <= 120
 
 
 def test_a_side_on_unicycle_in_the_targets_path_backs_out_of_it():
@@ -85,6 +107,21 @@ def test_inside_the_margin_no_step_brings_the_estimate_nearer_the_obstacle():
     assert result.polygon.bounds[2] <= 0.8 + 1e-6
     paper = _wall_cell([0.8, 0.0], None).polygon
     assert paper.bounds[2] > 0.8  # what the relative margin prevents
+
+
+def test_the_full_margin_holds_at_an_obstacles_corners_too():
+    # The buffer's arcs are chords: drawn at the margin itself they cut up to 1.9 % into it at a
+    # corner, which a robot working round the corner takes step after step.
+    corner = ObstacleShape(np.array([[2.0, 2.0], [4.0, 2.0], [4.0, 4.0], [2.0, 4.0]]), 0.0001 * np.eye(2))
+    params = CellParams(body_radius_m=0.3, obstacle_uncertainty_m=1.0, closing_radius_m=6.0)
+    cell = build_cell(np.zeros(2), 4.0 * np.eye(2), [], [corner], params, with_diagnostics=False).polygon
+    margin = 0.3 + 1.0 + float(np.sqrt(3.0 * 0.0001))  # δ + uncertainty + λ_CAM (reference coverage)
+    outline = Polygon(corner.vertices_m)
+    boundary = np.asarray(cell.exterior.coords)
+    dense = np.concatenate([np.linspace(a, b, 50) for a, b in zip(boundary[:-1], boundary[1:], strict=True)])
+    gaps = np.array([outline.distance(Point(q)) for q in dense])
+    assert gaps.min() >= margin - 1e-9
+    assert gaps.min() <= margin * 1.02  # and not much more
 
 
 def test_the_default_scenarios_loss_contact_is_gone_and_comes_back_with_the_papers_cell_and_controller():

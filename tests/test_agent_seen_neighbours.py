@@ -112,3 +112,30 @@ def test_a_fused_block_whose_margins_exceed_the_distance_gives_way_to_the_detect
     corners = np.asarray(cell.exterior.coords)
     for rel in (np.array([1.5, 0.0]), np.array([-1.4, 0.3])):  # on x̂'s side of both detections' bisectors
         assert np.all((corners - (x1 + 0.5 * rel)) @ rel <= 1e-9)
+
+
+def _reach_toward_a_point_obstacle(margin: str) -> tuple[float, float]:
+    """Robot 1 (λ_P = 3 m: the prior, paper σ) sees a static point obstacle 7 m ahead; return its cell's reach and R_s."""
+    overrides = {"noise": {"convention": "paper"}, "cell": {"obstacle_margin": margin}}
+    scenario = with_robot_count(load_scenario("table2_linear", overrides=overrides), 2)
+    agent = Agent(scenario, 1)
+    rel = np.array([7.0, 0.0])
+    links = LinkTable(0, 0.0, (1,), frozenset())
+    agent.begin_step(0, 0.0, None, Detections(1, 0, 0.0, (Detection("obstacle", 900, rel, 0.09 * np.eye(2), "map"),)), links)
+    while not agent.consensus_finished:
+        agent.consensus_absorb({})
+    agent.finish_step()
+    x1 = agent.estimator.position
+    cell = agent.diagnostics.cell.polygon
+    return float(np.asarray(cell.exterior.coords)[:, 0].max() - x1[0]), agent._cell_params.closing_radius_m
+
+
+def test_a_point_obstacle_is_seen_from_the_estimate_so_a_far_one_does_not_pin_the_robot():
+    # Crowded, paper noise, seed 16: a random-walk obstacle 12 m away, pulled by 2λ_P (eq. 11) past
+    # the robot, put a half-plane through x̂; with the target's it left a unicycle a sliver of cell
+    # in the target's path, and the target ran it down. Seen from x̂ only the camera's λ is left.
+    reach, closing = _reach_toward_a_point_obstacle("relative")
+    assert reach > 2.0  # up to the bisector of x̂ and the obstacle pulled by λ_CAM = 0.9 m (and δ)
+    assert reach < 0.5 * (7.0 - 0.9)
+    pinned, _ = _reach_toward_a_point_obstacle("paper")
+    assert pinned < 0.01  # the paper's pull flips it onto x̂ (the guard)

@@ -39,9 +39,10 @@ from shapely.geometry import Point, Polygon
 from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell, coverage_radius
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_velocity
-from .ekf import make_estimator
-from .evade import EvadeParams, check_command, mover_velocity
+from .ekf import command_input, make_estimator
+from .evade import VELOCITY_WINDOW_STEPS, EvadeParams, check_command, mover_velocity
 from .flooding import FloodingConsensus
+from .outlines import OutlineTracker
 from .planner import Planner
 from .relative import project_detection, project_points
 
@@ -93,6 +94,11 @@ class Agent:
             map_bounds=(m.x_min_m, m.y_min_m, m.x_max_m, m.y_max_m),
             obstacle_uncertainty_m=self._obstacle_uncertainty(scenario),
         )
+        # The truth's one-step drift (eq. 1–2 noise) that the robot's own motion model does not know.
+        self._drift_full = (np.asarray(self.noise.process, dtype=float).copy()
+                            if scenario.noise.process_noise_on == "truth"
+                            else np.zeros_like(np.asarray(self.noise.process, dtype=float)))
+        self._drift_cov = self._drift_full[:2, :2]
         horizon = int(round(scenario.control.target_avoidance_horizon_s / self.dt_s))
         self._evade = EvadeParams(self.unicycle, self.spec.max_speed_mps, self.spec.max_turn_rate_radps,
                                   self.dt_s, horizon) if horizon > 0 else None
@@ -118,9 +124,13 @@ class Agent:
         )
         self.last_command: Command | None = None
         self._estimate_rng = entity_rng(self.scenario.seed, "estimate_motion", self.robot_id)
-        self._previous_target: np.ndarray | None = None  # last step's T̂, for the target's velocity
+        heading_drift = float(self._drift_full[2, 2]) if self.unicycle else 0.0
+        self._outlines = OutlineTracker(self.unicycle, self.scenario.cell.outline_memory_steps,
+                                        self._drift_full[:2, :2], heading_drift)
         self._moving_obstacles: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}  # id → z, C, top speed
-        self._previous_obstacles: dict[int, np.ndarray] = {}  # last step's z, for their velocities
+        # Movers' recent estimates, for their velocities: (kind, id) → [(step, z)], the last
+        # VELOCITY_WINDOW_STEPS steps they were followed without a break.
+        self._mover_tracks: dict[tuple[str, int], list[tuple[int, np.ndarray]]] = {}
         self.step = -1
         self.stamp_s = 0.0
         self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -165,6 +175,7 @@ class Agent:
             if self.scenario.noise.process_noise_on == "estimate":  # REFERENCE §4.2
                 disturbance = sample_gaussian(self._estimate_rng, self.noise.process)
             self.estimator.predict(self.last_command, self.dt_s, disturbance)
+            self._outlines.move(command_input(self.spec.dynamics, self.last_command, self.dt_s))
         if gps is not None and self.estimator.is_finite():
             self.estimator.update_gps(gps)
         self._fault = self._check_estimator(gps)
@@ -175,7 +186,6 @@ class Agent:
         cov = self.estimator.covariance
         self._measured = {}
         self._seen = {}
-        self._previous_obstacles = {i: z for i, (z, _, _) in self._moving_obstacles.items()}
         self._moving_obstacles = {}
         self._obstacle_generators = []
         self._obstacle_shapes = []
@@ -186,8 +196,11 @@ class Agent:
                 continue  # a detection that is not a number tells nothing
             if det.kind == "obstacle":
                 speed = self._obstacle_speeds.get(det.entity_id, 0.0)
+                relative = self._cell_params.obstacle_uncertainty_m is not None
+                if relative:  # cell.obstacle_margin: relative, as the outlines (see _seen_from_here)
+                    c = self._seen_from_here(det.covariance_m2, det.frame, heading)
                 self._obstacle_generators.append(
-                    Generator(z, c, "obstacle", max_step_m=speed * self.dt_s))
+                    Generator(z, c, "obstacle", max_step_m=speed * self.dt_s, relative=relative))
                 if speed > 0.0:
                     self._moving_obstacles[det.entity_id] = (z, c, speed)
             elif det.kind == "robot" and det.entity_id in self.roster and det.entity_id != self.robot_id:
@@ -196,8 +209,12 @@ class Agent:
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
                 self._seen[TARGET_ID] = (z, _relative_covariance(det, position, heading, cov))
-        for outline in detections.outlines if detections is not None and not lost else ():
-            points, _ = project_points(outline.vertices_m, outline.frame, position, heading, cov,
+        outlines = detections.outlines if detections is not None and not lost else ()
+        for outline in outlines:
+            vertices = outline.vertices_m
+            if (outline.frame == "body") == self.unicycle and np.all(np.isfinite(vertices)):
+                vertices = self._outlines.fuse(outline.entity_id, vertices, outline.covariance_m2)
+            points, _ = project_points(vertices, outline.frame, position, heading, cov,
                                        outline.covariance_m2)
             if not (np.all(np.isfinite(points)) and np.all(np.isfinite(outline.covariance_m2))):
                 continue
@@ -206,6 +223,7 @@ class Agent:
                 rot = _rotation(heading)
                 cam = rot @ cam @ rot.T
             self._obstacle_shapes.append(ObstacleShape(points, cam))
+        self._outlines.keep_only(o.entity_id for o in outlines)
         t1 = self.clock()
         self.stage_s["ekf"] = t1 - t0
         own_position, own_cov = position, self.estimator.position_covariance
@@ -315,8 +333,11 @@ class Agent:
                 target_bounds = True
                 self._bound_by(generators, TARGET_ID, target_pos, target_cov, "target", position, pos_cov,
                                self._target_speed_mps * self.dt_s)
-        previous_target = self._previous_target
-        self._previous_target = target_pos.copy() if target_bounds else None
+        self._follow("target", TARGET_ID, target_pos if target_bounds else None)
+        for i in {i for kind, i in self._mover_tracks if kind == "obstacle"} - set(self._moving_obstacles):
+            self._follow("obstacle", i, None)
+        for i, (z, _, _) in self._moving_obstacles.items():
+            self._follow("obstacle", i, z)
         cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params,
                           with_diagnostics=self.keep_cell_diagnostics)
         t2 = self.clock()
@@ -352,7 +373,7 @@ class Agent:
             if self._evade is not None:
                 linear, angular, reason = self._avoid_movers(position, heading, pos_cov, linear, angular,
                                                              target_pos if target_bounds else None, target_cov,
-                                                             previous_target, cell.polygon, reason)
+                                                             cell.polygon, reason)
             if not (np.all(np.isfinite(linear)) and np.isfinite(angular)):
                 linear, angular, mode = np.zeros(2), 0.0, "stopped"
                 reason = "non-finite command: stopping"
@@ -380,6 +401,23 @@ class Agent:
             return 0.0
         return float(coverage_radius(self.noise.process[:2, :2], scenario.cell.coverage_factor,
                                      scenario.cell.coverage_convention))
+
+    def _seen_from_here(self, camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:
+        """Return the covariance of an obstacle's detection relative to x̂: the camera's, plus the truth's drift.
+
+        The world seen from x̂ in the body frame is the truth turned by the heading error about
+        x̂, and so is the unicycle's command (eq. 1), so for what only the camera sees (an
+        obstacle) neither x̂'s error nor θ̂'s enters the cell: what is left is the camera
+        noise and, with the process noise on the truth, one step of drift, λ(Q_xy). Without
+        this, a point obstacle 12 m away with λ_P = 3.5 m (paper noise) flipped to x̂ and,
+        with the target's half-plane, pinned a unicycle in the target's path (crowded, paper
+        noise, seed 16).
+        """
+        cam = np.asarray(camera_cov, dtype=float)
+        if frame == "body" and heading is not None:
+            rot = _rotation(heading)
+            cam = rot @ cam @ rot.T
+        return cam + self._drift_cov
 
     def _bound_by(self, generators: list[Generator], entity: int, z: np.ndarray, cov: np.ndarray, kind: str,
                   position: np.ndarray, pos_cov: np.ndarray, max_step_m: float = 0.0) -> None:
@@ -424,8 +462,25 @@ class Agent:
         p = self._cell_params
         return float(coverage_radius(covariance, p.coverage_factor, p.coverage_convention))
 
+    def _follow(self, kind: str, entity: int, z: np.ndarray | None) -> None:
+        """Add this step's estimate of a mover to its track; None (not followed this step) ends the track."""
+        key = (kind, entity)
+        if z is None:
+            self._mover_tracks.pop(key, None)
+            return
+        track = [(k, p) for k, p in self._mover_tracks.get(key, []) if k > self.step - VELOCITY_WINDOW_STEPS]
+        track.append((self.step, np.asarray(z, dtype=float).copy()))
+        self._mover_tracks[key] = track
+
+    def _mover_velocity(self, kind: str, entity: int, max_speed_mps: float) -> np.ndarray:
+        track = self._mover_tracks.get((kind, entity), [])
+        if not track:
+            return np.zeros(2)
+        steps = np.array([k for k, _ in track], dtype=float)
+        return mover_velocity(steps, np.array([p for _, p in track]), self.dt_s, max_speed_mps)
+
     def _avoid_movers(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
-                      previous_target, cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
+                      cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
         """Replace the command by an escape if it would bring the robot too near a mover (evade.py).
 
         Movers: the target (when it bounds the cell) and every moving obstacle seen this step.
@@ -439,11 +494,11 @@ class Agent:
             if seen is not None and self._pull(seen[1]) < lam:
                 z, lam = seen[0], self._pull(seen[1])
             movers.append(z)
-            velocities.append(mover_velocity(previous_target, target_pos, self.dt_s, self._target_speed_mps))
+            velocities.append(self._mover_velocity("target", TARGET_ID, self._target_speed_mps))
             safe.append(self.spec.radius_m + lam + self._target_speed_mps * self.dt_s)
         for i, (z, c, speed) in sorted(self._moving_obstacles.items()):
             movers.append(z)
-            velocities.append(mover_velocity(self._previous_obstacles.get(i), z, self.dt_s, speed))
+            velocities.append(self._mover_velocity("obstacle", i, speed))
             safe.append(self.spec.radius_m + self._pull(c) + speed * self.dt_s)
         if not movers:
             return linear, angular, reason

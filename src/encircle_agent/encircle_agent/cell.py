@@ -44,6 +44,12 @@ FALLBACK_RADIUS_M = 1.0e-3
 MIN_FALLBACK_RADIUS_M = 1.0e-6
 """Smallest radius of the fallback disc, so that it stays a valid polygon."""
 CONTAINS_TOLERANCE_M = 1.0e-9
+ROUND_JOIN_QUAD_SEGS = 4
+ROUND_JOIN_CIRCUMSCRIBE = 1.0 / math.cos(math.pi / (4 * ROUND_JOIN_QUAD_SEGS))
+"""A buffer's arcs are chords between points on the circle, up to 1 − cos(π/16) ≈ 1.9 % inside it
+at an obstacle's corners; the full inflation is drawn at r / cos(π/16) so that it contains the
+true offset. Inside the margin (inflation = x̂'s distance) the inscribed one keeps x̂ out.
+"""
 
 
 @dataclass(frozen=True)
@@ -424,13 +430,15 @@ def _remove_obstacles(
         factors = INFLATION_FACTORS
         if continuous and inflation > 0.0:
             gap = float(shape.distance(robot))
-            factors = (1.0,) if gap > inflation else (max(gap - 10.0 * CONTAINS_TOLERANCE_M, 0.0) / inflation, 0.0)
+            full = inflation * ROUND_JOIN_CIRCUMSCRIBE
+            factors = (1.0,) if gap > full else (max(gap - 10.0 * CONTAINS_TOLERANCE_M, 0.0) / inflation, 0.0)
         for f in factors:
             inflated = shape
             if f * inflation > 0.0:
                 with np.errstate(all="ignore"):  # GEOS flags subnormal coordinates; the result is checked below
-                    if continuous:  # round joins: exactly the points within the distance, never x̂
-                        inflated = shape.buffer(f * inflation, quad_segs=4)
+                    if continuous:  # round joins: the points within the distance (x̂ on the edge at most)
+                        radius_m = f * inflation * (ROUND_JOIN_CIRCUMSCRIBE if f == 1.0 else 1.0)
+                        inflated = shape.buffer(radius_m, quad_segs=ROUND_JOIN_QUAD_SEGS)
                     else:
                         inflated = shape.buffer(f * inflation, join_style="mitre", mitre_limit=2.0)
             if inflated.distance(robot) > CONTAINS_TOLERANCE_M:

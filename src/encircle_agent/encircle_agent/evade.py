@@ -50,11 +50,27 @@ class EvadeResult:
     predicted_slack_m: float  # worst predicted (distance − safe distance) over movers and horizon
 
 
-def mover_velocity(previous_m: np.ndarray | None, current_m: np.ndarray, dt_s: float, max_speed_mps: float) -> np.ndarray:
-    """Return a mover's velocity from two consecutive estimates, its norm capped at its known top speed."""
-    if previous_m is None or not np.all(np.isfinite(previous_m)):
+VELOCITY_WINDOW_STEPS = 10
+"""Estimates a mover's velocity is fitted over (1 s at dt = 0.1 s). Two consecutive fused
+estimates, each ~1 m off under the paper's noise, give a velocity of random direction
+(crowded, paper noise, seed 16: a unicycle predicted the target passing beside it while the
+target ran it down); a least-squares slope over N samples cuts the noise by √(N³ − N)/√12 ≈ 9."""
+
+
+def mover_velocity(steps: np.ndarray, positions_m: np.ndarray, dt_s: float, max_speed_mps: float) -> np.ndarray:
+    """Return a mover's velocity, the least-squares slope of its estimates over their steps, capped at its top speed.
+
+    ``steps`` (S,) the step numbers of the estimates ``positions_m`` (S, 2); fewer than two
+    finite samples give zero (a mover first seen is predicted standing).
+    """
+    k = np.asarray(steps, dtype=float).reshape(-1)
+    z = np.asarray(positions_m, dtype=float).reshape(-1, 2)
+    good = np.isfinite(z).all(axis=1) & np.isfinite(k)
+    k, z = k[good], z[good]
+    if len(k) < 2 or np.ptp(k) <= 0.0:
         return np.zeros(2)
-    v = (np.asarray(current_m, float) - np.asarray(previous_m, float)) / dt_s
+    t = (k - k.mean()) * dt_s
+    v = (t @ (z - z.mean(axis=0))) / float(t @ t)
     speed = float(np.linalg.norm(v))
     if not math.isfinite(speed):
         return np.zeros(2)

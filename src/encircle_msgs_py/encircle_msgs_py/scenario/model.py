@@ -230,7 +230,13 @@ class CellSpec(Strict):
     robot with a large λ_P touch the obstacle. ``relative`` (beyond the paper): the outline is
     this step's camera view placed at x̂, so x̂'s error cancels: δ + λ_CAM + λ(Q) (the truth's
     drift over one step, when process noise is on the truth), and while x̂ is inside that
-    margin the inflation is the current distance: the robot may not come nearer."""
+    margin the inflation is the current distance: the robot may not come nearer. Punctual
+    obstacles are then seen from x̂ too: their camera covariance (and drift), no λ_P pull."""
+    outline_memory_steps: Annotated[int, Field(ge=1, le=1000)] = 10
+    """Beyond the paper: each extended obstacle's outline is averaged over about this many
+    steps while it stays in view, in the robot's own frame moved by its own commands
+    (encircle_agent/outlines.py); the inflation still covers one measurement. 1: this step's
+    outline only (the paper)."""
 
 
 class PlannerSpec(Strict):
