@@ -135,16 +135,28 @@ def test_every_robot_sends_its_eccentricity_plus_one_packets_the_last_one_done_i
     assert max(c.rounds_done for c in team) == diameter + 1
 
 
-def test_a_robot_that_hears_no_new_origin_is_done_without_the_link_table_reach():
-    """The fallback for a lost sender: a round with nothing new ends the fusion just the same."""
+def _end_of_a_line(seed: int) -> FloodingConsensus:
+    """Robot 1 at the end of the line 1 – 2 – 3, started on step 0's random records."""
     roster = (1, 2, 3)
     links = undirected(roster, [(1, 2), (2, 3)])
-    rng = np.random.default_rng(21)
+    rng = np.random.default_rng(seed)
     records = random_records(rng, roster)
     c1 = FloodingConsensus(1, roster, SPEC)
     c1.start(0, *records[1], links, prior(roster, rng))
+    return c1
+
+
+def _no_news(sender: int, known_origins: tuple[int, ...], done: bool) -> FloodPacket:
+    """A round-0 packet that relays no record."""
+    return FloodPacket(sender, 0, 0, (), (), np.zeros((0, 2, 2)), np.zeros((0, 2)),
+                       known_origins=known_origins, done=done)
+
+
+def test_a_robot_that_hears_no_new_origin_is_done_without_the_link_table_reach():
+    """The fallback for a lost sender: a round with nothing new ends the fusion just the same."""
+    c1 = _end_of_a_line(21)
     c1.packet()
-    empty = FloodPacket(2, 0, 0, (), (), np.zeros((0, 2, 2)), np.zeros((0, 2)), known_origins=(2,), done=False)
+    empty = _no_news(2, (2,), done=False)
     c1.absorb({2: empty})  # robot 2 brought nothing: 3 never arrives, yet robot 1 stops
     assert c1.done and c1.packet().done
     c1.absorb({})
@@ -216,15 +228,9 @@ def test_a_robot_that_lost_a_packet_does_not_wait_for_silent_neighbours():
 
 
 def test_a_done_neighbour_is_no_longer_awaited():
-    roster = (1, 2, 3)
-    links = undirected(roster, [(1, 2), (2, 3)])
-    rng = np.random.default_rng(9)
-    records = random_records(rng, roster)
-    c1 = FloodingConsensus(1, roster, SPEC)
-    c1.start(0, *records[1], links, prior(roster, rng))
+    c1 = _end_of_a_line(9)
     assert c1.awaited == (2,)
-    done = FloodPacket(2, 0, 0, (), (), np.zeros((0, 2, 2)), np.zeros((0, 2)), known_origins=(1, 2, 3), done=True)
-    c1.absorb({2: done})
+    c1.absorb({2: _no_news(2, (1, 2, 3), done=True)})
     assert c1.awaited == ()  # robot 2 said done: robot 1 waits for nobody
 
 
