@@ -1,5 +1,6 @@
 """Target avoidance (evade.py) and the relative obstacle margin (cell.py): the two fixes of the safety sweep."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -136,3 +137,37 @@ def test_the_default_scenarios_loss_contact_is_gone_and_comes_back_with_the_pape
         "cell": {"detection_bound": False, "obstacle_margin": "paper"}}), max_steps=130).metrics
     assert with_avoidance["collisions"] == 0
     assert any(e["kind"] == "robot_target" for e in without["collision_events"])
+
+
+def test_the_truths_drift_is_covered_at_three_sigma_whatever_the_cells_convention():
+    # Crowded, reference noise, seed 10: √(3λ) covers 1.7σ of the drift, and a unicycle standing at
+    # a wall's margin was pushed 0.23 m past its 0.16 m drift margin in one step.
+    from encircle_agent.agent import Agent
+    from encircle_agent.cell import coverage_radius
+    from encircle_msgs_py.scenario import load_scenario
+
+    scenario = load_scenario("crowded", seed=10)
+    assert scenario.noise.process_noise_on == "truth" and scenario.cell.coverage_convention == "reference"
+    agent = Agent(scenario, scenario.robot_ids[0])
+    q = agent.noise.process[:2, :2]
+    three_sigma = 3.0 * math.sqrt(np.linalg.eigvalsh(q).max())
+    assert math.isclose(agent._cell_params.obstacle_uncertainty_m, three_sigma)
+    seen = agent._seen_from_here(np.zeros((2, 2)), "map", None)  # a point obstacle's covariance
+    assert math.isclose(float(coverage_radius(seen, 3.0, "reference")), three_sigma)
+    on_estimate = Agent(load_scenario("crowded", seed=10, overrides={"noise": {"convention": "paper"}}), 1)
+    assert on_estimate._cell_params.obstacle_uncertainty_m == 0.0  # the truth is exact then
+
+
+def test_a_command_with_less_slack_than_the_buffer_is_replaced_by_one_with_more():
+    # Table3_mixed, reference noise, seed 18: +0.05 m of slack kept, and the next step's cell left
+    # no way out. With a buffer of one target step the robot looks for more room while it has it.
+    x = np.array([0.0, 0.0])
+    target, velocity = np.array([1.0, 0.0]), np.array([-TARGET_SPEED, 0.0])  # from behind, along −x
+    nominal = np.array([-TARGET_SPEED, 0.0])  # running ahead of it at its own speed: slack 1.0 − 0.75
+    safe = [0.75]
+    plain = check_command(x, None, nominal, 0.0, target[None], velocity[None], safe, OPEN, LINEAR)
+    assert not plain.evading and 0.0 <= plain.predicted_slack_m < 0.56
+    buffered = dataclasses.replace(LINEAR, slack_buffer_m=0.56)
+    result = check_command(x, None, nominal, 0.0, target[None], velocity[None], safe, OPEN, buffered)
+    assert result.evading and result.predicted_slack_m > plain.predicted_slack_m + 0.03
+    assert result.linear_mps[0] < -TARGET_SPEED  # faster ahead of it (v_max 6 m/s)

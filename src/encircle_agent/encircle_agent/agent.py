@@ -98,10 +98,17 @@ class Agent:
         self._drift_full = (np.asarray(self.noise.process, dtype=float).copy()
                             if scenario.noise.process_noise_on == "truth"
                             else np.zeros_like(np.asarray(self.noise.process, dtype=float)))
-        self._drift_cov = self._drift_full[:2, :2]
+        # Its coverage at κσ whatever the cell's convention: √(3λ) covers 1.7σ, and a robot at an
+        # obstacle's margin meets that one-sided tail every step it stands there (crowded,
+        # reference noise, seed 10: a 0.23 m push past a 0.16 m drift margin). Scaled so that the
+        # cell's coverage radius of the point obstacles' covariance includes the same κσ.
+        drift_xy = self._drift_full[:2, :2]
+        own = float(coverage_radius(drift_xy, scenario.cell.coverage_factor, scenario.cell.coverage_convention))
+        scale = (self._drift_margin(scenario) / own) ** 2 if own > 0.0 else 0.0
+        self._drift_cov = scale * drift_xy
         horizon = int(round(scenario.control.target_avoidance_horizon_s / self.dt_s))
         self._evade = EvadeParams(self.unicycle, self.spec.max_speed_mps, self.spec.max_turn_rate_radps,
-                                  self.dt_s, horizon) if horizon > 0 else None
+                                  self.dt_s, horizon, self._target_speed_mps * self.dt_s) if horizon > 0 else None
         self.reset()
 
     # -- life cycle -------------------------------------------------------------------------
@@ -393,14 +400,17 @@ class Agent:
         """Return the extended obstacles' margin besides δ + λ_CAM (``cell.obstacle_margin``).
 
         ``relative``: the outline is seen from x̂ this step, so only the truth's own drift over
-        the step is left, λ(Q_xy), and nothing when the process noise is on the estimate.
+        the step is left (``_drift_margin``), and nothing when the process noise is on the estimate.
         """
         if scenario.cell.obstacle_margin == "paper":
             return None
+        return self._drift_margin(scenario)
+
+    def _drift_margin(self, scenario: Scenario) -> float:
+        """Return the truth's one-step drift at κσ, κ·√λmax(Q_xy) (0 with the process noise on the estimate)."""
         if scenario.noise.process_noise_on != "truth":
             return 0.0
-        return float(coverage_radius(self.noise.process[:2, :2], scenario.cell.coverage_factor,
-                                     scenario.cell.coverage_convention))
+        return float(coverage_radius(self.noise.process[:2, :2], scenario.cell.coverage_factor, "paper"))
 
     def _seen_from_here(self, camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:
         """Return the covariance of an obstacle's detection relative to x̂: the camera's, plus the truth's drift.
@@ -408,7 +418,7 @@ class Agent:
         The world seen from x̂ in the body frame is the truth turned by the heading error about
         x̂, and so is the unicycle's command (eq. 1), so for what only the camera sees (an
         obstacle) neither x̂'s error nor θ̂'s enters the cell: what is left is the camera
-        noise and, with the process noise on the truth, one step of drift, λ(Q_xy). Without
+        noise and, with the process noise on the truth, one step of drift at κσ. Without
         this, a point obstacle 12 m away with λ_P = 3.5 m (paper noise) flipped to x̂ and,
         with the target's half-plane, pinned a unicycle in the target's path (crowded, paper
         noise, seed 16).

@@ -10,9 +10,10 @@ target's path while the target came on (after a corner, or from behind).
 Each step, after the nominal command (eq. 20–22), the robot predicts the target and every
 moving obstacle it sees straight on at their estimated velocities over a horizon of H steps,
 and itself under a constant command. If the nominal command comes within a mover's safe
-distance, it picks among a small set of commands the one with the largest worst slack (capped
-at 0, so that among the safe ones it takes the one nearest the nominal command), among those
-whose first step stays in its cell: the cell still bounds every other robot and obstacle.
+distance plus a buffer (one step of the target), it picks among a small set of commands the
+one with the largest worst slack (capped at the buffer, so that among the safe ones it takes
+the one nearest the nominal command), among those whose first step stays in its cell: the
+cell still bounds every other robot and obstacle.
 
 Written by hand: it is a dozen array operations over ~50 candidate commands (no library
 does this "dynamic window" step for two robot models in a shapely cell).
@@ -38,6 +39,12 @@ class EvadeParams:
     max_turn_rate_radps: float
     dt_s: float
     horizon_steps: int
+    slack_buffer_m: float = 0.0
+    """The nominal command is kept only with at least this much slack, and the escape sought up
+    to it; the agent uses one step of the target, v_T·dt. Measured (table3_mixed, reference
+    noise, seed 18): a unicycle ahead of the target kept a command with +0.05 m of slack, the
+    next step a teammate's half-plane cut its speed to a third and no in-cell command was left
+    to get out of the way; with the buffer it turns off earlier."""
 
 
 @dataclass(frozen=True)
@@ -127,11 +134,11 @@ def check_command(
     cell: Polygon,
     params: EvadeParams,
 ) -> EvadeResult:
-    """Return the nominal command if it keeps every mover at its safe distance over the horizon, else the best escape.
+    """Return the nominal command if it keeps every mover beyond its safe distance by the buffer, else the best escape.
 
     ``movers_m`` (M, 2), ``velocities_mps`` (M, 2), ``safe_distances_m`` (M,): the target and
     the moving obstacles, each predicted straight on. A candidate's score is its worst slack,
-    min over movers and steps of (distance − safe distance), capped at 0.
+    min over movers and steps of (distance − safe distance), capped at ``slack_buffer_m``.
     """
     x = np.asarray(position_m, float).reshape(2)
     movers = np.asarray(movers_m, float).reshape(-1, 2)
@@ -147,7 +154,8 @@ def check_command(
 
     nominal = _paths(x, heading_rad, nominal_lin[None, :], np.array([angular_radps]), params)
     nominal_slack = float(slack(nominal)[0]) if len(movers) else math.inf
-    if nominal_slack >= 0.0 or cell.is_empty:
+    buffer = float(params.slack_buffer_m)
+    if nominal_slack >= buffer or cell.is_empty:
         return EvadeResult(nominal_lin, float(angular_radps), False, nominal_slack)
     lin, ang = _candidates(params)
     lin = np.vstack([nominal_lin, lin])
@@ -156,7 +164,7 @@ def check_command(
     margin = slack(paths)
     ok = _first_step_in_cell(cell, x, paths[:, 0, :])
     ok[:2] = True  # the nominal command was checked against the cell by the controller; standing still moves nothing
-    score = np.where(ok, np.minimum(margin, 0.0), -np.inf)
+    score = np.where(ok, np.minimum(margin, buffer), -np.inf)
     best = np.flatnonzero(score >= score.max() - 1e-9)
     # Among the equally good, the one nearest the nominal command (speed and turn in units of their maxima).
     change = (np.linalg.norm(lin[best] - nominal_lin, axis=1) / params.max_speed_mps

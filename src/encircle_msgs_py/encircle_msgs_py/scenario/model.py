@@ -229,7 +229,7 @@ class CellSpec(Strict):
     inflation scaled down in tenths while x̂ lies inside it (REFERENCE §6.5), which lets a
     robot with a large λ_P touch the obstacle. ``relative`` (beyond the paper): the outline is
     this step's camera view placed at x̂, so x̂'s error cancels: δ + λ_CAM + λ(Q) (the truth's
-    drift over one step, when process noise is on the truth), and while x̂ is inside that
+    drift over one step at κσ, when process noise is on the truth), and while x̂ is inside that
     margin the inflation is the current distance: the robot may not come nearer. Punctual
     obstacles are then seen from x̂ too: their camera covariance (and drift), no λ_P pull."""
     outline_memory_steps: Annotated[int, Field(ge=1, le=1000)] = 10
