@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 from encircle_agent.cell import CellParams, ObstacleShape, build_cell
-from encircle_agent.evade import EvadeParams, check_command, mover_velocity
+from encircle_agent.evade import EvadeParams, check_command, mover_velocity, velocity_samples
 from shapely.geometry import Point, Polygon, box
 
 TARGET_SPEED = 20.0 / 3.6
@@ -27,6 +27,19 @@ def test_mover_velocity_is_the_least_squares_slope_capped_at_the_top_speed():
     np.testing.assert_allclose(mover_velocity(steps, gap, 0.1, 10.0), [3.0, 4.0])
 
 
+def test_precise_estimates_follow_a_corner_at_once():
+    # Default, reference noise, seed 14: estimates 5 cm off, the target turned from +y to −x onto a
+    # robot; a ten-sample fit still said +y two steps after the corner.
+    steps = np.arange(10.0)
+    before = np.stack([np.zeros(8), TARGET_SPEED * 0.1 * steps[:8]], axis=1)
+    after = before[-1] + np.array([[-TARGET_SPEED * 0.1, 0.0], [-2 * TARGET_SPEED * 0.1, 0.0]])
+    track = np.vstack([before, after])
+    assert velocity_samples(0.05, 0.1, TARGET_SPEED) == 2 and velocity_samples(1.0, 0.1, TARGET_SPEED) >= 8
+    np.testing.assert_allclose(mover_velocity(steps, track, 0.1, TARGET_SPEED, sigma_m=0.05), [-TARGET_SPEED, 0.0])
+    lagging = mover_velocity(steps, track, 0.1, TARGET_SPEED, sigma_m=1.0)
+    assert lagging[1] > 0.0  # the long fit, right for noisy estimates, still sees +y here
+
+
 def test_mover_velocity_over_the_window_keeps_the_direction_of_noisy_estimates():
     # Crowded, paper noise, seed 16: fused target estimates ~1 m off each step. Two of them give a
     # velocity of any direction; the slope over the window points along the true motion.
@@ -36,7 +49,7 @@ def test_mover_velocity_over_the_window_keeps_the_direction_of_noisy_estimates()
     window = pair = 0
     for _ in range(200):
         z = truth + rng.normal(0.0, 1.0, truth.shape)
-        for name, v in (("window", mover_velocity(steps, z, 0.1, TARGET_SPEED)),
+        for name, v in (("window", mover_velocity(steps, z, 0.1, TARGET_SPEED, sigma_m=1.0)),
                         ("pair", mover_velocity(steps[-2:], z[-2:], 0.1, TARGET_SPEED))):
             within_45 = v[1] / np.linalg.norm(v) > math.cos(math.radians(45.0))
             window += int(within_45 and name == "window")

@@ -134,10 +134,11 @@ class Agent:
         heading_drift = float(self._drift_full[2, 2]) if self.unicycle else 0.0
         self._outlines = OutlineTracker(self.unicycle, self.scenario.cell.outline_memory_steps,
                                         self._drift_full[:2, :2], heading_drift)
-        self._moving_obstacles: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}  # id → z, C, top speed
+        # id → z, C (for the cell), top speed, σ of z in the map frame (for the velocity fit)
+        self._moving_obstacles: dict[int, tuple[np.ndarray, np.ndarray, float, float]] = {}
         # Movers' recent estimates, for their velocities: (kind, id) → [(step, z)], the last
         # VELOCITY_WINDOW_STEPS steps they were followed without a break.
-        self._mover_tracks: dict[tuple[str, int], list[tuple[int, np.ndarray]]] = {}
+        self._mover_tracks: dict[tuple[str, int], list[tuple[int, np.ndarray, float]]] = {}
         self.step = -1
         self.stamp_s = 0.0
         self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -203,13 +204,14 @@ class Agent:
                 continue  # a detection that is not a number tells nothing
             if det.kind == "obstacle":
                 speed = self._obstacle_speeds.get(det.entity_id, 0.0)
+                sigma = _sigma(c)  # z's error in the map frame, x̂'s included
                 relative = self._cell_params.obstacle_uncertainty_m is not None
                 if relative:  # cell.obstacle_margin: relative, as the outlines (see _seen_from_here)
                     c = self._seen_from_here(det.covariance_m2, det.frame, heading)
                 self._obstacle_generators.append(
                     Generator(z, c, "obstacle", max_step_m=speed * self.dt_s, relative=relative))
                 if speed > 0.0:
-                    self._moving_obstacles[det.entity_id] = (z, c, speed)
+                    self._moving_obstacles[det.entity_id] = (z, c, speed, sigma)
             elif det.kind == "robot" and det.entity_id in self.roster and det.entity_id != self.robot_id:
                 self._measured[det.entity_id] = (z, c)
                 self._seen[det.entity_id] = (z, _relative_covariance(det, position, heading, cov))
@@ -340,11 +342,11 @@ class Agent:
                 target_bounds = True
                 self._bound_by(generators, TARGET_ID, target_pos, target_cov, "target", position, pos_cov,
                                self._target_speed_mps * self.dt_s)
-        self._follow("target", TARGET_ID, target_pos if target_bounds else None)
+        self._follow("target", TARGET_ID, target_pos if target_bounds else None, _sigma(target_cov))
         for i in {i for kind, i in self._mover_tracks if kind == "obstacle"} - set(self._moving_obstacles):
-            self._follow("obstacle", i, None)
-        for i, (z, _, _) in self._moving_obstacles.items():
-            self._follow("obstacle", i, z)
+            self._follow("obstacle", i, None, 0.0)
+        for i, (z, _, _, sigma) in self._moving_obstacles.items():
+            self._follow("obstacle", i, z, sigma)
         cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params,
                           with_diagnostics=self.keep_cell_diagnostics)
         t2 = self.clock()
@@ -472,22 +474,24 @@ class Agent:
         p = self._cell_params
         return float(coverage_radius(covariance, p.coverage_factor, p.coverage_convention))
 
-    def _follow(self, kind: str, entity: int, z: np.ndarray | None) -> None:
-        """Add this step's estimate of a mover to its track; None (not followed this step) ends the track."""
+    def _follow(self, kind: str, entity: int, z: np.ndarray | None, sigma_m: float) -> None:
+        """Add this step's estimate of a mover (noise ``sigma_m``) to its track; None (not followed this step) ends it."""
         key = (kind, entity)
         if z is None:
             self._mover_tracks.pop(key, None)
             return
-        track = [(k, p) for k, p in self._mover_tracks.get(key, []) if k > self.step - VELOCITY_WINDOW_STEPS]
-        track.append((self.step, np.asarray(z, dtype=float).copy()))
+        track = [s for s in self._mover_tracks.get(key, []) if s[0] > self.step - VELOCITY_WINDOW_STEPS]
+        track.append((self.step, np.asarray(z, dtype=float).copy(), float(sigma_m)))
         self._mover_tracks[key] = track
 
     def _mover_velocity(self, kind: str, entity: int, max_speed_mps: float) -> np.ndarray:
+        """Return a mover's velocity fitted over as many of its latest estimates as their noise needs."""
         track = self._mover_tracks.get((kind, entity), [])
         if not track:
             return np.zeros(2)
-        steps = np.array([k for k, _ in track], dtype=float)
-        return mover_velocity(steps, np.array([p for _, p in track]), self.dt_s, max_speed_mps)
+        steps = np.array([k for k, _, _ in track], dtype=float)
+        return mover_velocity(steps, np.array([p for _, p, _ in track]), self.dt_s, max_speed_mps,
+                              sigma_m=track[-1][2])
 
     def _avoid_movers(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
                       cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
@@ -506,7 +510,7 @@ class Agent:
             movers.append(z)
             velocities.append(self._mover_velocity("target", TARGET_ID, self._target_speed_mps))
             safe.append(self.spec.radius_m + lam + self._target_speed_mps * self.dt_s)
-        for i, (z, c, speed) in sorted(self._moving_obstacles.items()):
+        for i, (z, c, speed, _) in sorted(self._moving_obstacles.items()):
             movers.append(z)
             velocities.append(self._mover_velocity("obstacle", i, speed))
             safe.append(self.spec.radius_m + self._pull(c) + speed * self.dt_s)
@@ -555,6 +559,14 @@ def _relative_covariance(det: Detection, position: np.ndarray, heading: float | 
     if own.shape == (3, 3):
         own[2, 2] = cov[2, 2]
     return project_detection(det, position, heading, own)[1]
+
+
+def _sigma(cov: np.ndarray) -> float:
+    """Return √λmax of a 2×2 covariance (NaN if it is not finite)."""
+    c = np.asarray(cov, dtype=float)
+    if not np.all(np.isfinite(c)):
+        return float("nan")
+    return float(np.sqrt(max(np.linalg.eigvalsh(0.5 * (c + c.T)).max(), 0.0)))
 
 
 def _known(cov: np.ndarray, threshold_m2: float) -> bool:
