@@ -136,7 +136,7 @@ class Agent:
                                         self._drift_full[:2, :2], heading_drift)
         # id → z, C (for the cell), top speed, σ of z in the map frame (for the velocity fit)
         self._moving_obstacles: dict[int, tuple[np.ndarray, np.ndarray, float, float]] = {}
-        # Movers' recent estimates, for their velocities: (kind, id) → [(step, z)], the last
+        # Movers' recent estimates, for their velocities: (kind, id) → [(step, z, σ)], the last
         # VELOCITY_WINDOW_STEPS steps they were followed without a break.
         self._mover_tracks: dict[tuple[str, int], list[tuple[int, np.ndarray, float]]] = {}
         self.step = -1

@@ -10,7 +10,7 @@ in the robot's current frame (body for unicycles, map axes for linear robots), m
 robot's own step, with the truth's drift as process noise and a floor that keeps about
 ``window_steps`` measurements in memory. The averaged vertex is about √window times more
 precise; the cell still inflates by λ_CAM of one measurement, so the margin is unchanged
-and the chance of a draw beyond it shrinks from once every few hundred steps to nil.
+and a single draw of the camera's tail no longer carries the outline with it.
 
 A vertex whose new measurement falls outside the gate (a missed command, a restart, a jump
 of the world) restarts its outline from the measurement: the average is never trusted over
