@@ -44,7 +44,7 @@ from .evade import VELOCITY_WINDOW_STEPS, EvadeParams, check_command, mover_velo
 from .flooding import FloodingConsensus
 from .outlines import OutlineTracker
 from .planner import Planner
-from .relative import project_detection, project_points
+from .relative import project_detection, project_points, rotation
 
 STAGES: tuple[str, ...] = ("ekf", "consensus", "cell", "planning", "control")
 """The stages of ``Agent.stage_s``: wall seconds spent in each during the current step."""
@@ -136,9 +136,10 @@ class Agent:
                                         self._drift_full[:2, :2], heading_drift)
         # id → z, C (for the cell), top speed, σ of z in the map frame (for the velocity fit)
         self._moving_obstacles: dict[int, tuple[np.ndarray, np.ndarray, float, float]] = {}
-        # Movers' recent estimates, for their velocities: (kind, id) → [(step, z, σ)], the last
-        # VELOCITY_WINDOW_STEPS steps they were followed without a break.
-        self._mover_tracks: dict[tuple[str, int], list[tuple[int, np.ndarray, float]]] = {}
+        # Movers' recent estimates, for their velocities: (kind, id) → [(step, z)], the last
+        # VELOCITY_WINDOW_STEPS steps they were followed without a break; and this step's fit.
+        self._mover_tracks: dict[tuple[str, int], list[tuple[int, np.ndarray]]] = {}
+        self._mover_velocities: dict[tuple[str, int], np.ndarray] = {}
         self.step = -1
         self.stamp_s = 0.0
         self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -227,11 +228,7 @@ class Agent:
                                        outline.covariance_m2)
             if not (np.all(np.isfinite(points)) and np.all(np.isfinite(outline.covariance_m2))):
                 continue
-            cam = outline.covariance_m2
-            if outline.frame == "body" and heading is not None:
-                rot = _rotation(heading)
-                cam = rot @ cam @ rot.T
-            self._obstacle_shapes.append(ObstacleShape(points, cam))
+            self._obstacle_shapes.append(ObstacleShape(points, _camera_in_map(outline.covariance_m2, outline.frame, heading)))
         self._outlines.keep_only(o.entity_id for o in outlines)
         t1 = self.clock()
         self.stage_s["ekf"] = t1 - t0
@@ -342,11 +339,10 @@ class Agent:
                 target_bounds = True
                 self._bound_by(generators, TARGET_ID, target_pos, target_cov, "target", position, pos_cov,
                                self._target_speed_mps * self.dt_s)
-        self._follow("target", TARGET_ID, target_pos if target_bounds else None, _sigma(target_cov))
-        for i in {i for kind, i in self._mover_tracks if kind == "obstacle"} - set(self._moving_obstacles):
-            self._follow("obstacle", i, None, 0.0)
-        for i, (z, _, _, sigma) in self._moving_obstacles.items():
-            self._follow("obstacle", i, z, sigma)
+        movers = {("obstacle", i): (z, sigma, speed) for i, (z, _, speed, sigma) in self._moving_obstacles.items()}
+        if target_bounds:
+            movers[("target", TARGET_ID)] = (target_pos, _sigma(target_cov), self._target_speed_mps)
+        self._track_movers(movers)
         cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params,
                           with_diagnostics=self.keep_cell_diagnostics)
         t2 = self.clock()
@@ -425,11 +421,7 @@ class Agent:
         with the target's half-plane, pinned a unicycle in the target's path (crowded, paper
         noise, seed 16).
         """
-        cam = np.asarray(camera_cov, dtype=float)
-        if frame == "body" and heading is not None:
-            rot = _rotation(heading)
-            cam = rot @ cam @ rot.T
-        return cam + self._drift_cov
+        return _camera_in_map(camera_cov, frame, heading) + self._drift_cov
 
     def _bound_by(self, generators: list[Generator], entity: int, z: np.ndarray, cov: np.ndarray, kind: str,
                   position: np.ndarray, pos_cov: np.ndarray, max_step_m: float = 0.0) -> None:
@@ -474,24 +466,19 @@ class Agent:
         p = self._cell_params
         return float(coverage_radius(covariance, p.coverage_factor, p.coverage_convention))
 
-    def _follow(self, kind: str, entity: int, z: np.ndarray | None, sigma_m: float) -> None:
-        """Add this step's estimate of a mover (noise ``sigma_m``) to its track; None (not followed this step) ends it."""
-        key = (kind, entity)
-        if z is None:
-            self._mover_tracks.pop(key, None)
-            return
-        track = [s for s in self._mover_tracks.get(key, []) if s[0] > self.step - VELOCITY_WINDOW_STEPS]
-        track.append((self.step, np.asarray(z, dtype=float).copy(), float(sigma_m)))
-        self._mover_tracks[key] = track
+    def _track_movers(self, movers: Mapping[tuple[str, int], tuple[np.ndarray, float, float]]) -> None:
+        """Add this step's estimates (z, σ, top speed) of the movers followed and fit their velocities.
 
-    def _mover_velocity(self, kind: str, entity: int, max_speed_mps: float) -> np.ndarray:
-        """Return a mover's velocity fitted over as many of its latest estimates as their noise needs."""
-        track = self._mover_tracks.get((kind, entity), [])
-        if not track:
-            return np.zeros(2)
-        steps = np.array([k for k, _, _ in track], dtype=float)
-        return mover_velocity(steps, np.array([p for _, p, _ in track]), self.dt_s, max_speed_mps,
-                              sigma_m=track[-1][2])
+        A mover not followed this step loses its track (seen again, it is first predicted standing).
+        """
+        tracks, velocities = {}, {}
+        for key, (z, sigma, max_speed) in movers.items():
+            track = [s for s in self._mover_tracks.get(key, []) if s[0] > self.step - VELOCITY_WINDOW_STEPS]
+            track.append((self.step, np.asarray(z, dtype=float).copy()))
+            tracks[key] = track
+            velocities[key] = mover_velocity(np.array([k for k, _ in track], dtype=float),
+                                             np.array([p for _, p in track]), self.dt_s, max_speed, sigma_m=sigma)
+        self._mover_tracks, self._mover_velocities = tracks, velocities
 
     def _avoid_movers(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
                       cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
@@ -508,11 +495,11 @@ class Agent:
             if seen is not None and self._pull(seen[1]) < lam:
                 z, lam = seen[0], self._pull(seen[1])
             movers.append(z)
-            velocities.append(self._mover_velocity("target", TARGET_ID, self._target_speed_mps))
+            velocities.append(self._mover_velocities[("target", TARGET_ID)])
             safe.append(self.spec.radius_m + lam + self._target_speed_mps * self.dt_s)
         for i, (z, c, speed, _) in sorted(self._moving_obstacles.items()):
             movers.append(z)
-            velocities.append(self._mover_velocity("obstacle", i, speed))
+            velocities.append(self._mover_velocities[("obstacle", i)])
             safe.append(self.spec.radius_m + self._pull(c) + speed * self.dt_s)
         if not movers:
             return linear, angular, reason
@@ -562,20 +549,21 @@ def _relative_covariance(det: Detection, position: np.ndarray, heading: float | 
 
 
 def _sigma(cov: np.ndarray) -> float:
-    """Return √λmax of a 2×2 covariance (NaN if it is not finite)."""
-    c = np.asarray(cov, dtype=float)
-    if not np.all(np.isfinite(c)):
-        return float("nan")
-    return float(np.sqrt(max(np.linalg.eigvalsh(0.5 * (c + c.T)).max(), 0.0)))
+    """Return √λmax of a 2×2 covariance (its 1σ coverage radius)."""
+    return float(coverage_radius(cov, 1.0, "paper"))
 
 
 def _known(cov: np.ndarray, threshold_m2: float) -> bool:
     return bool(np.all(np.isfinite(cov)) and np.linalg.eigvalsh(cov).max() < threshold_m2)
 
 
-def _rotation(theta: float) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, -s], [s, c]])
+def _camera_in_map(camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:
+    """Return a camera covariance turned from the detection's frame into the map's (R C Rᵀ for "body")."""
+    cam = np.asarray(camera_cov, dtype=float)
+    if frame == "body" and heading is not None:
+        rot = rotation(heading)
+        cam = rot @ cam @ rot.T
+    return cam
 
 
 def run_team_consensus(agents: Sequence[Agent]) -> int:

@@ -27,13 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .relative import rotation
+
 GATE_CHI2 = 18.42
 """Mahalanobis² of a vertex's innovation beyond which its outline restarts (χ²₂ at 99.99 %)."""
-
-
-def _rotation(theta: float) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, -s], [s, c]])
 
 
 @dataclass
@@ -73,7 +70,7 @@ class OutlineTracker:
         for outline in self._outlines.values():
             if self.unicycle:
                 ds, dtheta = u
-                rot = _rotation(-dtheta)
+                rot = rotation(-dtheta)
                 outline.vertices = (outline.vertices - np.array([ds, 0.0])) @ rot.T
                 outline.covariances = rot @ outline.covariances @ rot.T
                 r2 = np.einsum("ij,ij->i", outline.vertices, outline.vertices)
@@ -90,8 +87,7 @@ class OutlineTracker:
             return z
         track = self._outlines.get(entity_id)
         if track is None or track.vertices.shape != z.shape:
-            self._outlines[entity_id] = _Outline(z.copy(), np.broadcast_to(R, (len(z), 2, 2)).copy())
-            return z.copy()
+            return self._start(entity_id, z, R)
         # The floor on the memory: process noise R/W² keeps about W measurements (steady
         # state P ≈ R/W of a scalar filter with q ≪ r).
         P = track.covariances + R / self.window_steps**2
@@ -101,13 +97,17 @@ class OutlineTracker:
         d2 = np.einsum("vi,vij,vj->v", innovation, S_inv, innovation)
         if not np.all(d2 <= GATE_CHI2):  # also catches NaN
             self.restarts += 1
-            self._outlines[entity_id] = _Outline(z.copy(), np.broadcast_to(R, (len(z), 2, 2)).copy())
-            return z.copy()
+            return self._start(entity_id, z, R)
         K = P @ S_inv
         track.vertices = track.vertices + np.einsum("vij,vj->vi", K, innovation)
         track.covariances = (np.eye(2) - K) @ P
         track.covariances = 0.5 * (track.covariances + track.covariances.transpose(0, 2, 1))
         return track.vertices.copy()
+
+    def _start(self, entity_id: int, z: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Start an outline from this measurement alone and return it."""
+        self._outlines[entity_id] = _Outline(z.copy(), np.broadcast_to(R, (len(z), 2, 2)).copy())
+        return z.copy()
 
     def keep_only(self, entity_ids) -> None:
         """Drop the outlines not seen this step (out of range: a new sighting starts afresh)."""
