@@ -43,7 +43,8 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -187,6 +188,29 @@ def _on_sigterm(signum, frame) -> None:
     raise _Terminated
 
 
+@contextmanager
+def _held_signals() -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM while a child is spawned and recorded; act on them once it is.
+
+    A signal landing inside ``Popen`` (after the fork) or before the child is in the list
+    orphaned it: the clean-up never knew it (test_launcher's Ctrl-C at start-up, a world left
+    running). Python-level handlers are not inherited across exec, so the child starts with
+    the default ones.
+    """
+    caught: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: caught.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if signal.SIGINT in caught:
+        raise KeyboardInterrupt
+    if caught:
+        raise _Terminated
+
+
 def _describe(returncode: int) -> str:
     if returncode < 0:
         try:
@@ -250,14 +274,17 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         if with_robots and robots_in_one_process:
-            children.append(_start("robots", robot_command(scenario_path, None, robot_params, ids), env, logs))
+            with _held_signals():
+                children.append(_start("robots", robot_command(scenario_path, None, robot_params, ids), env, logs))
         elif with_robots:
-            children += [_start(f"robot_{i}", robot_command(scenario_path, i, robot_params), env, logs)
-                         for i in ids]
+            for i in ids:
+                with _held_signals():
+                    children.append(_start(f"robot_{i}", robot_command(scenario_path, i, robot_params), env, logs))
         if with_world:
-            world = _start("world", world_command(scenario_path, run_dir, realtime, world_params), env, logs,
-                           pipe_stdout=True)
-            children.insert(0, world)
+            with _held_signals():
+                world = _start("world", world_command(scenario_path, run_dir, realtime, world_params), env, logs,
+                               pipe_stdout=True)
+                children.insert(0, world)
             reader = threading.Thread(target=_read_world, args=(world.process.stdout, world.log, bar),
                                       daemon=True)
             reader.start()
@@ -279,9 +306,10 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
                 if respawn and c.respawns < MAX_RESPAWNS and running():
                     c.log.write(f"[launcher] {c.name} {_describe(c.process.returncode)}: starting it again\n")
                     c.log.close()
-                    again = _start(c.name, list(c.command), env, logs)
-                    again.respawns = c.respawns + 1
-                    children[n] = again
+                    with _held_signals():
+                        again = _start(c.name, list(c.command), env, logs)
+                        again.respawns = c.respawns + 1
+                        children[n] = again
                     print(f"encircle: started {c.name} again ({again.respawns}/{MAX_RESPAWNS}); it rejoins",
                           file=sys.stderr)
             time.sleep(POLL_S)
