@@ -34,3 +34,12 @@ def test_run_refuses_timeouts_that_would_fail_the_whole_team(capsys):
     assert "must exceed twice the round timeout" in capsys.readouterr().err
     assert cli.main(["run", "--world-timeout", "-3", "--quiet"]) == 2
     assert "--world-timeout: -3.0 is not a positive number" in capsys.readouterr().err
+
+
+def test_run_refuses_a_respawn_delay_that_is_negative_or_without_respawn(capsys):
+    assert cli.main(["run", "--respawn", "--respawn-delay", "-1", "--quiet"]) == 2
+    assert "--respawn-delay: -1.0 is not a number of seconds >= 0" in capsys.readouterr().err
+    assert cli.main(["run", "--respawn", "--respawn-delay", "nan", "--quiet"]) == 2
+    assert "--respawn-delay: nan" in capsys.readouterr().err
+    assert cli.main(["run", "--respawn-delay", "3", "--quiet"]) == 2
+    assert "only means something with --respawn" in capsys.readouterr().err

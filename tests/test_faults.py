@@ -174,10 +174,22 @@ def test_a_killed_robot_is_declared_failed_stays_an_obstacle_and_the_others_resp
     assert all(abs(metrics["robots"][str(i)]["mu_angle"]) < 0.15 for i in (1, 2, 3))
 
 
-@pytest.mark.parametrize("command_timeout_s", [30.0, 1.0], ids=["within_timeout", "after_declared_failed"])
-def test_a_restarted_robot_rejoins_from_its_prior_and_the_run_goes_on(tmp_path, command_timeout_s):
-    scenario = fault_scenario(30.0)
-    launcher, out = start_launcher(tmp_path, scenario, "--command-timeout", str(command_timeout_s), "--respawn")
+# Restarted at once within a 30 s timeout; or restarted RESPAWN_DELAY_S after the kill, which is
+# after the world declared it failed (within COMMAND_TIMEOUT_S of the step it missed). A 2 s
+# timeout leaves the survivors 1.4 s beyond their 2 round timeouts; with 1 s a loaded machine
+# once had the whole team declared failed in the step robot 3 died. Three robots run the
+# steps after the kill faster than four: the later restart needs a longer run to land in.
+RESPAWN_DELAY_S = COMMAND_TIMEOUT_S + 2.0
+
+
+@pytest.mark.parametrize(("command_timeout_s", "respawn_delay_s", "duration_s"),
+                         [(30.0, 0.0, 30.0), (COMMAND_TIMEOUT_S, RESPAWN_DELAY_S, 60.0)],
+                         ids=["within_timeout", "after_declared_failed"])
+def test_a_restarted_robot_rejoins_from_its_prior_and_the_run_goes_on(tmp_path, command_timeout_s, respawn_delay_s,
+                                                                        duration_s):
+    scenario = fault_scenario(duration_s)
+    launcher, out = start_launcher(tmp_path, scenario, "--command-timeout", str(command_timeout_s), "--respawn",
+                                   "--respawn-delay", str(respawn_delay_s))
     logs = out / "logs"
     wait_for_log(launcher, logs / "world.log", "step 50 done")
     os.kill(node_pid(launcher.pid, r"robot_id:=3\b"), signal.SIGKILL)
@@ -189,17 +201,21 @@ def test_a_restarted_robot_rejoins_from_its_prior_and_the_run_goes_on(tmp_path, 
     assert code == EXIT_OK, stderr[-3000:]
     assert "started robot_3 again (1/3); it rejoins" in stderr
     metrics = assert_complete_folder(out, [f"robot_{i}.log" for i in (1, 2, 3, 4)])
-    assert metrics["steps"] == 300 and metrics["collisions"] == 0 and metrics["live_at_end"] == [1, 2, 3, 4]
+    assert metrics["steps"] == round(duration_s / scenario.dt_s) and metrics["collisions"] == 0
+    assert metrics["live_at_end"] == [1, 2, 3, 4]
     world_log = (logs / "world.log").read_text()
     joined = int(re.search(r"robot 3 rejoined at step (\d+)", world_log).group(1))
     if command_timeout_s > 10:  # back before the timeout: never declared failed
         assert metrics["failed_robots"] == [] and "restarted within the timeout" in world_log
     else:
         # Declared failed, taken back; under heavy load its slow first steps may get it declared
-        # failed again, and it comes back again: it must be live at the end.
+        # failed again, and it comes back again: it must be live at the end. Nobody else failed.
         failures, rejoins = metrics["failed_robots"], metrics["rejoined_robots"]
         assert {f["robot_id"] for f in failures} == {r["robot_id"] for r in rejoins} == {3}
         assert rejoins[0]["step"] == joined and joined > failures[0]["step"] and "was declared failed" in world_log
+        assert rejoined_s - killed_s > respawn_delay_s
+        assert "robot_3 exited early" in stderr and f"starting it again in {respawn_delay_s:g} s" in \
+            (logs / "robot_3.log").read_text()
         assert rejoins[-1]["step"] > failures[-1]["step"]
     # The new process's first step: the one the world took it back at, or (restarted within the
     # timeout, the world still publishing to it) a step before the world read its announcement.

@@ -24,6 +24,7 @@ from encircle_world.launcher import (  # noqa: E402
     EXIT_OK,
     format_progress,
     parse_progress,
+    respawn_environment,
     ros_environment,
 )
 from encircle_world.recording import read_recording  # noqa: E402
@@ -172,6 +173,14 @@ def test_the_launcher_keeps_a_domain_the_user_set_and_picks_a_private_one_otherw
     env = ros_environment({})
     assert 100 <= int(env["ROS_DOMAIN_ID"]) <= 199 and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert ros_environment({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+
+
+def test_a_respawned_robot_talks_fast_dds_over_udp_unless_the_user_chose_the_transports():
+    base = ros_environment({"ROS_DOMAIN_ID": "7"})
+    assert respawn_environment(base) == {**base, "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    assert "FASTDDS_BUILTIN_TRANSPORTS" not in base  # first starts keep Fast DDS's shared memory
+    assert respawn_environment({**base, "FASTDDS_BUILTIN_TRANSPORTS": "SHM"})["FASTDDS_BUILTIN_TRANSPORTS"] == "SHM"
+    assert "FASTDDS_BUILTIN_TRANSPORTS" not in respawn_environment({**base, "RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"})
 
 
 def test_the_cli_hands_topic_to_the_topic_tool(capsys):

@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="ros mode: the world ticks on the wall clock; a late robot keeps its last command")
     run.add_argument("--respawn", action="store_true",
                      help="ros mode: start a robot process again if it dies during the run (it rejoins)")
+    run.add_argument("--respawn-delay", type=float, metavar="S", default=0.0,
+                     help="ros mode, with --respawn: wait S s after a robot process died before starting it "
+                          "again (default 0)")
     run.add_argument("--command-timeout", type=float, metavar="S",
                      help="ros mode: the world declares a robot failed after S s without its command (default 10)")
     run.add_argument("--world-timeout", type=float, metavar="S",
@@ -161,7 +164,7 @@ def _run(args: argparse.Namespace) -> int:
                                                          ("round_timeout_s", args.round_timeout)) if value is not None}
         code = run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
                        realtime=args.realtime, quiet=args.quiet, respawn=args.respawn,
-                       world_params=world_params, robot_params=robot_params,
+                       respawn_delay_s=args.respawn_delay, world_params=world_params, robot_params=robot_params,
                        only=args.only, robot_ids=args.robot_ids)
         if args.report and code != 130:
             code = max(code, _report(Path(run_dir).resolve(), None, True))
@@ -200,6 +203,10 @@ def _timeout_problem(args: argparse.Namespace) -> str:
         value = getattr(args, name)
         if value is not None and not value > 0:
             return f"--{name.replace('_', '-')}: {value} is not a positive number of seconds"
+    if not 0.0 <= args.respawn_delay < float("inf"):
+        return f"--respawn-delay: {args.respawn_delay} is not a number of seconds >= 0"
+    if args.respawn_delay and not args.respawn:
+        return "--respawn-delay: only means something with --respawn"
     command = 10.0 if args.command_timeout is None else args.command_timeout
     round_ = 2.0 if args.round_timeout is None else args.round_timeout
     if command <= 2 * round_:

@@ -10,7 +10,8 @@ SIGTERM after a grace period, then SIGKILL; the world writes ``metrics.json`` in
 
 Faults: a robot process that dies is reported at once and the run goes on (the world declares
 the robot failed after ``command_timeout_s`` and it stays an obstacle); with ``respawn`` the
-launcher starts it again (at most ``MAX_RESPAWNS`` times per robot) and it rejoins. When the
+launcher starts it again (at most ``MAX_RESPAWNS`` times per robot, ``respawn_delay_s`` after it
+died, like launch_ros's ``respawn_delay``) and it rejoins. When the
 world process ends, the robots get ``ROBOT_EXIT_S`` to obey its shutdown order (or to notice
 it is gone), then they are stopped. Nothing is waited for without a deadline.
 
@@ -95,6 +96,21 @@ def ros_environment(base: Mapping[str, str] | None = None, rng: random.Random | 
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+def respawn_environment(env: Mapping[str, str]) -> dict[str, str]:
+    """Return the environment of a robot process started again: Fast DDS over UDP only, unless set.
+
+    Fast DDS 2.14's shared-memory transport does not survive a killed process restarted on its
+    port: the new process opens a fresh segment under the old name while the world and the other
+    robots keep writing into the one they mapped, so it matches every topic and hears nothing
+    (eProsima/Fast-DDS#5053, #4728; seen here: a robot respawned under load announced ready for
+    60 s without an input). Over UDP (loopback under LOCALHOST) it has no port to inherit.
+    """
+    out = dict(env)
+    if out.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") in ("rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp"):
+        out.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    return out
 
 
 def _params(values: Mapping[str, object] | None) -> list[str]:
@@ -225,12 +241,13 @@ ONLY = ("world", "robots")
 
 def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = False,
             realtime: bool = False, quiet: bool = False, respawn: bool = False,
-            world_params: Mapping[str, object] | None = None,
+            respawn_delay_s: float = 0.0, world_params: Mapping[str, object] | None = None,
             robot_params: Mapping[str, object] | None = None,
             only: str | None = None, robot_ids: Sequence[int] | None = None) -> int:
     """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status (``EXIT_*``).
 
-    ``respawn``: start a robot process again when it dies during the run (it rejoins);
+    ``respawn``: start a robot process again when it dies during the run (it rejoins),
+    ``respawn_delay_s`` after the launcher saw it die;
     ``world_params`` / ``robot_params``: more node parameters (``command_timeout_s``,
     ``world_timeout_s``, ``round_timeout_s``, ...);
     ``only``: start just the world (``"world"``) or just robots (``"robots"``) on this host;
@@ -238,6 +255,8 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     """
     if only is not None and only not in ONLY:
         raise ValueError(f"only must be one of {ONLY}, got {only!r}")
+    if not respawn_delay_s >= 0.0:  # also NaN
+        raise ValueError(f"respawn_delay_s must be a number of seconds >= 0, got {respawn_delay_s!r}")
     ids = tuple(scenario.robot_ids if robot_ids is None else robot_ids)
     unknown = sorted(set(ids) - set(scenario.robot_ids))
     if unknown or not ids:
@@ -290,6 +309,7 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
             reader.start()
         first_robot = 1 if with_world else 0
         reported: set[int] = set()
+        due_s: dict[int, float] = {}  # children index -> when to start that dead robot again
 
         def running() -> bool:
             # The world's host runs until the world ends; a robots-only host until its robots
@@ -303,15 +323,22 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
                 reported.add(c.process.pid)
                 print(f"\nencircle: {c.name} exited early ({_describe(c.process.returncode)}); the run goes on",
                       file=sys.stderr)
-                if respawn and c.respawns < MAX_RESPAWNS and running():
-                    c.log.write(f"[launcher] {c.name} {_describe(c.process.returncode)}: starting it again\n")
-                    c.log.close()
-                    with _held_signals():
-                        again = _start(c.name, list(c.command), env, logs)
-                        again.respawns = c.respawns + 1
-                        children[n] = again
-                    print(f"encircle: started {c.name} again ({again.respawns}/{MAX_RESPAWNS}); it rejoins",
-                          file=sys.stderr)
+                if respawn and c.respawns < MAX_RESPAWNS:
+                    c.log.write(f"[launcher] {c.name} {_describe(c.process.returncode)}: starting it again"
+                                f"{f' in {respawn_delay_s:g} s' if respawn_delay_s else ''}\n")
+                    due_s[n] = time.monotonic() + respawn_delay_s
+            for n, when in list(due_s.items()):
+                if time.monotonic() < when or not running():
+                    continue
+                del due_s[n]
+                c = children[n]
+                c.log.close()
+                with _held_signals():
+                    again = _start(c.name, list(c.command), respawn_environment(env), logs)
+                    again.respawns = c.respawns + 1
+                    children[n] = again
+                print(f"encircle: started {c.name} again ({again.respawns}/{MAX_RESPAWNS}); it rejoins",
+                      file=sys.stderr)
             time.sleep(POLL_S)
         if world is not None and world.process.returncode != 0:
             print(f"\nencircle: the world process ended ({_describe(world.process.returncode)}); "
