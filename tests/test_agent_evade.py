@@ -123,6 +123,51 @@ def test_inside_the_margin_no_step_brings_the_estimate_nearer_the_obstacle():
     assert paper.bounds[2] > 0.8  # what the relative margin prevents
 
 
+def test_inside_the_margin_the_cell_says_where_the_margin_ends():
+    result = _wall_cell([0.8, 0.0], 0.0)  # 0.2 m from the wall, margin δ + λ_CAM ≈ 0.32 m
+    margin = 0.3 + math.sqrt(3.0 * 0.0001)
+    wall = box(1.0, -5.0, 1.4, 5.0)
+    retreat = result.retreat
+    assert retreat is not None and retreat.area > 1.0
+    assert result.polygon.buffer(1e-9).covers(retreat)
+    assert wall.distance(retreat) >= margin - 1e-9  # all of it outside the full margin
+    assert _wall_cell([0.0, 0.0], 0.0).retreat is None  # outside the margin: nothing to leave
+    off = CellParams(body_radius_m=0.3, obstacle_uncertainty_m=0.0, retreat_from_margin=False)
+    shape = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0]]), 0.0001 * np.eye(2))
+    assert build_cell(np.array([0.8, 0.0]), 4.0 * np.eye(2), [], [shape], off, with_diagnostics=False).retreat is None
+
+
+def test_the_truths_drift_cannot_carry_a_robot_into_an_obstacle_when_the_goal_leads_out_of_the_margin():
+    # A linear robot 0.2 m from a wall, its goal pulled into it (p* of eq. 16 lies in the wall,
+    # ξ small), the truth drifting 3 cm a step toward it. The cell alone keeps the *command* from
+    # bringing it nearer, so every drift inward is kept: it is carried into the wall. With the
+    # retreat region the goal lies outside the margin and the robot steps back out.
+    from encircle_agent.control import linear_velocity
+    from encircle_agent.planner import Planner
+    from encircle_msgs_py.scenario import load_scenario
+
+    scenario = load_scenario("default")
+    shape = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0]]), 0.0001 * np.eye(2))
+    margin = 0.3 + 0.1 + math.sqrt(3.0 * 0.0001)
+    target, drift = np.array([4.2, 0.0]), np.array([0.03, 0.0])
+
+    def gaps(retreat: bool) -> np.ndarray:
+        params = CellParams(body_radius_m=0.3, obstacle_uncertainty_m=0.1, retreat_from_margin=retreat)
+        planner = Planner(scenario.planner.model_copy(update={"xi": 0.1}), scenario.formation, 12.0,
+                          np.random.default_rng(0))
+        x, out = np.array([0.8, 0.0]), []
+        for _ in range(40):
+            cell = build_cell(x, 0.01 * np.eye(2), [], [shape], params, with_diagnostics=False)
+            goal = planner.plan(x, cell.polygon, target, 0.01 * np.eye(2), {}, cell.retreat).goal_m
+            x = x + linear_velocity(x, goal, 6.0, 10.0) * 0.1 + drift
+            out.append(1.0 - x[0])
+        return np.array(out)
+
+    with_retreat, without = gaps(True), gaps(False)
+    assert with_retreat[5:].min() >= margin - drift[0] - 1e-6  # out of the margin, pushed back one drift at most
+    assert without[-1] < 0.0  # the ratchet: in contact, and beyond
+
+
 def test_the_full_margin_holds_at_an_obstacles_corners_too():
     # The buffer's arcs are chords: drawn at the margin itself they cut up to 1.9 % into it at a
     # corner, which a robot working round the corner takes step after step.

@@ -93,6 +93,7 @@ class Agent:
             compensate_moving_generators=scenario.cell.compensate_moving_generators,
             map_bounds=(m.x_min_m, m.y_min_m, m.x_max_m, m.y_max_m),
             obstacle_uncertainty_m=self._obstacle_uncertainty(scenario),
+            retreat_from_margin=scenario.cell.retreat_from_margin,
         )
         # The truth's one-step drift (eq. 1–2 noise) that the robot's own motion model does not know.
         self._drift_full = (np.asarray(self.noise.process, dtype=float).copy()
@@ -362,7 +363,7 @@ class Agent:
             linear, angular = np.zeros(2), 0.0
             reason = f"re-localising after a restart ({self.hold_steps} steps left)"
         else:
-            plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing)
+            plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing, cell.retreat)
             mode, goal = plan.mode, plan.goal_m
             t3 = self.clock()
             self.stage_s["planning"] = t3 - t2

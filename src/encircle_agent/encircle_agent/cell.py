@@ -15,6 +15,11 @@ Coverage radius λ(M) of a covariance M, two conventions (``CellParams.coverage_
 * ``reference``: λ(M) = √(κ·λmax(M)), what the original code computes (√3·σ with κ = 3,
   the χ²₂ = 3 ellipse; REFERENCE §1.3).
 
+Inside an obstacle's margin (the robot's estimate nearer than the full inflation, which the
+drift of the truth or a fresh outline can bring about) the cell keeps x̂ from coming nearer,
+and ``CellResult.retreat`` says where the goal should go to leave the margin again (beyond
+the paper: without it, each step's drift inward is kept and nothing pushes the robot out).
+
 Degenerate input never raises: the cell then falls back to a tiny disc around x̂ (see
 ``build_cell``), flagged in ``CellResult.fallback`` with a reason for the caller to log.
 """
@@ -109,6 +114,8 @@ class CellParams:
     """Uncertainty margin of the extended obstacles besides δ and λ_CAM. None: λ_P, in tenths
     while x̂ lies inside (the paper, REFERENCE §6.5). A number (``obstacle_margin: relative``):
     that margin, and never an inflation beyond x̂'s current distance."""
+    retreat_from_margin: bool = True
+    """Set ``CellResult.retreat`` while x̂ lies inside an obstacle's full margin."""
 
     @classmethod
     def from_spec(
@@ -132,6 +139,7 @@ class CellParams:
             max_turn_rate_radps=robot.max_turn_rate_radps if robot.dynamics == "unicycle" else None,
             compensate_moving_generators=cell.compensate_moving_generators,
             map_bounds=bounds,
+            retreat_from_margin=cell.retreat_from_margin,
         )
 
 
@@ -151,6 +159,10 @@ class CellResult:
     compensated_generators: np.ndarray  # (K, 2)
     fallback: bool
     reason: str
+    retreat: Polygon | None = None
+    """While x̂ lies inside an obstacle's full margin: the part of the cell outside every full
+    inflation (its piece nearest x̂), where the planner puts the goal so that the robot leaves
+    the margin. None outside every margin, or when no part of the cell lies outside them."""
 
 
 class _Degenerate(Exception):
@@ -200,8 +212,9 @@ def build_cell(
     With ``with_diagnostics`` the raw and body-only cells are built too (Fig. 6).
     """
     x = np.asarray(position_m, dtype=float).reshape(2)
+    retreat = None
     try:
-        polygon, z, notes = _construct(
+        polygon, z, notes, retreat = _construct(
             x, position_cov_m2, generators, obstacles, params,
             kappa=params.coverage_factor, delta=params.body_radius_m,
             compensate_moving=params.compensate_moving_generators,
@@ -217,13 +230,14 @@ def build_cell(
     if with_diagnostics:
         raw = _diagnostic(x, position_cov_m2, generators, obstacles, params, delta=0.0)
         after = _diagnostic(x, position_cov_m2, generators, obstacles, params, delta=params.body_radius_m)
-    return CellResult(polygon, raw, after, z, fallback, reason)
+    return CellResult(polygon, raw, after, z, fallback, reason, retreat)
 
 
 def _diagnostic(x, cov, generators, obstacles, params, *, delta: float) -> Polygon:
     """Build a cell with κ = 0 and no motion compensation (REFERENCE §6.5, note on Fig. 6)."""
     try:
-        polygon, _, _ = _construct(x, cov, generators, obstacles, params, kappa=0.0, delta=delta, compensate_moving=False)
+        polygon, _, _, _ = _construct(x, cov, generators, obstacles, params, kappa=0.0, delta=delta,
+                                      compensate_moving=False)
     except Exception:
         polygon = _fallback_disc(x, np.empty((0, 2)))
     return polygon
@@ -321,8 +335,8 @@ def _construct(
     kappa: float,
     delta: float,
     compensate_moving: bool,
-) -> tuple[Polygon, np.ndarray, list[str]]:
-    """Build the cell; return it, z̃ (K, 2) and notes on degraded steps. Raise on degenerate input."""
+) -> tuple[Polygon, np.ndarray, list[str], Polygon | None]:
+    """Build the cell; return it, z̃ (K, 2), notes on degraded steps and the retreat region. Raise on degenerate input."""
     if not np.isfinite(x).all():
         raise _Degenerate("non-finite robot position estimate")
     cov_p = np.asarray(position_cov_m2, dtype=float).reshape(2, 2)
@@ -342,11 +356,26 @@ def _construct(
     if params.map_bounds is not None:
         cell = cell.intersection(_shrunk_bounds(x, params.map_bounds, delta + lam_p))
     notes: list[str] = []
+    margins: list = []  # the full inflations x̂ lies inside of
     if obstacles and not cell.is_empty:
         relative = params.obstacle_uncertainty_m is not None
         margin = delta + (params.obstacle_uncertainty_m if relative else lam_p)
-        cell = _remove_obstacles(cell, x, obstacles, margin, kappa, params, radius, notes, continuous=relative)
-    return _piece_containing(cell, x), z, notes
+        cell = _remove_obstacles(cell, x, obstacles, margin, kappa, params, radius, notes, continuous=relative,
+                                 margins=margins)
+    polygon = _piece_containing(cell, x)
+    return polygon, z, notes, _retreat_region(polygon, x, margins) if params.retreat_from_margin else None
+
+
+def _retreat_region(cell: Polygon, x: np.ndarray, margins: list) -> Polygon | None:
+    """Return the piece (nearest x̂) of the cell outside every full inflation x̂ lies in, None if no such piece."""
+    if not margins:
+        return None
+    outside = cell.difference(shapely.union_all(margins))
+    pieces = [q for q in shapely.get_parts(outside) if isinstance(q, Polygon) and q.area > 0.0]
+    if not pieces:
+        return None
+    robot = Point(x)
+    return min(pieces, key=lambda q: q.distance(robot))
 
 
 def _clip_half_planes(disc: Polygon, x: np.ndarray, z: np.ndarray, radius: float) -> Polygon:
@@ -408,11 +437,13 @@ def _remove_obstacles(
     radius: float,
     notes: list[str],
     continuous: bool = False,
+    margins: list | None = None,
 ) -> Polygon:
     """Remove every inflated obstacle and its shadow from x̂: cell ← cell ∩ visibility polygon (§11.7).
 
     When x̂ lies within an obstacle's inflation, it is scaled down in tenths (the reference) or,
-    ``continuous``, to x̂'s distance from the obstacle, so that no step brings x̂ nearer.
+    ``continuous``, to x̂'s distance from the obstacle, so that no step brings x̂ nearer; the
+    full inflation of each such obstacle is appended to ``margins``.
     """
     robot = Point(x)
     frame = box(*cell.bounds).buffer(1e-6, join_style="mitre")
@@ -433,20 +464,15 @@ def _remove_obstacles(
             full = inflation * ROUND_JOIN_CIRCUMSCRIBE
             factors = (1.0,) if gap > full else (max(gap - 10.0 * CONTAINS_TOLERANCE_M, 0.0) / inflation, 0.0)
         for f in factors:
-            inflated = shape
-            if f * inflation > 0.0:
-                with np.errstate(all="ignore"):  # GEOS flags subnormal coordinates; the result is checked below
-                    if continuous:  # round joins: the points within the distance (x̂ on the edge at most)
-                        radius_m = f * inflation * (ROUND_JOIN_CIRCUMSCRIBE if f == 1.0 else 1.0)
-                        inflated = shape.buffer(radius_m, quad_segs=ROUND_JOIN_QUAD_SEGS)
-                    else:
-                        inflated = shape.buffer(f * inflation, join_style="mitre", mitre_limit=2.0)
+            inflated = _inflate(shape, f * inflation, continuous, full=f == 1.0)
             if inflated.distance(robot) > CONTAINS_TOLERANCE_M:
                 break
         else:
             raise _Degenerate(f"robot's estimate inside obstacle {k}")
         if f < 1.0 and inflation > 0.0:
             notes.append(f"obstacle {k}: inflation scaled to {f:.2f} (estimate within the margin)")
+            if margins is not None:
+                margins.append(_inflate(shape, inflation, continuous, full=True))
         local = inflated.intersection(frame)  # exact: the cell is star-shaped from x̂ (see module doc)
         if local.is_empty or not local.intersects(cell):
             continue
@@ -454,6 +480,16 @@ def _remove_obstacles(
     if not removals:
         return cell
     return cell.difference(shapely.union_all(removals))
+
+
+def _inflate(shape, radius_m: float, continuous: bool, full: bool):
+    """Return the obstacle grown by ``radius_m``: round joins (``continuous``; circumscribed when ``full``) or mitred."""
+    if not radius_m > 0.0:
+        return shape
+    with np.errstate(all="ignore"):  # GEOS flags subnormal coordinates; the caller checks the result
+        if continuous:  # round joins: the points within the distance (x̂ on the edge at most)
+            return shape.buffer(radius_m * (ROUND_JOIN_CIRCUMSCRIBE if full else 1.0), quad_segs=ROUND_JOIN_QUAD_SEGS)
+        return shape.buffer(radius_m, join_style="mitre", mitre_limit=2.0)
 
 
 def _shadowed_region(shape, x: np.ndarray, reach: float):

@@ -151,8 +151,13 @@ class Planner:
         target_position: np.ndarray,
         target_cov: np.ndarray,
         neighbours: Mapping[int, tuple[np.ndarray, np.ndarray]],
+        retreat: Polygon | None = None,
     ) -> Plan:
         """Choose the mode and the goal inside ``cell``.
+
+        ``retreat`` (``CellResult.retreat``): while the robot is inside an obstacle's margin, the
+        part of the cell outside it; the weighted centroid is taken over it instead, so the goal
+        leads out of the margin (the cell alone only keeps the robot from coming nearer).
 
         ``neighbours`` maps other robots' ids to their consensus (position, covariance); the
         caller has already left out failed and stale robots, this method gates by eq. 17 and
@@ -183,7 +188,7 @@ class Planner:
         else:
             centre, log_weight, reference = self._reaching(x, target)
         goal = weighted_centroid(
-            cell, log_weight, self.spec.grid_resolution_m,
+            cell if retreat is None else retreat, log_weight, self.spec.grid_resolution_m,
             reference_point=reference, robot_position=x, beyond_weight=self.spec.beyond_weight,
         )
         if mode != "search" and float(np.linalg.norm(x - target)) < self.spec.evade_radius_m:

@@ -237,6 +237,10 @@ class CellSpec(Strict):
     steps while it stays in view, in the robot's own frame moved by its own commands
     (encircle_agent/outlines.py); the inflation still covers one measurement. 1: this step's
     outline only (the paper)."""
+    retreat_from_margin: bool = True
+    """Beyond the paper: while x̂ lies inside an extended obstacle's margin, the goal is taken in
+    the part of the cell outside it, so the robot steps out again. Without it the cell only
+    keeps the robot from coming nearer, and under truth drift each step's drift inward is kept."""
 
 
 class PlannerSpec(Strict):
