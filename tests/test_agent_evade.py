@@ -183,18 +183,28 @@ def test_the_full_margin_holds_at_an_obstacles_corners_too():
     assert gaps.min() <= margin * 1.02  # and not much more
 
 
-def test_the_default_scenarios_loss_contact_is_gone_and_comes_back_with_the_papers_cell_and_controller():
-    """default, 30 % packet loss, seed 3: a unicycle met the target after a corner (−0.04 m) before evade.py."""
+def test_the_avoidance_runs_in_the_closed_loop_and_its_horizon_switches_it_off():
+    """default, 30 % packet loss, seed 3 (where a unicycle once met the target after a corner).
+
+    The contact itself is not replayed: it needs the exact trajectory, and another machine's
+    last-bit rounding gives another one (README, How it is built). What holds on every machine
+    is that the robots evade the target again and again in this run (48 robot-steps of 130
+    measured) and never with ``target_avoidance_horizon_s: 0``; the mechanism is
+    ``test_a_side_on_unicycle_in_the_targets_path_backs_out_of_it``.
+    """
     from encircle_msgs_py.scenario import load_scenario
     from encircle_world.harness import run_harness
 
-    with_avoidance = run_harness(load_scenario("default", seed=3, overrides={"radio": {"packet_loss": 0.3}}),
-                                 max_steps=130).metrics
-    without = run_harness(load_scenario("default", seed=3, overrides={  # the paper's cell and controller
-        "radio": {"packet_loss": 0.3}, "control": {"target_avoidance_horizon_s": 0.0},
-        "cell": {"detection_bound": False, "obstacle_margin": "paper"}}), max_steps=130).metrics
-    assert with_avoidance["collisions"] == 0
-    assert any(e["kind"] == "robot_target" for e in without["collision_events"])
+    def evading_robot_steps(control: dict) -> tuple[int, dict]:
+        scenario = load_scenario("default", seed=3, overrides={"radio": {"packet_loss": 0.3}, "control": control})
+        result = run_harness(scenario, max_steps=130, keep_reports=True)
+        count = sum("evading a mover" in report.reason for step in result.reports for report in step.values())
+        return count, result.metrics
+
+    evading, metrics = evading_robot_steps({})
+    assert evading >= 5, f"the avoidance engaged in {evading} robot-steps"
+    assert metrics["collisions"] == 0, metrics["collision_events"]
+    assert evading_robot_steps({"target_avoidance_horizon_s": 0.0})[0] == 0
 
 
 def test_the_truths_drift_is_covered_at_three_sigma_whatever_the_cells_convention():
