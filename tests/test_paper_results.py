@@ -18,10 +18,15 @@ pytestmark = pytest.mark.slow
 
 COLLISION_SEEDS = range(5)
 TABLE2_SEEDS = range(6)
-# The 15-robot scenarios cost 10-20 times a 5-robot one (about 60 s a run here): three seeds
-# each keep the suite within CI's time; `experiment safety` runs all of them over 20 seeds.
+# A scenario with more than LARGE_TEAM robots (crowded, sweep_n: 15) costs 10-20 times a
+# 5-robot one (about 60 s a run here): three seeds each keep the suite within CI's time;
+# `experiment safety` runs all of them over 20 seeds.
+LARGE_TEAM = 5
 LARGE_TEAM_SEEDS = range(3)
-LARGE_TEAMS = ("crowded", "sweep_n")
+
+
+def _seeds(name: str) -> range:
+    return LARGE_TEAM_SEEDS if len(load_scenario(name).robot_ids) > LARGE_TEAM else COLLISION_SEEDS
 
 
 def _run(args: tuple[str, int]) -> dict:
@@ -44,8 +49,7 @@ def _run(args: tuple[str, int]) -> dict:
 
 @pytest.fixture(scope="module")
 def runs() -> dict[tuple[str, int], dict]:
-    jobs = [(name, seed) for name in available_scenarios()
-            for seed in (LARGE_TEAM_SEEDS if name in LARGE_TEAMS else COLLISION_SEEDS)]
+    jobs = [(name, seed) for name in available_scenarios() for seed in _seeds(name)]
     jobs += [("table2_linear", s) for s in TABLE2_SEEDS if s not in COLLISION_SEEDS]
     with ProcessPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
         return dict(zip(jobs, pool.map(_run, jobs), strict=True))
