@@ -1,4 +1,4 @@
-"""Tests of the safe cell (paper eq. 6, 10–14; REFERENCE §6, §11.5, §11.7, §11.8)."""
+"""Tests of the safe cell (paper eq. 6, 10–14; docs/original_implementation.md §6, §11.5, §11.7, §11.8)."""
 
 from __future__ import annotations
 
@@ -124,7 +124,7 @@ def test_generator_that_passes_the_robot_is_held_just_in_front():
     assert contains_robot(result.polygon, ORIGIN)
 
 
-# --- §11.8 ---------------------------------------------------------------------------------
+# --- docs/original_implementation.md §11.8 ---------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(("compensate", "expected"), [(True, 1.75), (False, 2.0)])
@@ -149,7 +149,7 @@ def test_robot_beyond_the_shrunk_bounds_keeps_a_cell_containing_it():
     assert result.polygon.bounds[0] == pytest.approx(-5e-5, abs=1e-12)
 
 
-# --- extended obstacles (§11.7) ------------------------------------------------------------------
+# --- extended obstacles (docs/original_implementation.md §11.7) ------------------------------------------------------------------
 
 
 WALL = ObstacleShape(np.array([[2.0, -1.0], [2.2, -1.0], [2.2, 1.0], [2.0, 1.0]]), 0.01 * np.eye(2))

@@ -204,7 +204,7 @@ def _fig5_mean_error(n_robots: int, steps: int = 300) -> float:
     rng = np.random.default_rng(100 + n_robots)
     roster = tuple(range(1, n_robots + 1))
     spec = ConsensusSpec(method="mdw", rounds=1, covariance="faithful")
-    positions = rng.random((n_robots, 2))  # U[0,1]², x̂ = x, P = I (REFERENCE §10.6)
+    positions = rng.random((n_robots, 2))  # U[0,1]², x̂ = x, P = I (docs/original_implementation.md §10.6)
     beliefs = {rid: Belief(roster, spec) for rid in roster}
     team = [WlsConsensus(rid, roster, spec) for rid in roster]
     everyone = [(p, q) for p, q in itertools.combinations(roster, 2)]  # Rc = 1e5: complete graph
@@ -231,7 +231,7 @@ def _fig5_mean_error(n_robots: int, steps: int = 300) -> float:
 def test_fig5_target_error_falls_as_one_over_root_n():
     means = {n: _fig5_mean_error(n) for n in (1, 4, 9, 15)}
     for n, mean in means.items():
-        expected = 0.1 * math.sqrt(math.pi / 2) / math.sqrt(n)  # 0.1253/√N (REFERENCE §12.2)
+        expected = 0.1 * math.sqrt(math.pi / 2) / math.sqrt(n)  # 0.1253/√N (docs/original_implementation.md §12.2)
         assert mean == pytest.approx(expected, rel=0.25)
     values = [means[n] for n in (1, 4, 9, 15)]
     assert all(b < a for a, b in itertools.pairwise(values))
@@ -279,7 +279,7 @@ def test_table1_consensus_shrinks_every_block_of_robot_1_with_faithful_covarianc
     sigma_before = np.sqrt(np.diagonal(before[1], axis1=1, axis2=2))
     sigma_after = np.sqrt(np.diagonal(fused[1].covariances, axis1=1, axis2=2))
     assert np.all(sigma_after <= sigma_before)
-    # The unseen blocks start from √5 × the previous output (REFERENCE §12.3's reading).
+    # The unseen blocks start from √5 × the previous output (docs/original_implementation.md §12.3's reading).
     for j in (3, 4):
         k = fused[1].index(j)
         np.testing.assert_allclose(before[1][k], 5 * first[1].covariances[k])

@@ -1,4 +1,4 @@
-"""Tests of the low-level controllers (paper §IV-F, eq. 18–22; REFERENCE §8, §10.7)."""
+"""Tests of the low-level controllers (paper §IV-F, eq. 18–22; docs/original_implementation.md §8, §10.7)."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def drive_linear(max_speed, stop_within=0.1, steps=50):
     return np.array(path)
 
 
-# --- Fig. 7 (REFERENCE §10.7) --------------------------------------------------------------------
+# --- Fig. 7 (docs/original_implementation.md §10.7) --------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(

@@ -162,7 +162,7 @@ def test_unicycle_jacobian_matches_finite_differences_including_ds(theta):
 def test_position_error_stays_within_0_6_m_on_a_circle(dynamics):
     truths, states, _ = _simulate(dynamics)
     e = _errors(truths, states)
-    assert np.abs(e[1:, :2]).max() < 0.6  # REFERENCE §12.1, one Fig. 4-like run
+    assert np.abs(e[1:, :2]).max() < 0.6  # docs/original_implementation.md §12.1, one Fig. 4-like run
 
 
 @pytest.mark.parametrize("dynamics", ["linear", "unicycle"])

@@ -187,7 +187,7 @@ def test_the_avoidance_runs_in_the_closed_loop_and_its_horizon_switches_it_off()
     """default, 30 % packet loss, seed 3 (where a unicycle once met the target after a corner).
 
     The contact itself is not replayed: it needs the exact trajectory, and another machine's
-    last-bit rounding gives another one (README, How it is built). What holds on every machine
+    last-bit rounding gives another one (docs/architecture.md, Reproducibility). What holds on every machine
     is that the robots evade the target again and again in this run (48 robot-steps of 130
     measured) and never with ``target_avoidance_horizon_s: 0``; the mechanism is
     ``test_a_side_on_unicycle_in_the_targets_path_backs_out_of_it``.

@@ -127,7 +127,7 @@ def test_reach_weight_never_underflows_for_a_target_100_m_away():
         (0.3, [0.0, math.pi / 2], math.pi / 4),  # moves to the middle
         (0.1, [math.pi / 2, math.pi], 7 * math.pi / 4),  # arc from π ccw through 0 to π/2
         (1.0, [2.0], 2.0 + math.pi - 2 * math.pi),  # one neighbour → antipode
-        (2.0, [2.0], 2.0 + math.pi),  # same angle → antipode, not a 2π gap (§11.13)
+        (2.0, [2.0], 2.0 + math.pi),  # same angle → antipode, not a 2π gap (docs/original_implementation.md §11.13)
         (math.pi, [0.0, 0.0], math.pi),  # two at one angle: the whole circle
         (6.0, [0.5, 5.0], (5.0 + (0.5 + 2 * math.pi - 5.0) / 2) % (2 * math.pi)),
     ],

@@ -20,7 +20,7 @@ def test_map_frame_detection_is_added_to_the_position_exactly():
     P = np.array([[0.2, 0.05], [0.05, 0.3]])
     z, C = project_detection(det, np.array([1.0, 2.0]), None, P)
     np.testing.assert_allclose(z, [4.0, -2.0])
-    np.testing.assert_allclose(C, P + 0.01 * np.eye(2))  # C = P_xy + C_cam (REFERENCE §5.1)
+    np.testing.assert_allclose(C, P + 0.01 * np.eye(2))  # C = P_xy + C_cam (docs/original_implementation.md §5.1)
 
 
 def test_body_frame_detection_is_rotated_by_the_heading_exactly():

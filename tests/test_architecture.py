@@ -1,4 +1,4 @@
-"""The shape ARCHITECTURE.md asks for: pure cores, thin nodes, robots blind to the truth."""
+"""The shape docs/architecture.md asks for: pure cores, thin nodes, robots blind to the truth."""
 
 import ast
 from pathlib import Path

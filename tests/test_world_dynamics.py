@@ -133,7 +133,7 @@ def test_world_process_noise_moves_the_truth_with_covariance_q():
 
 
 def test_process_noise_on_the_estimate_leaves_the_truth_exact_and_kicks_the_ekf_prediction():
-    """REFERENCE §4.2: the truth executes the command exactly, the robot adds w ~ N(0, Q) to its prediction."""
+    """docs/original_implementation.md §4.2: the truth executes the command exactly, the robot adds w ~ N(0, Q) to its prediction."""
     from encircle_agent.ekf import make_estimator
     from encircle_msgs_py.scenario.noise import entity_rng, robot_noise, sample_gaussian
 

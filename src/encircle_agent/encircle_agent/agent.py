@@ -182,7 +182,7 @@ class Agent:
             gps = None  # a fix that is not a number is no fix (the codecs never deliver one)
         if self._started:
             disturbance = None
-            if self.scenario.noise.process_noise_on == "estimate":  # REFERENCE §4.2
+            if self.scenario.noise.process_noise_on == "estimate":  # docs/original_implementation.md §4.2
                 disturbance = sample_gaussian(self._estimate_rng, self.noise.process)
             self.estimator.predict(self.last_command, self.dt_s, disturbance)
             self._outlines.move(command_input(self.spec.dynamics, self.last_command, self.dt_s))
@@ -246,7 +246,7 @@ class Agent:
         F, a = self.belief.local(self.robot_id, own_position, own_cov, self._measured)
         rounds = self.scenario.consensus.rounds
         if not self._started and not self._joined_mid_run:
-            # REFERENCE §3: a warm-up of consensus before the first motion; here as extra
+            # docs/original_implementation.md §3: a warm-up of consensus before the first motion; here as extra
             # rounds of the first step's consensus.
             rounds += self.scenario.consensus.warmup_rounds
         self._consensus.start(step, F, a, links.senders_to(self.robot_id), rounds)

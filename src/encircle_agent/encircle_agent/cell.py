@@ -1,6 +1,6 @@
 """Build a robot's safe cell: a compensated Voronoi cell, closed by a disc, minus obstacles.
 
-Paper eq. 6 and 10–14 (§III-C, §IV-D); REFERENCE_ALGORITHM.md §6 and §11.5, §11.7, §11.8.
+Paper eq. 6 and 10–14 (§III-C, §IV-D); docs/original_implementation.md §6 and §11.5, §11.7, §11.8.
 
 Every generator (another robot, the target, a point obstacle) is pulled toward the robot
 along the ray from the robot's estimate x̂ to the generator's estimate ẑ, by amounts that
@@ -13,7 +13,7 @@ Coverage radius λ(M) of a covariance M, two conventions (``CellParams.coverage_
 
 * ``paper``: λ(M) = κ·√λmax(M), "three times the largest semi-axis" (3σ with κ = 3, §IV-D).
 * ``reference``: λ(M) = √(κ·λmax(M)), what the original code computes (√3·σ with κ = 3,
-  the χ²₂ = 3 ellipse; REFERENCE §1.3).
+  the χ²₂ = 3 ellipse; docs/original_implementation.md §1.3).
 
 Inside an obstacle's margin (the robot's estimate nearer than the full inflation, which the
 drift of the truth or a fresh outline can bring about) the cell keeps x̂ from coming nearer,
@@ -39,11 +39,11 @@ from shapely.geometry import LineString, MultiPolygon, Point, Polygon, box
 GeneratorKind = Literal["robot", "target", "obstacle"]
 
 GUARD_M = 1.0e-4
-"""A generator that passed the robot is put this far in front of it (REFERENCE §6.2d)."""
+"""A generator that passed the robot is put this far in front of it (docs/original_implementation.md §6.2d)."""
 DISC_QUAD_SEGS = 32
 """Closing disc as a 128-gon inscribed in the circle (finer than the reference's 100-gon)."""
 INFLATION_FACTORS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0)
-"""Obstacle inflation tried at these fractions when x̂ lies inside it (REFERENCE §6.5 step 4.3)."""
+"""Obstacle inflation tried at these fractions when x̂ lies inside it (docs/original_implementation.md §6.5 step 4.3)."""
 FALLBACK_RADIUS_M = 1.0e-3
 """Largest radius of the fallback disc: at most this far in one step."""
 MIN_FALLBACK_RADIUS_M = 1.0e-6
@@ -94,7 +94,7 @@ class CellParams:
     """Everything the cell needs to know about the robot and the method.
 
     ``body_compensation``: ``scalar`` compares with v_max·dt + δ (eq. 13); ``faithful_vector``
-    reproduces the reference bug for unicycles (REFERENCE §6.2c, §11.5) where the threshold
+    reproduces the reference bug for unicycles (docs/original_implementation.md §6.2c, §11.5) where the threshold
     is min(v_max·dt, ω_max·dt) + δ; it needs ``max_turn_rate_radps`` (None: a linear robot,
     for which the reference had no bug, so the scalar rule applies).
     ``map_bounds``: (x_min, y_min, x_max, y_max) or None for an unbounded map.
@@ -112,7 +112,7 @@ class CellParams:
     map_bounds: tuple[float, float, float, float] | None = None
     obstacle_uncertainty_m: float | None = None
     """Uncertainty margin of the extended obstacles besides δ and λ_CAM. None: λ_P, in tenths
-    while x̂ lies inside (the paper, REFERENCE §6.5). A number (``obstacle_margin: relative``):
+    while x̂ lies inside (the paper, docs/original_implementation.md §6.5). A number (``obstacle_margin: relative``):
     that margin, and never an inflation beyond x̂'s current distance."""
     retreat_from_margin: bool = True
     """Set ``CellResult.retreat`` while x̂ lies inside an obstacle's full margin."""
@@ -185,7 +185,7 @@ def encumbrance_threshold_m(params: CellParams) -> float:
     """Return the half-distance below which the body compensation fires (eq. 13)."""
     step = params.max_speed_mps * params.dt_s
     if params.body_compensation == "faithful_vector" and params.max_turn_rate_radps is not None:
-        # REFERENCE §6.2c: a MATLAB `if` on [v_max, ω_max]·dt holds only if both elements hold.
+        # docs/original_implementation.md §6.2c: a MATLAB `if` on [v_max, ω_max]·dt holds only if both elements hold.
         step = min(step, params.max_turn_rate_radps * params.dt_s)
     return step + params.body_radius_m
 
@@ -234,7 +234,7 @@ def build_cell(
 
 
 def _diagnostic(x, cov, generators, obstacles, params, *, delta: float) -> Polygon:
-    """Build a cell with κ = 0 and no motion compensation (REFERENCE §6.5, note on Fig. 6)."""
+    """Build a cell with κ = 0 and no motion compensation (docs/original_implementation.md §6.5, note on Fig. 6)."""
     try:
         polygon, _, _, _ = _construct(x, cov, generators, obstacles, params, kappa=0.0, delta=delta,
                                       compensate_moving=False)
@@ -292,7 +292,7 @@ def _compensate(
     delta: float,
     compensate_moving: bool,
 ) -> tuple[np.ndarray, bool]:
-    """Pull every generator toward x̂ (eq. 10, 11, 13; §11.8); return z̃ (K, 2) and whether eq. 13 fired.
+    """Pull every generator toward x̂ (eq. 10, 11, 13; docs/original_implementation.md §11.8); return z̃ (K, 2) and whether eq. 13 fired.
 
     All pulls act along the fixed ray from ẑ to x̂ as one signed distance s, so a pull never
     pushes a generator back across the robot; s ≤ 0 means it passed the robot (flip guard).
@@ -311,7 +311,7 @@ def _compensate(
     lam_c = coverage_radius(cov, kappa, params.coverage_convention)
     s = dist0 - lam_c  # eq. 10: uncertainty of j
     if compensate_moving:
-        # §11.8: shift a mover by its largest one-step displacement d. A point mover does not
+        # docs/original_implementation.md §11.8: shift a mover by its largest one-step displacement d. A point mover does not
         # keep to its half-cell, but it has no body either: along the line of centres the gap
         # after one step is (D − d + λ_j + 2λ_P + 2δ)/2 ≥ δ + λ_j + λ_P while D ≥ d + λ_j.
         # A 2·d shift would be safe too but leaves the robot slower than the target it chases.
@@ -320,7 +320,7 @@ def _compensate(
     s = s - 2.0 * lam_p * ~relative  # eq. 11: our own uncertainty moves the bisector by λ_P
     fires = 0.5 * s < encumbrance_threshold_m(params) if delta > 0.0 else np.zeros(len(s), bool)
     s = s - 2.0 * delta * fires  # eq. 13
-    # REFERENCE §6.2d flip guard (capped at half the raw distance so that two robots never overlap).
+    # docs/original_implementation.md §6.2d flip guard (capped at half the raw distance so that two robots never overlap).
     s = np.where(s <= 0.0, np.minimum(GUARD_M, 0.5 * dist0), s)
     return x - s[:, None] * toward, bool(fires.any())
 
@@ -439,7 +439,7 @@ def _remove_obstacles(
     continuous: bool = False,
     margins: list | None = None,
 ) -> Polygon:
-    """Remove every inflated obstacle and its shadow from x̂: cell ← cell ∩ visibility polygon (§11.7).
+    """Remove every inflated obstacle and its shadow from x̂: cell ← cell ∩ visibility polygon (docs/original_implementation.md §11.7).
 
     When x̂ lies within an obstacle's inflation, it is scaled down in tenths (the reference) or,
     ``continuous``, to x̂'s distance from the obstacle, so that no step brings x̂ nearer; the

@@ -1,8 +1,8 @@
 """Weighted centroid of a cell: the goal integral of eq. 15, on a regular grid.
 
-x_D = ∫ φ(q) q dA / ∫ φ(q) dA over the cell (paper eq. 15; REFERENCE §7.5). The integral is
+x_D = ∫ φ(q) q dA / ∫ φ(q) dA over the cell (paper eq. 15; docs/original_implementation.md §7.5). The integral is
 the midpoint rule on a regular grid clipped to the cell by ``shapely.contains_xy``. Weights
-are handled in the log domain and shifted by their maximum before ``exp`` (§11.9), so a
+are handled in the log domain and shifted by their maximum before ``exp`` (docs/original_implementation.md §11.9), so a
 target far away never makes every weight underflow to zero.
 """
 
@@ -61,7 +61,7 @@ def weighted_centroid(
     """Return the φ-weighted centroid (2,) of ``polygon`` (eq. 15).
 
     With both ``reference_point`` p* and ``robot_position`` x̂, points farther from p* than
-    x̂ is get their weight multiplied by ``beyond_weight`` (REFERENCE §7.5 step 3). A cell
+    x̂ is get their weight multiplied by ``beyond_weight`` (docs/original_implementation.md §7.5 step 3). A cell
     that holds no grid point gives its centroid (or a representative point when the
     centroid falls outside); an empty polygon gives x̂ (or the origin). Never NaN.
     """
@@ -77,12 +77,12 @@ def weighted_centroid(
         ref = np.asarray(reference_point, dtype=float).reshape(2)
         robot_distance = np.linalg.norm(fallback - ref)
         beyond = np.linalg.norm(points - ref, axis=1) > robot_distance
-        log_w = log_w + np.where(beyond, math.log(beyond_weight), 0.0)  # §7.5 step 3
+        log_w = log_w + np.where(beyond, math.log(beyond_weight), 0.0)  # docs/original_implementation.md §7.5 step 3
     top = log_w.max()
     if not np.isfinite(top):
         weights = np.ones(len(points))  # every weight zero or infinite: fall back to the plain centroid
     else:
-        weights = np.exp(log_w - top)  # §11.9: shift by the maximum, no underflow
+        weights = np.exp(log_w - top)  # docs/original_implementation.md §11.9: shift by the maximum, no underflow
     centroid = weights @ points / weights.sum()
     return centroid if np.isfinite(centroid).all() else _small_cell_point(polygon, fallback)
 

@@ -5,7 +5,7 @@ order, then the target, ``TARGET_ID``, last): its information F_j = C_j⁻¹ and
 vector a_j = C_j⁻¹ z_j (eq. 4 in information form). Rounds of x_i ← x_i + Σ_j w_ij (x_j − x_i)
 with doubly stochastic weights (eq. 5) drive every robot of a connected component G to the
 averages (1/|G|)·ΣF and (1/|G|)·Σa, so Z = F⁻¹a is the centralised WLS estimate
-(REFERENCE §5.2). The blocks are independent, so each entity is fused on its own.
+(docs/original_implementation.md §5.2). The blocks are independent, so each entity is fused on its own.
 
 The consensus output is kept in a ``Belief`` for the next step's unseen entities; nothing of
 it ever goes back into the EKF (paper §III-B: no correlated inputs).
@@ -70,7 +70,7 @@ class Fused:
 
 
 class Belief:
-    """A robot's memory of the last consensus output, and its local information (REFERENCE §5.1).
+    """A robot's memory of the last consensus output, and its local information (docs/original_implementation.md §5.1).
 
     Starts "unknown": every position at the origin with covariance saturation·I (the reference
     uses 1e6 for both; the position is irrelevant at that covariance and zero stays well
@@ -113,7 +113,7 @@ class Belief:
         return self.entity_ids.index(entity_id)
 
     def stale(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return the stored blocks inflated for one unseen step, saturated (REFERENCE §5.1)."""
+        """Return the stored blocks inflated for one unseen step, saturated (docs/original_implementation.md §5.1)."""
         C = self._covariances * self._inflation[:, None, None]  # ×5 robots, ×10 target
         norms = np.linalg.norm(C, ord=2, axis=(1, 2))
         saturated = ~(norms < self.spec.saturation_m2)  # also catches NaN
@@ -200,7 +200,7 @@ class WlsConsensus:
 
     * ``mdw``: maximum-degree weights with the bound every robot knows, w = 1/N with N the
       team size from the roster: Δ ≤ N − 1 so 1/(1 + Δ) ≥ 1/N, and no global degree is needed
-      (REFERENCE §11.3);
+      (docs/original_implementation.md §11.3);
     * ``metropolis``: w_ij = 1/(1 + max(d_i, d_j)), with d_j from the neighbour's packet.
 
     In parallel runs the indicator consensus e_own → 1/|G| on the component, whose inverse ĝ
@@ -330,7 +330,7 @@ class WlsConsensus:
         return float(np.clip(1.0 / own, 1.0, self.team_size))
 
     def result(self) -> Fused:
-        """Return Z = F⁻¹a per block and the covariance of the chosen convention (REFERENCE §11.3).
+        """Return Z = F⁻¹a per block and the covariance of the chosen convention (docs/original_implementation.md §11.3).
 
         ``faithful``: F⁻¹, the inverse average information (|G|× the WLS covariance, Table I);
         ``corrected``: (ĝ·F)⁻¹, the WLS covariance (ΣF)⁻¹ once converged.

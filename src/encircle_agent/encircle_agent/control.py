@@ -14,7 +14,7 @@ import numpy as np
 from shapely.geometry import LineString, Point, Polygon
 
 STEP_FACTORS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0)
-"""Forward-speed reductions tried by the unicycle's cell check; bounded and ending at exactly 0 (§11.6)."""
+"""Forward-speed reductions tried by the unicycle's cell check; bounded and ending at exactly 0 (docs/original_implementation.md §11.6)."""
 CELL_TOLERANCE_M = 1.0e-9
 
 
@@ -24,7 +24,7 @@ def wrap_to_pi(angle: float) -> float:
 
 
 def linear_velocity(position: np.ndarray, goal: np.ndarray, max_speed_mps: float, kp_per_s: float) -> np.ndarray:
-    """Return the map-frame velocity (2,): u = k_p(x_D − x̂) with ‖u‖ saturated at v_max (eq. 18–20, §1.3)."""
+    """Return the map-frame velocity (2,): u = k_p(x_D − x̂) with ‖u‖ saturated at v_max (eq. 18–20, docs/original_implementation.md §1.3)."""
     u = kp_per_s * (np.asarray(goal, dtype=float) - np.asarray(position, dtype=float))
     speed = float(np.linalg.norm(u))
     if speed > max_speed_mps:
@@ -43,7 +43,7 @@ def unicycle_velocity(
     cell: Polygon | None = None,
     weighting: Literal["cosine", "none"] = "cosine",
 ) -> tuple[float, float]:
-    """Return (v, ω) toward ``goal`` (eq. 21–22, REFERENCE §8.2).
+    """Return (v, ω) toward ``goal`` (eq. 21–22, docs/original_implementation.md §8.2).
 
     v = min(k_p‖x_D − x̂‖, v_max)·cos γ with γ = α − θ (``none``: without cos γ, Fig. 7b), so
     the robot reverses when |γ| > 90°; ω turns the short way, ω = sign(e)·min(k_p|e|, ω_max)
@@ -76,7 +76,7 @@ def unicycle_velocity(
 
 
 def _step_factor(cell: Polygon, x: np.ndarray, heading: float, step_m: float) -> float:
-    """Return the first factor whose segment x̂ → x̂ + f·step·[cos θ, sin θ] lies in the cell (§8.2 step 3)."""
+    """Return the first factor whose segment x̂ → x̂ + f·step·[cos θ, sin θ] lies in the cell (docs/original_implementation.md §8.2 step 3)."""
     tolerant = cell.buffer(CELL_TOLERANCE_M)
     direction = np.array([math.cos(heading), math.sin(heading)])
     for f in STEP_FACTORS:

@@ -3,8 +3,8 @@
 Linear robots: state s = [x, y], input u = v·dt (map frame), f(s, u) = s + u (eq. 1).
 Unicycles: state s = [x, y, θ], input u = [Δs, Δθ] = [v·dt, ω·dt], Euler with the old heading
 (eq. 2). The prediction is noise-free and P⁻ = J P Jᵀ + Q (eq. 9); the process noise lives in
-the world's truth (REFERENCE §11.1). The unicycle Jacobian carries the Δs factor
-(REFERENCE §11.2); ``jacobian="paper"`` keeps eq. 8's unit entries to reproduce Fig. 4.
+the world's truth (docs/original_implementation.md §11.1). The unicycle Jacobian carries the Δs factor
+(docs/original_implementation.md §11.2); ``jacobian="paper"`` keeps eq. 8's unit entries to reproduce Fig. 4.
 
 Nothing from the consensus is ever fed back into this filter (paper §III-B): it runs only on
 the robot's own commands and GPS fixes.
@@ -53,7 +53,7 @@ def unicycle_motion(state: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 def unicycle_jacobian(state: np.ndarray, u: np.ndarray,
                       convention: JacobianConvention = "exact") -> np.ndarray:
-    """Return ∂f/∂s at the prior state (REFERENCE §11.2; eq. 8 for ``paper``)."""
+    """Return ∂f/∂s at the prior state (docs/original_implementation.md §11.2; eq. 8 for ``paper``)."""
     theta = float(state[2])
     ds = float(u[0]) if convention == "exact" else 1.0
     return np.array([[1.0, 0.0, -ds * np.sin(theta)],
@@ -96,7 +96,7 @@ class SelfEstimator:
         self._ekf = _Filter(self.dim, self.unicycle)
         self._ekf.Q = q.copy()
         self._ekf.R = np.asarray(noise.gps, dtype=float).copy()
-        self._H = np.eye(2, self.dim)  # h(s) = [x, y]: H = [I₂ | 0] (REFERENCE §4.1)
+        self._H = np.eye(2, self.dim)  # h(s) = [x, y]: H = [I₂ | 0] (docs/original_implementation.md §4.1)
         self.reset(position_m, heading_rad)
 
     # -- state ------------------------------------------------------------------------------
@@ -153,7 +153,7 @@ class SelfEstimator:
         """Predict with the robot's own last command (None: no motion) (eq. 1/2, eq. 9).
 
         ``disturbance``: a drawn w added to the predicted state, for process noise on the
-        estimate (REFERENCE §4.2, scenario ``noise.process_noise_on: estimate``).
+        estimate (docs/original_implementation.md §4.2, scenario ``noise.process_noise_on: estimate``).
         """
         u = command_input(self.dynamics, command, dt_s)
         if self.unicycle:

@@ -1,6 +1,6 @@
 """Keep out of the movers' way: a short-horizon check of the command against the target and moving obstacles.
 
-Beyond the paper. The target ignores the robots (REFERENCE §11.8), and the cell alone does not
+Beyond the paper. The target ignores the robots (docs/original_implementation.md §11.8), and the cell alone does not
 keep a robot safe from it: the cell's motion compensation assumes the robot can always step
 away, but a unicycle side-on to the target cannot step sideways (eq. 3), and a robot whose goal
 lies across the target's path moves slowly under eq. 21's cos γ. Measured in this project:

@@ -5,7 +5,7 @@ it learned (one per origin robot: the 2×2 information blocks F_j = C_j⁻¹ and
 a_j = C_j⁻¹ z_j of the entities that robot measured this step, its own EKF block included),
 each origin once, until it holds the record of every robot of its connected component. Then
 Σ_origins F and Σ_origins a are exactly the centralised WLS sums (eq. 4 in information form,
-REFERENCE §5.2), and Z = (ΣF)⁻¹Σa is computed locally, exactly, in every robot alike.
+docs/original_implementation.md §5.2), and Z = (ΣF)⁻¹Σa is computed locally, exactly, in every robot alike.
 
 Rounds (synchronous, like the averaging rounds): after absorbing round r a robot holds every
 origin within r + 1 hops. The step's link table, which every robot receives, says which
@@ -30,7 +30,7 @@ previous round carried it. The first-learned path is never suppressed, so the ho
 above holds; on a complete graph only round 0 carries records.
 
 Entities no robot of the component measured this step keep the robot's own stale belief
-(inflated, saturated; REFERENCE §5.1), so a lost target still grows uncertain.
+(inflated, saturated; docs/original_implementation.md §5.1), so a lost target still grows uncertain.
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
 """High-level planner: choose the mode and the goal inside the safe cell (paper §IV-E).
 
-Modes (REFERENCE §7.1, with the single λmax test and hysteresis of §11.11):
+Modes (docs/original_implementation.md §7.1, with the single λmax test and hysteresis of §11.11):
 
-* ``search`` while the target is lost: a Gaussian at the cell's far side (§IV-E1, §11.12);
+* ``search`` while the target is lost: a Gaussian at the cell's far side (§IV-E1, docs/original_implementation.md §11.12);
 * ``reach`` when the target is known but the robot is off the circle: eq. 16 as the code reads it;
-* ``keep`` when the robot is on the circle (eq. 17): Algorithm 1 (REFERENCE §7.4).
+* ``keep`` when the robot is on the circle (eq. 17): Algorithm 1 (docs/original_implementation.md §7.4).
 
 The goal is the weighted centroid of eq. 15 over the cell, clipped back into the cell
-along the ray from x̂ when it falls outside (§11.6).
+along the ray from x̂ when it falls outside (docs/original_implementation.md §11.6).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def spacing_angle(own_angle: float, neighbour_angles: list[float]) -> float:
 
     Angles in [0, 2π). Ties sort the robot after its neighbours, so a neighbour at the same
     angle is its predecessor; a zero-length arc counts as the whole circle (one neighbour →
-    its antipode), fixing the reference's 2π gap for equal angles (§11.13).
+    its antipode), fixing the reference's 2π gap for equal angles (docs/original_implementation.md §11.13).
     """
     ordered = sorted(neighbour_angles)
     k = int(np.searchsorted(ordered, own_angle, side="right"))
@@ -109,7 +109,7 @@ def clip_to_cell(cell: Polygon, origin: np.ndarray, point: np.ndarray) -> np.nda
 class Planner:
     """The high-level planner of one robot; it keeps the search state between calls.
 
-    ``comm_range_m`` bounds the search ray (the reference looked R_c ahead, §7.2); the cell
+    ``comm_range_m`` bounds the search ray (the reference looked R_c ahead, docs/original_implementation.md §7.2); the cell
     lies within R_s ≤ R_cam/2 so a ray of that length always leaves it.
     """
 
@@ -124,7 +124,7 @@ class Planner:
         self.mode: PlanMode | None = None
 
     def select_mode(self, position_m: np.ndarray, target_position: np.ndarray, target_cov: np.ndarray) -> PlanMode:
-        """Return the mode: search while lost (λmax hysteresis, §11.11), keep on the circle (eq. 17), else reach."""
+        """Return the mode: search while lost (λmax hysteresis, docs/original_implementation.md §11.11), keep on the circle (eq. 17), else reach."""
         lam = largest_eigenvalue(target_cov)
         if not np.isfinite(np.asarray(target_position, dtype=float)).all():
             lam = math.inf
@@ -167,7 +167,7 @@ class Planner:
         target = np.asarray(target_position, dtype=float).reshape(2)
         mode = self.select_mode(x, target, target_cov)
         if mode == "search" and self.mode != "search":
-            self.search_counter = 0  # a new search starts (§11.12)
+            self.search_counter = 0  # a new search starts (docs/original_implementation.md §11.12)
         self.mode = mode
         alpha_new: float | None = None
         ids: tuple[int, ...] = ()
@@ -200,17 +200,17 @@ class Planner:
         return Plan(mode, goal, centre, alpha_new, ids)
 
     def _reaching(self, x: np.ndarray, target: np.ndarray):
-        """Return (c, log φ, p*) of target reaching: eq. 16 as the reference reads it (§7.3)."""
+        """Return (c, log φ, p*) of target reaching: eq. 16 as the reference reads it (docs/original_implementation.md §7.3)."""
         r, xi = self.formation.radius_m, self.spec.xi
 
         def log_weight(q: np.ndarray) -> np.ndarray:
             return -(r / xi) * (np.linalg.norm(q - target, axis=1) - r) ** 2
 
-        nearest_on_circle = target + r * unit(x - target)  # p*, §7.5 step 2
+        nearest_on_circle = target + r * unit(x - target)  # p*, docs/original_implementation.md §7.5 step 2
         return target.copy(), log_weight, nearest_on_circle
 
     def _search_point(self, x: np.ndarray, cell: Polygon) -> np.ndarray:
-        """Return the far point of the cell in the held search direction (§IV-E1, §11.12)."""
+        """Return the far point of the cell in the held search direction (§IV-E1, docs/original_implementation.md §11.12)."""
         if self.search_counter == 0 or self.search_counter >= self.spec.search_hold_steps:
             self.search_counter = 0
             self.search_direction = self._new_search_direction(x, cell)
@@ -230,7 +230,7 @@ class Planner:
         return unit(chosen - x)
 
     def _circle_neighbours(self, target: np.ndarray, neighbours: Mapping[int, tuple[np.ndarray, np.ndarray]]):
-        """Return the spacing neighbours' ids and angles in [0, 2π), ascending (Algorithm 1, §11.13)."""
+        """Return the spacing neighbours' ids and angles in [0, 2π), ascending (Algorithm 1, docs/original_implementation.md §11.13)."""
         found = []
         for robot_id, (position, covariance) in neighbours.items():
             p = np.asarray(position, dtype=float).reshape(2)

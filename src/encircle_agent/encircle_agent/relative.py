@@ -4,7 +4,7 @@ A detection m is the entity's position relative to the robot: in the map frame f
 robots, in the body frame (x forward, y left) for unicycles. The map-frame measurement is
 z = x̂ + R(θ̂)·m, and to first order its covariance is C = J P Jᵀ + R C_cam Rᵀ with
 J = [I₂ | dR/dθ·m], so the heading's uncertainty and the x/y–θ correlation of the EKF enter
-through the Jacobian. A linear robot gets C = P_xy + C_cam (REFERENCE §5.1).
+through the Jacobian. A linear robot gets C = P_xy + C_cam (docs/original_implementation.md §5.1).
 """
 
 from __future__ import annotations

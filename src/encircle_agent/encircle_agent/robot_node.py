@@ -1,6 +1,6 @@
 """The robot node: one agent core behind its ROS 2 topics, in lockstep with the world.
 
-A thin adapter (ARCHITECTURE.md, "One time step k"): it buffers the world's inputs by step,
+A thin adapter (docs/architecture.md, "One time step k"): it buffers the world's inputs by step,
 drives ``Agent``'s consensus rounds from ``/radio/consensus`` and publishes the command and
 the watch topics. It is a state machine run by subscription callbacks and a 100 ms timer on
 the steady clock; no callback ever blocks.

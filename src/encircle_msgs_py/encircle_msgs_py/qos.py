@@ -19,7 +19,7 @@ best-effort DDS drops samples under load (large fragmented messages, the consens
 A reliable keep-last writer still overwrites samples a slow reader has not acknowledged once
 its history is full, and a keyless topic with several writers shares one history on the
 reader; so the depth of a shared topic is sized for a whole round of every sender
-(ARCHITECTURE.md, QoS note).
+(docs/architecture.md, QoS note).
 """
 
 from __future__ import annotations

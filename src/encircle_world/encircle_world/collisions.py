@@ -1,4 +1,4 @@
-"""Clearances and collisions from the truth (REFERENCE §9, §11.10).
+"""Clearances and collisions from the truth (docs/original_implementation.md §9, §11.10).
 
 Clearance = distance minus the radii involved: robot–robot ``‖x_i − x_j‖ − (δ_i + δ_j)``,
 robot–target and robot–punctual obstacle ``‖x_i − p‖ − δ_i`` (points have radius 0), and

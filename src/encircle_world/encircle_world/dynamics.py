@@ -8,8 +8,8 @@ The discrete model, shared with the agent's EKF prediction (this convention is a
   ``θ_{k+1} = wrap(θ_k + ω_k·dt + w_θ)``, ``w ~ N(0, Q)`` (3×3), θ wrapped to (−π, π].
 
 The noise w is drawn by the caller (the world, from the robot's "motion" stream) and added to
-the truth, not to the estimate (REFERENCE §11.1). Commands are first saturated to the robot's
-limits: a linear robot's speed norm to v_max (direction kept, REFERENCE §1.3 on eq. 20), a
+the truth, not to the estimate (docs/original_implementation.md §11.1). Commands are first saturated to the robot's
+limits: a linear robot's speed norm to v_max (direction kept, docs/original_implementation.md §1.3 on eq. 20), a
 unicycle's |v| ≤ v_max, |ω| ≤ ω_max and its lateral component dropped (eq. 3).
 """
 

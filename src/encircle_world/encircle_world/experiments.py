@@ -1,12 +1,12 @@
-"""The paper's experiments, one command each: ``encircle experiment NAME`` (REFERENCE §10.6, §10.7, §12).
+"""The paper's experiments, one command each: ``encircle experiment NAME`` (docs/original_implementation.md §10.6, §10.7, §12).
 
 | name | what | runs |
 |---|---|---|
-| ``fig5`` | robot 1's target-estimation error against N = 1..15 (Fig. 5, REFERENCE §10.6) | consensus core, per seed |
+| ``fig5`` | robot 1's target-estimation error against N = 1..15 (Fig. 5, docs/original_implementation.md §10.6) | consensus core, per seed |
 | ``table1`` | σ_x, σ_y of robot 1's consensus blocks before and after a consensus, N = 4 (Table I) | harness, per seed |
 | ``table2`` | the paper's metrics, five linear robots (Table II) | harness, ``table2_linear`` per seed |
 | ``table3`` | the same, mixed team (Table III) | harness, ``table3_mixed`` per seed |
-| ``fig7`` | linear and unicycle paths to a goal (Fig. 7, REFERENCE §10.7) | controller + dynamics, deterministic |
+| ``fig7`` | linear and unicycle paths to a goal (Fig. 7, docs/original_implementation.md §10.7) | controller + dynamics, deterministic |
 | ``loss`` | how the metrics degrade with radio packet loss 0, 10, 30, 50 % (beyond the paper) | harness, ``default`` per seed and loss |
 | ``safety`` | collisions and minimum clearance, every shipped scenario × both noise conventions (``safety.py``) | harness, per scenario, convention and seed |
 
@@ -53,19 +53,19 @@ LOSS_LEVELS = (0.0, 0.1, 0.3, 0.5)
 LOSS_SCENARIO = "default"
 DPI = 100
 
-# -- the paper's numbers (REFERENCE §12) ----------------------------------------------------------
+# -- the paper's numbers (docs/original_implementation.md §12) ----------------------------------------------------------
 
 FIG5_PAPER_MEAN_M = (0.131, 0.087, 0.075, 0.064, 0.057, 0.050, 0.047, 0.042, 0.042, 0.040, 0.038, 0.036, 0.034,
-                     0.033, 0.032)  # report macros, N = 1..15 (§12.2)
-FIG5_PATH_STEPS = 365  # the hand-clicked path is ≈ 365 steps long (§12.2)
-FIG5_SIGMA_M = {"reference": 0.1, "paper": 0.3}  # R_dist = 0.01·I (§10.6); the paper's σ_CAM
-TABLE1_PAPER = {  # (before σ_x, σ_y, after σ_x, σ_y) of robot 1's blocks (§12.3)
+                     0.033, 0.032)  # report macros, N = 1..15 (docs/original_implementation.md §12.2)
+FIG5_PATH_STEPS = 365  # the hand-clicked path is ≈ 365 steps long (docs/original_implementation.md §12.2)
+FIG5_SIGMA_M = {"reference": 0.1, "paper": 0.3}  # R_dist = 0.01·I (docs/original_implementation.md §10.6); the paper's σ_CAM
+TABLE1_PAPER = {  # (before σ_x, σ_y, after σ_x, σ_y) of robot 1's blocks (docs/original_implementation.md §12.3)
     "R1 (self)": (0.21, 0.22, 0.15, 0.15), "R2": (0.21, 0.22, 0.12, 0.11), "R3": (0.28, 0.27, 0.13, 0.12),
     "R4": (0.26, 0.25, 0.12, 0.12), "T": (0.22, 0.23, 0.13, 0.12)}
 METRIC_KEYS = ("mu_distance", "sigma_distance", "mu_angle", "sigma_angle")
 METRIC_LABELS = {"mu_distance": "μ_distance [m]", "sigma_distance": "σ_distance [m]", "mu_angle": "μ_angle [rad]",
                  "sigma_angle": "σ_angle [rad]"}
-TABLE_PAPER = {  # §12.4, R1..R5
+TABLE_PAPER = {  # docs/original_implementation.md §12.4, R1..R5
     "table2": {"mu_distance": (-0.017, 0.108, 0.057, 0.026, 0.037), "sigma_distance": (0.092, 0.163, 0.286, 0.066, 0.136),
                "mu_angle": (0.003, 0.028, -0.028, -0.014, 0.010), "sigma_angle": (0.135, 0.234, 0.138, 0.208, 0.159)},
     "table3": {"mu_distance": (-0.008, 0.041, 1.769, 0.714, 0.554), "sigma_distance": (0.134, 0.163, 1.397, 1.493, 1.146),
@@ -76,7 +76,7 @@ TABLE_SCENARIOS = {"table2": "table2_linear", "table3": "table3_mixed"}
 
 @dataclass(frozen=True)
 class Fig7Case:
-    """One Fig. 7 path: start (0, 0), goal (10, 10), dt 0.1 s, at most 50 steps (REFERENCE §10.7)."""
+    """One Fig. 7 path: start (0, 0), goal (10, 10), dt 0.1 s, at most 50 steps (docs/original_implementation.md §10.7)."""
 
     name: str
     dynamics: str
@@ -193,7 +193,7 @@ def fig5_target(step: int, steps: int) -> np.ndarray:
 
 
 def fig5_errors(n_robots: int, steps: int, sigma_m: float, rng: np.random.Generator) -> np.ndarray:
-    """Return robot 1's target error per step for a static team of N (REFERENCE §10.6).
+    """Return robot 1's target error per step for a static team of N (docs/original_implementation.md §10.6).
 
     Robots at U[0,1]², x̂ = x, P = I, a complete graph (R_c = 1e5) and one MDW round with
     w = 1/N (exact on a complete graph), camera noise N(0, σ²·I), faithful covariance.
@@ -287,7 +287,7 @@ def experiment_fig5(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[
         "# Fig. 5: target-estimation error against the number of robots", "",
         *rows, "",
         f"Ours: mean ± std over {len(runs)} seeds of robot 1's error ‖T̂ − T‖ averaged over a {steps}-step "
-        "figure-eight path. Set-up of the original script (REFERENCE §10.6): static robots at U[0,1]², "
+        "figure-eight path. Set-up of the original script (docs/original_implementation.md §10.6): static robots at U[0,1]², "
         "x̂ = x, P = I, complete graph, one MDW round (w = 1/N), faithful covariance. Noise convention: "
         "`reference` (the script's R_dist = 0.01·I, isotropic σ = 0.1 m); the σ = 0.3 m column uses the paper's "
         "stated σ_CAM instead.",
@@ -480,7 +480,7 @@ def experiment_table(name: str, seeds: int, jobs: int, tiny: bool, progress: boo
 
 
 def fig7_path(case: Fig7Case) -> np.ndarray:
-    """Return the positions after each step (S, 2), driven from the true state without a cell (REFERENCE §10.7)."""
+    """Return the positions after each step (S, 2), driven from the true state without a cell (docs/original_implementation.md §10.7)."""
     goal = np.array(FIG7_GOAL_M)
     kp = 1.0 / FIG7_DT_S
     x, heading = np.zeros(2), case.heading_rad
@@ -523,7 +523,7 @@ def experiment_fig7(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[
         *rows, "",
         f"Start (0, 0), goal {FIG7_GOAL_M}, dt {FIG7_DT_S} s, ω_max {FIG7_TURN_RATE_RADPS} rad/s, the controller of "
         "eq. 18–22 on the true state without a cell, integrated with the world's dynamics (eq. 1–2) without noise. "
-        "Paper values: the published Fig. 7 paths as re-simulated from the original rule in REFERENCE §10.7 "
+        "Paper values: the published Fig. 7 paths as re-simulated from the original rule in docs/original_implementation.md §10.7 "
         f"(the figure has no numbers). 7b's unweighted path swings down to y = {unweighted['min_y_m']:.2f} m "
         "(paper −5.14 m). Deterministic: "
         "no noise reaches these paths, so seeds do not apply (one run, std 0). Noise convention: none.",

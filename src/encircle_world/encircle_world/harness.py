@@ -1,6 +1,6 @@
 """The in-process harness: the world core and N agent cores in one loop, no ROS.
 
-It runs exactly the lockstep of ARCHITECTURE.md — sense, consensus rounds over an in-memory
+It runs exactly the lockstep of docs/architecture.md — sense, consensus rounds over an in-memory
 radio that obeys the world's link table, cell/plan/command, integrate — so a scenario and
 seed give the same trajectories here and through the ROS system. It is the fast path for
 many-seed experiments and for the tests that reproduce the paper.

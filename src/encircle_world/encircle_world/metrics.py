@@ -1,9 +1,9 @@
-"""The paper's metrics (§V-E, eq. 23; REFERENCE §9) plus safety figures, and ``metrics.json``.
+"""The paper's metrics (§V-E, eq. 23; docs/original_implementation.md §9) plus safety figures, and ``metrics.json``.
 
 Per step k the world calls ``record`` once, after integrating, with the truth at t_{k+1}.
 Pairing (``scenario.metrics.pairing``): ``same_time`` scores the robots at t_{k+1} against the
 target at t_{k+1}; ``one_step_offset`` against the target at t_k, as the reference's tables
-did (REFERENCE §3 snapshot aliasing, §11.14), for comparing with Tables II/III. Only live
+did (docs/original_implementation.md §3 snapshot aliasing, §11.14), for comparing with Tables II/III. Only live
 robots are scored; a robot is no longer scored from the step it fails.
 
 Definitions (T the true target, R the formation radius, ε its tolerance):
@@ -13,8 +13,8 @@ Definitions (T the true target, R the formation radius, ε its tolerance):
 * On-circle set S = {j : R − ε ≤ ‖x_j − T‖ ≤ R + ε} (eq. 17). If |S| ≥ 2, sort S by angle
   about T (counter-clockwise, ties by roster order); err_angle_j = Δ⁺ − Δ⁻ = (β − α) − (α − η)
   (eq. 23) with the counter-clockwise gaps to the successor and from the predecessor, each in
-  (0, 2π] (a zero gap counts 2π): the controller's convention (REFERENCE §7.4), not the
-  reference metric's shortest arcs (§11.14). With |S| = 2 both gaps are counter-clockwise, so
+  (0, 2π] (a zero gap counts 2π): the controller's convention (docs/original_implementation.md §7.4), not the
+  reference metric's shortest arcs (docs/original_implementation.md §11.14). With |S| = 2 both gaps are counter-clockwise, so
   the error is 2·Δ⁺ − 2π, zero only for antipodal robots. μ/σ_angle over the steps where
   j ∈ S and |S| ≥ 2.
 * σ is the sample standard deviation (ddof = 1); a statistic without enough samples is NaN

@@ -3,7 +3,7 @@
 Punctual obstacle motions:
 
 * ``static``: never moves.
-* ``random_walk`` (REFERENCE §10.2): a heading φ ~ U[0, 2π) is drawn from the obstacle's own
+* ``random_walk`` (docs/original_implementation.md §10.2): a heading φ ~ U[0, 2π) is drawn from the obstacle's own
   "obstacle" stream and held ``hold_steps`` steps, moving ``speed·dt`` per step. A step that
   would leave the map is clipped to the map edge and forces a new heading next step (as the
   reference's clip). Beyond the reference, a step whose segment would touch an extended
@@ -107,7 +107,7 @@ class PunctualObstacle:
                                          tree=shapely.STRtree(polys))
         self._extended = extended
         self._heading_rad = 0.0
-        self._held_steps = self.hold_steps  # forces a draw on the first step (§10.2)
+        self._held_steps = self.hold_steps  # forces a draw on the first step (docs/original_implementation.md §10.2)
         self._travelled_m = 0.0
         if self.motion == "path":
             if not spec.waypoints_m:
@@ -138,14 +138,14 @@ class PunctualObstacle:
             self._advance_random_walk(dt)
 
     def _advance_random_walk(self, dt: float) -> None:
-        if self._held_steps >= self.hold_steps:  # §10.2: new heading every hold_steps steps
+        if self._held_steps >= self.hold_steps:  # docs/original_implementation.md §10.2: new heading every hold_steps steps
             self._heading_rad = float(self._rng.uniform(0.0, 2.0 * math.pi))
             self._held_steps = 0
         self._held_steps += 1
         step = self.speed_mps * dt * np.array([math.cos(self._heading_rad), math.sin(self._heading_rad)])
         candidate = self.position + step
         clipped = np.clip(candidate, self._lo, self._hi)
-        if np.any(clipped != candidate):  # §10.2: clip to the map, redraw next step
+        if np.any(clipped != candidate):  # docs/original_implementation.md §10.2: clip to the map, redraw next step
             self._held_steps = self.hold_steps
         if self._extended.segment_hits(self.position, clipped):
             self._held_steps = self.hold_steps  # would enter an extended obstacle: stay put

@@ -55,7 +55,7 @@ MAX_FRAMES = 120  # the animation is subsampled to at most this many frames
 ANIMATION_FPS = 10
 ZOOM_MARGIN_M = 6.0  # the zoom panels show R + this around the target
 TARGET_MARKER = "*"
-HEADING_LENGTH_FACTOR = 5.0  # a unicycle's heading segment is 5δ long (REFERENCE §10.4)
+HEADING_LENGTH_FACTOR = 5.0  # a unicycle's heading segment is 5δ long (docs/original_implementation.md §10.4)
 STAGE_TITLES = {"raw": "raw cell (Voronoi ∩ disc $R_s$, eq. 6)", "encumbrance": "after encumbrance (body δ, eq. 13)",
                 "final": "final (uncertainty, motion, obstacles; eq. 10–14)"}
 

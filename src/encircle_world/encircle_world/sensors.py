@@ -1,4 +1,4 @@
-"""Sensors drawn from the truth: GPS fixes and camera detections (paper §II-A, REFERENCE §3).
+"""Sensors drawn from the truth: GPS fixes and camera detections (paper §II-A, docs/original_implementation.md §3).
 
 GPS: ``z = x + v``, ``v ~ N(0, R_GPS)`` from the robot's "gps" stream.
 

@@ -1,4 +1,4 @@
-"""The target's motion: a kinematic point along its path at constant speed (REFERENCE §10.1).
+"""The target's motion: a kinematic point along its path at constant speed (docs/original_implementation.md §10.1).
 
 Paths (``TargetSpec.path``):
 
@@ -16,7 +16,7 @@ Circles and figure-eights run ``laps`` times (fractions allowed). Parametric pat
 re-parametrised by arc length from a dense sampling, so the speed is constant to ~1e-6.
 The target holds its start point for ``start_delay_s`` and its end point after the path.
 It follows the constant speed exactly: the reference's per-segment step rounding
-(REFERENCE §2.5, §11.18) is not reproduced.
+(docs/original_implementation.md §2.5, §11.18) is not reproduced.
 """
 
 from __future__ import annotations

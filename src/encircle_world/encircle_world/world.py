@@ -1,9 +1,9 @@
-"""The world: the truth of one run, stepped in lockstep (ARCHITECTURE.md, REFERENCE §3).
+"""The world: the truth of one run, stepped in lockstep (docs/architecture.md, docs/original_implementation.md §3).
 
 One step k: ``sense()`` draws the GPS fixes, camera detections and link table of the truth at
 t_k (cached, so a second call in the same step returns the same readings); ``apply(commands)``
 saturates and integrates every live robot to t_{k+1} with process noise on the truth
-(eq. 1–2, REFERENCE §11.1), moves the target to its position at t_{k+1} and the punctual
+(eq. 1–2, docs/original_implementation.md §11.1), moves the target to its position at t_{k+1} and the punctual
 obstacles, advances the clock, computes the clearances and records the metrics.
 
 Randomness: one Generator per entity and stream (``entity_rng``): "motion", "gps" and
@@ -188,9 +188,9 @@ class World:
             linear = np.zeros(2) if cmd is None else cmd.linear_mps
             angular = 0.0 if cmd is None else cmd.angular_radps
             v, w = saturate_command(spec, linear, angular)
-            noise = None  # process_noise_on "estimate": the robot's EKF draws it (REFERENCE §4.2)
+            noise = None  # process_noise_on "estimate": the robot's EKF draws it (docs/original_implementation.md §4.2)
             if self._noise_on_truth:
-                noise = sample_gaussian(self._motion_rng[i], self._noise[i].process)  # §11.1: on the truth
+                noise = sample_gaussian(self._motion_rng[i], self._noise[i].process)  # docs/original_implementation.md §11.1: on the truth
             if spec.dynamics == "linear":
                 self._positions[n] = step_linear(self._positions[n], v, dt, noise)  # eq. 1
             else:

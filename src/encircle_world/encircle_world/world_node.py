@@ -1,6 +1,6 @@
 """The world node: the ``World`` core behind ROS 2 topics, stepping in lockstep with the robots.
 
-A thin adapter (ARCHITECTURE.md, "One time step k"), a state machine run by subscription
+A thin adapter (docs/architecture.md, "One time step k"), a state machine run by subscription
 callbacks and a 50 ms timer on the steady clock; no callback ever blocks.
 
 1. Start-up: wait (``start_timeout_s``) until every robot announced ready on

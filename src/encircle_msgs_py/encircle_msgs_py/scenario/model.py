@@ -18,7 +18,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-# Paper §II-A, §IV-A and REFERENCE_ALGORITHM.md §1.1.
+# Paper §II-A, §IV-A and docs/original_implementation.md §1.1.
 TARGET_SPEED_MPS = 20.0 / 3.6  # 5.556 m/s
 OBSTACLE_SPEED_MPS = 10.0 / 3.6  # 2.778 m/s
 
@@ -35,7 +35,7 @@ class Strict(BaseModel):
 
 
 class MapSpec(Strict):
-    """The rectangular map; everything must stay inside it (REFERENCE §1.1: ±50 m)."""
+    """The rectangular map; everything must stay inside it (docs/original_implementation.md §1.1: ±50 m)."""
 
     x_min_m: FiniteFloat = -50.0
     x_max_m: FiniteFloat = 50.0
@@ -56,7 +56,7 @@ class NoiseSpec(Strict):
 
     ``paper``: independent axes with the stated σ (σ_GPS 3 m, σ_model 0.5 m per step,
     σ_CAM 0.3 m). ``reference``: the original code's random covariances A·Aᵀ with
-    A_ij ~ U(−0.5, 0.5)·σ/3, drawn per robot from the seed (REFERENCE §1.3, §13).
+    A_ij ~ U(−0.5, 0.5)·σ/3, drawn per robot from the seed (docs/original_implementation.md §1.3, §13).
     Any σ left unset takes the convention's value.
     """
 
@@ -70,12 +70,11 @@ class NoiseSpec(Strict):
     """Prior σ of a unicycle's heading (P0 = I as in the paper §IV-A2)."""
     process_noise_on: Literal["truth", "estimate"] = "truth"
     """Where the process noise w ~ N(0, Q) enters. ``truth``: the world adds it to the true
-    motion (paper eq. 1–2, REFERENCE §11.1). ``estimate``: the truth executes the command
+    motion (paper eq. 1–2, docs/original_implementation.md §11.1). ``estimate``: the truth executes the command
     exactly and each robot adds w to its own EKF prediction, as the original code that made
-    the paper's figures did (REFERENCE §4.2). Unset: ``truth`` under ``reference`` noise
+    the paper's figures did (docs/original_implementation.md §4.2). Unset: ``truth`` under ``reference`` noise
     (σ ≈ 0.07 m per step) and ``estimate`` under ``paper`` noise, whose σ_model = 0.5 m per
-    step on the truth would be ~5 m/s of random motion that no cell can bound (README,
-    "Safety evidence")."""
+    step on the truth would be ~5 m/s of random motion that no cell can bound (docs/safety.md)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -149,7 +148,7 @@ class ParametricPath(Strict):
 
 
 class TargetSpec(Strict):
-    """The moving target: a kinematic point that ignores obstacles (REFERENCE §10.1)."""
+    """The moving target: a kinematic point that ignores obstacles (docs/original_implementation.md §10.1)."""
 
     path: Annotated[WaypointPath | ParametricPath, Field(discriminator="kind")]
     speed_mps: PositiveFloat = TARGET_SPEED_MPS
@@ -157,7 +156,7 @@ class TargetSpec(Strict):
 
 
 class PunctualObstacleSpec(Strict):
-    """A point obstacle: static, random walk (REFERENCE §10.2) or a scripted path."""
+    """A point obstacle: static, random walk (docs/original_implementation.md §10.2) or a scripted path."""
 
     id: Annotated[int, Field(ge=1, le=9999)]
     position_m: Point
@@ -190,7 +189,7 @@ class FormationSpec(Strict):
 
 
 class ConsensusSpec(Strict):
-    """Distributed WLS consensus (paper §III-B, §IV-C; REFERENCE §5)."""
+    """Distributed WLS consensus (paper §III-B, §IV-C; docs/original_implementation.md §5)."""
 
     method: Literal["mdw", "metropolis", "flooding"] = "mdw"
     """``flooding`` (beyond the paper): relay the step's measurements until every robot holds its
@@ -198,7 +197,7 @@ class ConsensusSpec(Strict):
     ``rounds``, ``warmup_rounds`` and ``covariance`` do not apply to it."""
     rounds: Annotated[int, Field(ge=0, le=1000)] = 50
     covariance: Literal["corrected", "faithful"] = "corrected"
-    """``faithful`` keeps the average-information covariance (|G|× too large, REFERENCE §11.3)."""
+    """``faithful`` keeps the average-information covariance (|G|× too large, docs/original_implementation.md §11.3)."""
     warmup_rounds: Annotated[int, Field(ge=0, le=1000)] = 10
     unseen_robot_inflation: Annotated[float, Field(ge=1.0)] = 5.0
     unseen_target_inflation: Annotated[float, Field(ge=1.0)] = 10.0
@@ -210,13 +209,13 @@ class CellSpec(Strict):
 
     coverage_factor: NonNegativeFloat = 3.0
     coverage_convention: Literal["paper", "reference"] = "reference"
-    """``paper``: λ = κ·√λmax (3σ); ``reference``: λ = √(κ·λmax) (REFERENCE §1.3). Unset in a
+    """``paper``: λ = κ·√λmax (3σ); ``reference``: λ = √(κ·λmax) (docs/original_implementation.md §1.3). Unset in a
     scenario: the noise convention's (the paper's σ with the paper's 3σ, the original code's
     covariances with its √3σ)."""
     compensate_moving_generators: bool = True
-    """Shift the target and dynamic obstacles by their largest one-step displacement (§11.8)."""
+    """Shift the target and dynamic obstacles by their largest one-step displacement (docs/original_implementation.md §11.8)."""
     body_compensation: Literal["scalar", "faithful_vector"] = "scalar"
-    """``faithful_vector`` reproduces the unicycle v_max vector bug (REFERENCE §6.2c, §11.5)."""
+    """``faithful_vector`` reproduces the unicycle v_max vector bug (docs/original_implementation.md §6.2c, §11.5)."""
     closing_radius_m: PositiveFloat | None = None
     """R_s; None means R_cam / 2."""
     detection_bound: bool = True
@@ -226,7 +225,7 @@ class CellSpec(Strict):
     paper's σ: the fused half-plane then flips and points anywhere). False: the paper's cell."""
     obstacle_margin: Literal["relative", "paper"] = "relative"
     """How far an extended obstacle is inflated. ``paper``: δ + λ_P + λ_CAM (§IV-D), with the
-    inflation scaled down in tenths while x̂ lies inside it (REFERENCE §6.5), which lets a
+    inflation scaled down in tenths while x̂ lies inside it (docs/original_implementation.md §6.5), which lets a
     robot with a large λ_P touch the obstacle. ``relative`` (beyond the paper): the outline is
     this step's camera view placed at x̂, so x̂'s error cancels: δ + λ_CAM + λ(Q) (the truth's
     drift over one step at κσ, when process noise is on the truth), and while x̂ is inside that
@@ -249,9 +248,9 @@ class PlannerSpec(Strict):
     xi: PositiveFloat = 10.0
     beyond_weight: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0e-2
     lost_threshold_m2: PositiveFloat = 1.0e3
-    """Search when λmax(C_T) exceeds this (REFERENCE §7.1 uses 1000 m² per axis)."""
+    """Search when λmax(C_T) exceeds this (docs/original_implementation.md §7.1 uses 1000 m² per axis)."""
     found_threshold_m2: PositiveFloat = 1.0e2
-    """Leave search only once λmax(C_T) falls below this (hysteresis, §11.11)."""
+    """Leave search only once λmax(C_T) falls below this (hysteresis, docs/original_implementation.md §11.11)."""
     search_hold_steps: Annotated[int, Field(ge=1)] = 21
     search_sigma_m: PositiveFloat = 1.0 / math.sqrt(2.0)
     search_near_max_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.95
@@ -286,14 +285,14 @@ class RadioSpec(Strict):
 
 
 class CameraSpec(Strict):
-    """The stereo camera: a 360° sensor (REFERENCE §3)."""
+    """The stereo camera: a 360° sensor (docs/original_implementation.md §3)."""
 
     occlusion: bool = True
-    """Hide detections behind extended obstacles (beyond the paper, ARCHITECTURE.md)."""
+    """Hide detections behind extended obstacles (beyond the paper, docs/architecture.md)."""
 
 
 class MetricsSpec(Strict):
-    """How the paper's metrics are computed (eq. 23; REFERENCE §9, §11.14)."""
+    """How the paper's metrics are computed (eq. 23; docs/original_implementation.md §9, §11.14)."""
 
     pairing: Literal["same_time", "one_step_offset"] = "same_time"
     distance_filter: Literal["in_range", "all"] = "in_range"

@@ -1,7 +1,7 @@
 """Seeded random streams and each robot's noise covariances, shared by world and robots.
 
 Both sides must agree bit for bit: the world draws sensor noise with these covariances and
-the robot's filter uses the same matrices (a consistent filter, REFERENCE §4.2). Every random
+the robot's filter uses the same matrices (a consistent filter, docs/original_implementation.md §4.2). Every random
 stream is a numpy Generator seeded from (scenario seed, stream, entity id), so one entity's
 draws never depend on how many others exist or in which order they run.
 """
@@ -45,7 +45,7 @@ class RobotNoise:
 
 
 def _random_spd(rng: np.random.Generator, scale: float) -> np.ndarray:
-    # REFERENCE §2.6: M = A·Aᵀ with A_ij = (U(0,1) − 0.5)·scale, column-major fill.
+    # docs/original_implementation.md §2.6: M = A·Aᵀ with A_ij = (U(0,1) − 0.5)·scale, column-major fill.
     a = (rng.random(4) - 0.5) * scale
     a = a.reshape(2, 2, order="F")
     return a @ a.T
@@ -62,14 +62,14 @@ def robot_noise(scenario: Scenario, robot_id: int) -> RobotNoise:
         gps = np.eye(2) * spec.gps_sigma_m**2
         cam = np.eye(2) * spec.camera_sigma_m**2
     else:
-        # REFERENCE §1.3: scales σ/3 and random A·Aᵀ matrices, drawn in the constructor's
+        # docs/original_implementation.md §1.3: scales σ/3 and random A·Aᵀ matrices, drawn in the constructor's
         # order (Q, [Q_θθ factor], R_gps, R_dist).
         rng = entity_rng(scenario.seed, "noise_matrices", robot_id)
         q_xy = _random_spd(rng, spec.model_sigma_m / 3.0)
         q_theta = spec.model_sigma_theta_rad**2 * rng.random()
         gps = _random_spd(rng, spec.gps_sigma_m / 3.0)
         cam = _random_spd(rng, spec.camera_sigma_m / 3.0)
-        # A·Aᵀ can be nearly singular (REFERENCE §11.16); a floor keeps the filter sane
+        # A·Aᵀ can be nearly singular (docs/original_implementation.md §11.16); a floor keeps the filter sane
         # without changing the typical matrix.
         floor = 1e-6
         q_xy = q_xy + floor * np.eye(2)

@@ -1,4 +1,4 @@
-# crowded: a stress scene with the paper's largest team (N_MAX = 15, REFERENCE §1.1).
+# crowded: a stress scene with the paper's largest team (N_MAX = 15, docs/original_implementation.md §1.1).
 #
 # 15 robots drawn by the generator near the target's start, each a unicycle with probability
 # 0.3 (the original's percentage_linear_dynamics = 0.7) and with δ, v_max / v_target drawn

@@ -3,14 +3,14 @@
 # Five robots (three linear, two unicycles) start in a loose group 6-15 m from the target:
 # four see it at once (R_c = 12 m), R5 is 14 m away and learns of it through R2 (6.7 m).
 # The target runs a 240 m waypoint loop at 20 km/h (paper §II-A), ≈ 43 s. On the way: three
-# static and two random-walk point obstacles (10 km/h, REFERENCE §10.2), all ≥ 8 m from the
+# static and two random-walk point obstacles (10 km/h, docs/original_implementation.md §10.2), all ≥ 8 m from the
 # target's path, and two extended obstacles, a thin wall and a box, both ≥ 6 m from it.
-# Numbers from the paper and the original code (REFERENCE §1.1): map ±50 m, dt 0.1 s,
+# Numbers from the paper and the original code (docs/original_implementation.md §1.1): map ±50 m, dt 0.1 s,
 # R = 3 m, ε = R/2, m = 50 consensus rounds, δ in [0.2, 0.4] m, 1 ≤ v_max / v_target ≤ 2.5,
 # ω_max 1.3 rad/s, R_c = R_cam = 12 m. Positions and paths are ours (the original clicks them).
 #
 # Noise convention `reference`: the original code's random A·Aᵀ covariances with scales σ/3
-# (REFERENCE §1.3), so the demo behaves like the paper's figures. Switch to `paper` for the
+# (docs/original_implementation.md §1.3), so the demo behaves like the paper's figures. Switch to `paper` for the
 # stated σ_GPS = 3 m, σ_model = 0.5 m, σ_CAM = 0.3 m.
 
 name: default

@@ -1,4 +1,4 @@
-# sweep_n: the paper's Fig. 5 experiment (§V-B1; REFERENCE §10.6, §12.2): target-estimation
+# sweep_n: the paper's Fig. 5 experiment (§V-B1; docs/original_implementation.md §10.6, §12.2): target-estimation
 # error of the consensus against the number of robots, N = 1..15.
 #
 # A generator of 15 linear robots in a 12 m × 4 m box 3-9 m from the target's start; a sweep

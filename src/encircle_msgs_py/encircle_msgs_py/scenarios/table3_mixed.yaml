@@ -1,11 +1,11 @@
-# table3_mixed: the setting of the paper's Table III (§V-E; REFERENCE §2, §12.4): five
+# table3_mixed: the setting of the paper's Table III (§V-E; docs/original_implementation.md §2, §12.4): five
 # robots, R = 3 m, no obstacles; same positions and target path as table2_linear.
 #
 # Robot types follow the script that produced the table (Scripts_for_report/show_metrics.m):
 # R1, R2 linear and R3, R4, R5 unicycles with fixed headings (the code draws them from
-# U[0, 2π)). The paper's text says R4, R5 unicycles and R3 linear (REFERENCE §1.3, last rows).
+# U[0, 2π)). The paper's text says R4, R5 unicycles and R3 linear (docs/original_implementation.md §1.3, last rows).
 # R3 is the slow one, v_max / v_target ≈ 1.05, the robot the table shows lagging most.
-# Noise convention `reference`; the tables' metric quirks as in table2_linear (REFERENCE §9).
+# Noise convention `reference`; the tables' metric quirks as in table2_linear (docs/original_implementation.md §9).
 
 name: table3_mixed
 description: Table III setting, R1-R2 linear, R3-R5 unicycles, R3 with v_max/v_target ≈ 1.05
