@@ -25,31 +25,7 @@ Definitions (T the true target, R the formation radius, ε its tolerance):
   contact onsets: a contact (kind, robot, other) that persists over consecutive steps counts
   once; each onset is listed in ``collision_events``.
 
-``metrics.json`` schema (schema_version 1; keys sorted, NaN/inf written as null)::
-
-    schema_version: 1
-    scenario: str                 # scenario name
-    seed: int
-    steps: int                    # recorded steps
-    duration_s: float             # sim time of the last recorded truth
-    noise_convention: "paper" | "reference"
-    process_noise_on: "truth" | "estimate"
-    pairing: "same_time" | "one_step_offset"
-    distance_filter: "in_range" | "all"
-    collisions: int               # contact onsets
-    collision_events: [{step, t_s, kind, robot_id, other_id, clearance_m}]
-        # kind: robot_robot | robot_target | robot_punctual | robot_extended;
-        # other_id: a robot id, 0 for the target, or an obstacle id
-    min_clearance_m: float|null   # robot to anything
-    min_robot_clearance_m: float|null
-    min_obstacle_clearance_m: float|null   # punctual or extended obstacles
-    time_to_encircle_s: float|null
-    failed_robots: [{robot_id, step}]    # declared failed at step (silent past the world's timeout)
-    rejoined_robots: [{robot_id, step}]  # live again from step (a restarted robot process)
-    live_at_end: [int]                   # the robots live at the end of the run
-    robots: {"<id>": {dynamics, mu_distance, sigma_distance, mu_angle, sigma_angle,
-                      steps_in_range, steps_on_circle}}
-        # steps_in_range: scored steps with ‖x − T‖ ≤ R_c; steps_on_circle: scored steps in S
+The ``metrics.json`` schema, every key with its meaning: docs/metrics.md (``SCHEMA_VERSION``).
 """
 
 from __future__ import annotations
@@ -194,7 +170,7 @@ class MetricsRecorder:
         self._active = active
 
     def summary(self) -> dict:
-        """Return the metrics.json content (schema in the module docstring)."""
+        """Return the metrics.json content (schema: docs/metrics.md)."""
         s = self.scenario
         robots = {
             str(i): {
