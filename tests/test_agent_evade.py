@@ -28,8 +28,8 @@ def test_mover_velocity_is_the_least_squares_slope_capped_at_the_top_speed():
 
 
 def test_precise_estimates_follow_a_corner_at_once():
-    # Default, reference noise, seed 14: estimates 5 cm off, the target turned from +y to −x onto a
-    # robot; a ten-sample fit still said +y two steps after the corner.
+    # Estimates 5 cm off (reference noise), the target turns from +y to −x onto a robot; a
+    # ten-sample fit would still say +y two steps after the corner.
     steps = np.arange(10.0)
     before = np.stack([np.zeros(8), TARGET_SPEED * 0.1 * steps[:8]], axis=1)
     after = before[-1] + np.array([[-TARGET_SPEED * 0.1, 0.0], [-2 * TARGET_SPEED * 0.1, 0.0]])
@@ -41,8 +41,8 @@ def test_precise_estimates_follow_a_corner_at_once():
 
 
 def test_mover_velocity_over_the_window_keeps_the_direction_of_noisy_estimates():
-    # Crowded, paper noise, seed 16: fused target estimates ~1 m off each step. Two of them give a
-    # velocity of any direction; the slope over the window points along the true motion.
+    # Fused target estimates ~1 m off each step (paper noise). Two of them give a velocity of any
+    # direction; the slope over the window points along the true motion.
     rng = np.random.default_rng(3)
     steps = np.arange(10.0)
     truth = np.stack([np.zeros(10), TARGET_SPEED * 0.1 * steps], axis=1)
@@ -184,7 +184,7 @@ def test_the_full_margin_holds_at_an_obstacles_corners_too():
 
 
 def test_the_avoidance_runs_in_the_closed_loop_and_its_horizon_switches_it_off():
-    """default, 30 % packet loss, seed 3 (where a unicycle once met the target after a corner).
+    """default, 30 % packet loss, seed 3: a run where a unicycle meets the target after a corner.
 
     The contact itself is not replayed: it needs the exact trajectory, and another machine's
     last-bit rounding gives another one (docs/architecture.md, Reproducibility). What holds on every machine
@@ -208,8 +208,8 @@ def test_the_avoidance_runs_in_the_closed_loop_and_its_horizon_switches_it_off()
 
 
 def test_the_truths_drift_is_covered_at_three_sigma_whatever_the_cells_convention():
-    # Crowded, reference noise, seed 10: √(3λ) covers 1.7σ of the drift, and a unicycle standing at
-    # a wall's margin was pushed 0.23 m past its 0.16 m drift margin in one step.
+    # √(3λ) covers 1.7σ of the drift, and a robot standing at a wall's margin meets that one-sided
+    # tail every step: the drift's margin must be 3σ whatever the cell's convention.
     from encircle_agent.agent import Agent
     from encircle_agent.cell import coverage_radius
     from encircle_msgs_py.scenario import load_scenario
@@ -227,8 +227,8 @@ def test_the_truths_drift_is_covered_at_three_sigma_whatever_the_cells_conventio
 
 
 def test_a_command_with_less_slack_than_the_buffer_is_replaced_by_one_with_more():
-    # Table3_mixed, reference noise, seed 18: +0.05 m of slack kept, and the next step's cell left
-    # no way out. With a buffer of one target step the robot looks for more room while it has it.
+    # A few centimetres of slack kept can leave no way out once the next step's cell is cut by a
+    # teammate. With a buffer of one target step the robot looks for more room while it has it.
     x = np.array([0.0, 0.0])
     target, velocity = np.array([1.0, 0.0]), np.array([-TARGET_SPEED, 0.0])  # from behind, along −x
     nominal = np.array([-TARGET_SPEED, 0.0])  # running ahead of it at its own speed: slack 1.0 − 0.75

@@ -102,8 +102,8 @@ def _agent_unsure_of_itself(detection_bound: bool) -> Agent:
 
 def test_a_fused_block_whose_margins_exceed_the_distance_gives_way_to_the_detection():
     # With the paper's σ a robot's own λ_P exceeds the spacing: the fused bisectors flip and the
-    # paper's cell shrinks to slivers through x̂ (crowded, paper noise, seed 6: a robot in the
-    # target's path could not move). The detections, relative to x̂, still give a valid cell.
+    # paper's cell shrinks to slivers through x̂, and a robot in the target's path cannot move.
+    # The detections, relative to x̂, still give a valid cell.
     fused_only = _agent_unsure_of_itself(detection_bound=False).diagnostics.cell.polygon
     agent = _agent_unsure_of_itself(detection_bound=True)
     cell = agent.diagnostics.cell.polygon
@@ -131,9 +131,9 @@ def _reach_toward_a_point_obstacle(margin: str) -> tuple[float, float]:
 
 
 def test_a_point_obstacle_is_seen_from_the_estimate_so_a_far_one_does_not_pin_the_robot():
-    # Crowded, paper noise, seed 16: a random-walk obstacle 12 m away, pulled by 2λ_P (eq. 11) past
-    # the robot, put a half-plane through x̂; with the target's it left a unicycle a sliver of cell
-    # in the target's path, and the target ran it down. Seen from x̂ only the camera's λ is left.
+    # A point obstacle 12 m away, pulled by 2λ_P (eq. 11) past the robot under paper noise, puts a
+    # half-plane through x̂; with the target's it can leave a unicycle a sliver of cell in the
+    # target's path. Seen from x̂ only the camera's λ is left.
     reach, closing = _reach_toward_a_point_obstacle("relative")
     assert reach > 2.0  # up to the bisector of x̂ and the obstacle pulled by λ_CAM = 0.9 m (and δ)
     assert reach < 0.5 * (7.0 - 0.9)

@@ -100,8 +100,8 @@ class Agent:
                             if scenario.noise.process_noise_on == "truth"
                             else np.zeros_like(np.asarray(self.noise.process, dtype=float)))
         # Its coverage at κσ whatever the cell's convention: √(3λ) covers 1.7σ, and a robot at an
-        # obstacle's margin meets that one-sided tail every step it stands there (crowded,
-        # reference noise, seed 10: a 0.23 m push past a 0.16 m drift margin). Scaled so that the
+        # obstacle's margin meets that one-sided tail every step it stands there, so sooner or
+        # later a push beyond a √(3λ) margin carries it into the obstacle. Scaled so that the
         # cell's coverage radius of the point obstacles' covariance includes the same κσ.
         drift_xy = self._drift_full[:2, :2]
         own = float(coverage_radius(drift_xy, scenario.cell.coverage_factor, scenario.cell.coverage_convention))
@@ -418,9 +418,9 @@ class Agent:
         x̂, and so is the unicycle's command (eq. 1), so for what only the camera sees (an
         obstacle) neither x̂'s error nor θ̂'s enters the cell: what is left is the camera
         noise and, with the process noise on the truth, one step of drift at κσ. Without
-        this, a point obstacle 12 m away with λ_P = 3.5 m (paper noise) flipped to x̂ and,
-        with the target's half-plane, pinned a unicycle in the target's path (crowded, paper
-        noise, seed 16).
+        this, a point obstacle far away is pulled past x̂ by 2λ_P (λ_P ≈ 3.5 m under paper
+        noise) and its half-plane, flipped through x̂, can leave a robot in the target's path
+        with no room to move.
         """
         return _camera_in_map(camera_cov, frame, heading) + self._drift_cov
 

@@ -41,10 +41,9 @@ class EvadeParams:
     horizon_steps: int
     slack_buffer_m: float = 0.0
     """The nominal command is kept only with at least this much slack, and the escape sought up
-    to it; the agent uses one step of the target, v_T·dt. Measured (table3_mixed, reference
-    noise, seed 18): a unicycle ahead of the target kept a command with +0.05 m of slack, the
-    next step a teammate's half-plane cut its speed to a third and no in-cell command was left
-    to get out of the way; with the buffer it turns off earlier."""
+    to it; the agent uses one step of the target, v_T·dt. A robot that keeps only a few
+    centimetres of slack can find, one step later, its speed cut by a teammate's half-plane and
+    no in-cell command left to get out of the way; with the buffer it turns off a step earlier."""
 
 
 @dataclass(frozen=True)
@@ -62,11 +61,10 @@ VELOCITY_WINDOW_STEPS = 10
 VELOCITY_NOISE_SHARE = 0.25
 """The fit takes the fewest recent estimates whose noise leaves a velocity error under this
 share of the mover's top speed. A velocity from two consecutive fused estimates ~1 m off
-(paper noise) points anywhere (crowded, paper noise, seed 16: a unicycle predicted the
-target passing beside it while it ran it down); one from ten lags a corner by half a second
-(default, reference noise, seed 14: estimates 5 cm off, the target turned onto a robot that
-predicted it going on straight). The slope of n samples with noise σ has error
-σ·√(12 / (n³ − n)) / dt."""
+(paper noise) points anywhere, so a robot may predict the target passing beside it while it
+comes straight on; one from ten estimates lags a corner by half a second, so with estimates a
+few centimetres off (reference noise) a robot predicts the target going on straight after it
+has turned toward it. The slope of n samples with noise σ has error σ·√(12 / (n³ − n)) / dt."""
 
 
 def velocity_samples(sigma_m: float, dt_s: float, max_speed_mps: float) -> int:

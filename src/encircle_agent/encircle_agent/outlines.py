@@ -2,9 +2,9 @@
 
 The paper builds each step's cell from that step's camera outline alone. Each vertex then
 carries fresh noise every step, and a robot that waits beside an obstacle draws, step after
-step, until one outline lies far enough off to let it in: measured in this project (crowded,
-paper noise, seed 1), a unicycle 0.36 m from a corner stepped 0.31 m nearer on two draws of
-2.4σ and 3.3σ in a row and touched it. Obstacles are static, and a robot knows its own
+step, until one outline lies far enough off to let it in: with σ_CAM = 0.3 m per vertex, two
+draws of 2σ–3σ in a row carry a robot waiting a few decimetres from a corner into it.
+Obstacles are static, and a robot knows its own
 motion (it sent the command), so it can average what it saw: each vertex is a Kalman filter
 in the robot's current frame (body for unicycles, map axes for linear robots), moved by the
 robot's own step, with the truth's drift as process noise and a floor that keeps about

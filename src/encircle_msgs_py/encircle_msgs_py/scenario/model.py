@@ -119,8 +119,9 @@ class RobotGeneratorSpec(Strict):
     target_path_clearance_m: NonNegativeFloat = 0.0
     """Keep every robot at least δ + this from the first ``target_path_lookahead_s`` of the
     target's path (0: only the target's start point is kept clear). A robot drawn on the path
-    just ahead of the target, boxed in by its teammates, has no way out (crowded, paper noise,
-    seed 11: a unicycle 3.2 m ahead, heading across the path)."""
+    just ahead of the target, boxed in by its teammates, has no way out: a unicycle heading
+    across the path cannot turn and clear it in the few tenths of a second before the target
+    arrives."""
     target_path_lookahead_s: NonNegativeFloat = 2.0
 
 
