@@ -100,8 +100,8 @@ class Agent:
                             if scenario.noise.process_noise_on == "truth"
                             else np.zeros_like(np.asarray(self.noise.process, dtype=float)))
         # Its coverage at κσ whatever the cell's convention: √(3λ) covers 1.7σ, and a robot at an
-        # obstacle's margin meets that one-sided tail every step it stands there (crowded,
-        # reference noise, seed 10: a 0.23 m push past a 0.16 m drift margin). Scaled so that the
+        # obstacle's margin meets that one-sided tail every step it stands there, so sooner or
+        # later a push beyond a √(3λ) margin carries it into the obstacle. Scaled so that the
         # cell's coverage radius of the point obstacles' covariance includes the same κσ.
         drift_xy = self._drift_full[:2, :2]
         own = float(coverage_radius(drift_xy, scenario.cell.coverage_factor, scenario.cell.coverage_convention))
@@ -182,7 +182,7 @@ class Agent:
             gps = None  # a fix that is not a number is no fix (the codecs never deliver one)
         if self._started:
             disturbance = None
-            if self.scenario.noise.process_noise_on == "estimate":  # REFERENCE §4.2
+            if self.scenario.noise.process_noise_on == "estimate":  # docs/original_implementation.md §4.2
                 disturbance = sample_gaussian(self._estimate_rng, self.noise.process)
             self.estimator.predict(self.last_command, self.dt_s, disturbance)
             self._outlines.move(command_input(self.spec.dynamics, self.last_command, self.dt_s))
@@ -246,7 +246,7 @@ class Agent:
         F, a = self.belief.local(self.robot_id, own_position, own_cov, self._measured)
         rounds = self.scenario.consensus.rounds
         if not self._started and not self._joined_mid_run:
-            # REFERENCE §3: a warm-up of consensus before the first motion; here as extra
+            # docs/original_implementation.md §3: a warm-up of consensus before the first motion; here as extra
             # rounds of the first step's consensus.
             rounds += self.scenario.consensus.warmup_rounds
         self._consensus.start(step, F, a, links.senders_to(self.robot_id), rounds)
@@ -418,9 +418,9 @@ class Agent:
         x̂, and so is the unicycle's command (eq. 1), so for what only the camera sees (an
         obstacle) neither x̂'s error nor θ̂'s enters the cell: what is left is the camera
         noise and, with the process noise on the truth, one step of drift at κσ. Without
-        this, a point obstacle 12 m away with λ_P = 3.5 m (paper noise) flipped to x̂ and,
-        with the target's half-plane, pinned a unicycle in the target's path (crowded, paper
-        noise, seed 16).
+        this, a point obstacle far away is pulled past x̂ by 2λ_P (λ_P ≈ 3.5 m under paper
+        noise) and its half-plane, flipped through x̂, can leave a robot in the target's path
+        with no room to move.
         """
         return _camera_in_map(camera_cov, frame, heading) + self._drift_cov
 

@@ -1,9 +1,9 @@
-"""The paper's metrics (§V-E, eq. 23; REFERENCE §9) plus safety figures, and ``metrics.json``.
+"""The paper's metrics (§V-E, eq. 23; docs/original_implementation.md §9) plus safety figures, and ``metrics.json``.
 
 Per step k the world calls ``record`` once, after integrating, with the truth at t_{k+1}.
 Pairing (``scenario.metrics.pairing``): ``same_time`` scores the robots at t_{k+1} against the
 target at t_{k+1}; ``one_step_offset`` against the target at t_k, as the reference's tables
-did (REFERENCE §3 snapshot aliasing, §11.14), for comparing with Tables II/III. Only live
+did (docs/original_implementation.md §3 snapshot aliasing, §11.14), for comparing with Tables II/III. Only live
 robots are scored; a robot is no longer scored from the step it fails.
 
 Definitions (T the true target, R the formation radius, ε its tolerance):
@@ -13,8 +13,8 @@ Definitions (T the true target, R the formation radius, ε its tolerance):
 * On-circle set S = {j : R − ε ≤ ‖x_j − T‖ ≤ R + ε} (eq. 17). If |S| ≥ 2, sort S by angle
   about T (counter-clockwise, ties by roster order); err_angle_j = Δ⁺ − Δ⁻ = (β − α) − (α − η)
   (eq. 23) with the counter-clockwise gaps to the successor and from the predecessor, each in
-  (0, 2π] (a zero gap counts 2π): the controller's convention (REFERENCE §7.4), not the
-  reference metric's shortest arcs (§11.14). With |S| = 2 both gaps are counter-clockwise, so
+  (0, 2π] (a zero gap counts 2π): the controller's convention (docs/original_implementation.md §7.4), not the
+  reference metric's shortest arcs (docs/original_implementation.md §11.14). With |S| = 2 both gaps are counter-clockwise, so
   the error is 2·Δ⁺ − 2π, zero only for antipodal robots. μ/σ_angle over the steps where
   j ∈ S and |S| ≥ 2.
 * σ is the sample standard deviation (ddof = 1); a statistic without enough samples is NaN
@@ -25,31 +25,7 @@ Definitions (T the true target, R the formation radius, ε its tolerance):
   contact onsets: a contact (kind, robot, other) that persists over consecutive steps counts
   once; each onset is listed in ``collision_events``.
 
-``metrics.json`` schema (schema_version 1; keys sorted, NaN/inf written as null)::
-
-    schema_version: 1
-    scenario: str                 # scenario name
-    seed: int
-    steps: int                    # recorded steps
-    duration_s: float             # sim time of the last recorded truth
-    noise_convention: "paper" | "reference"
-    process_noise_on: "truth" | "estimate"
-    pairing: "same_time" | "one_step_offset"
-    distance_filter: "in_range" | "all"
-    collisions: int               # contact onsets
-    collision_events: [{step, t_s, kind, robot_id, other_id, clearance_m}]
-        # kind: robot_robot | robot_target | robot_punctual | robot_extended;
-        # other_id: a robot id, 0 for the target, or an obstacle id
-    min_clearance_m: float|null   # robot to anything
-    min_robot_clearance_m: float|null
-    min_obstacle_clearance_m: float|null   # punctual or extended obstacles
-    time_to_encircle_s: float|null
-    failed_robots: [{robot_id, step}]    # declared failed at step (silent past the world's timeout)
-    rejoined_robots: [{robot_id, step}]  # live again from step (a restarted robot process)
-    live_at_end: [int]                   # the robots live at the end of the run
-    robots: {"<id>": {dynamics, mu_distance, sigma_distance, mu_angle, sigma_angle,
-                      steps_in_range, steps_on_circle}}
-        # steps_in_range: scored steps with ‖x − T‖ ≤ R_c; steps_on_circle: scored steps in S
+The ``metrics.json`` schema, every key with its meaning: docs/metrics.md (``SCHEMA_VERSION``).
 """
 
 from __future__ import annotations
@@ -194,7 +170,7 @@ class MetricsRecorder:
         self._active = active
 
     def summary(self) -> dict:
-        """Return the metrics.json content (schema in the module docstring)."""
+        """Return the metrics.json content (schema: docs/metrics.md)."""
         s = self.scenario
         robots = {
             str(i): {
