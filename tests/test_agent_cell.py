@@ -331,3 +331,20 @@ def test_two_robots_sharing_estimates_get_cells_that_never_overlap(a, b, cov_a, 
     cell_a = build_cell(a, cov_a, [Generator(b, cov_b, "robot")], [], p_a, with_diagnostics=False).polygon
     cell_b = build_cell(b, cov_b, [Generator(a, cov_a, "robot")], [], p_b, with_diagnostics=False).polygon
     assert cell_a.intersection(cell_b).area <= 1e-9
+
+
+def test_the_closed_form_largest_eigenvalue_agrees_with_lapack():
+    from encircle_agent.spectrum import largest_eigenvalue, largest_eigenvalues
+
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(500, 2, 2)) * rng.uniform(1e-4, 1e3, size=(500, 1, 1))
+    covs = a @ a.transpose(0, 2, 1)
+    expected = np.linalg.eigvalsh(covs)[:, -1]
+    np.testing.assert_allclose(largest_eigenvalues(covs), expected, rtol=1e-12, atol=0.0)
+    for c, e in zip(covs[:50], expected[:50], strict=True):
+        assert largest_eigenvalue(c) == pytest.approx(e, rel=1e-12)
+    # An asymmetric input is symmetrised first, as eigvalsh of 0.5 (C + Cᵀ).
+    c = np.array([[2.0, 1.0], [0.0, 1.0]])
+    assert largest_eigenvalue(c) == pytest.approx(np.linalg.eigvalsh(0.5 * (c + c.T))[-1], rel=1e-14)
+    assert np.isnan(coverage_radius(np.full((2, 2), np.nan), 3.0, "reference"))
+    assert coverage_radius(np.diag([np.inf, 1.0]), 3.0, "paper") == np.inf

@@ -36,6 +36,8 @@ import shapely
 from encircle_msgs_py.scenario.model import CellSpec, MapSpec, RobotSpec
 from shapely.geometry import LineString, MultiPolygon, Point, Polygon, box
 
+from .spectrum import largest_eigenvalue, largest_eigenvalues
+
 GeneratorKind = Literal["robot", "target", "obstacle"]
 
 GUARD_M = 1.0e-4
@@ -171,13 +173,19 @@ class _Degenerate(Exception):
 
 def coverage_radius(covariance: np.ndarray, factor: float, convention: str) -> np.ndarray:
     """Return λ(M) for one (2, 2) or a stack (K, 2, 2) of covariances (see the module docstring)."""
-    c = np.asarray(covariance, dtype=float)
-    sym = 0.5 * (c + np.swapaxes(c, -1, -2))
-    lam_max = np.clip(np.linalg.eigvalsh(sym)[..., -1], 0.0, None)
-    if convention == "paper":
-        return factor * np.sqrt(lam_max)
-    if convention == "reference":
-        return np.sqrt(factor * lam_max)
+    if np.shape(covariance) == (2, 2):  # the common case, in plain floats
+        lam = largest_eigenvalue(covariance)
+        lam = 0.0 if lam < 0.0 else lam  # NaN stays NaN
+        if convention == "paper":
+            return factor * math.sqrt(lam)
+        if convention == "reference":
+            return math.sqrt(factor * lam)
+    else:
+        lam_max = np.clip(largest_eigenvalues(covariance), 0.0, None)
+        if convention == "paper":
+            return factor * np.sqrt(lam_max)
+        if convention == "reference":
+            return np.sqrt(factor * lam_max)
     raise ValueError(f"coverage_convention: expected 'paper' or 'reference', got {convention!r}")
 
 

@@ -22,6 +22,7 @@ from encircle_msgs_py.scenario.model import FormationSpec, PlannerSpec
 from shapely.geometry import LineString, Point, Polygon
 
 from encircle_agent.centroid import weighted_centroid
+from encircle_agent.spectrum import largest_eigenvalues
 
 PlanMode = Literal["search", "reach", "keep"]
 
@@ -51,7 +52,7 @@ def largest_eigenvalue(covariance: np.ndarray) -> float:
     c = np.asarray(covariance, dtype=float).reshape(2, 2)
     if not np.isfinite(c).all():
         return math.inf
-    return float(np.linalg.eigvalsh(0.5 * (c + c.T))[-1])
+    return float(largest_eigenvalues(c))
 
 
 def unit(v: np.ndarray, default: np.ndarray | None = None) -> np.ndarray:
