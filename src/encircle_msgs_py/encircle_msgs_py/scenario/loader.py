@@ -194,9 +194,9 @@ def _tags(member: type[BaseModel]) -> tuple:
 class _Site:
     """What the schema says about one error location."""
 
-    def __init__(self, loc: tuple) -> None:
+    def __init__(self, loc: tuple, root: type[BaseModel] = Scenario) -> None:
         parts: list[str] = []
-        tp: Any = Scenario
+        tp: Any = root
         meta: list = []
         nullable = False
         for item in loc:
@@ -291,18 +291,18 @@ def _allowed_keys(site: _Site) -> str:
     return "(none)"
 
 
-def _pydantic_problem(err: dict) -> Problem:
-    """Return (field path, message) for one pydantic error."""
+def _pydantic_problem(err: dict, root: type[BaseModel] = Scenario) -> Problem:
+    """Return (field path, message) for one pydantic error of a ``root`` model (a Scenario by default)."""
     loc = tuple(err.get("loc", ()))
     kind = err.get("type", "")
     value = err.get("input")
     ctx = err.get("ctx") or {}
     if kind in ("extra_forbidden", "invalid_key"):
-        parent = _Site(loc[:-1])
-        site_path = _Site(loc).path if kind == "extra_forbidden" else parent.path
+        parent = _Site(loc[:-1], root)
+        site_path = _Site(loc, root).path if kind == "extra_forbidden" else parent.path
         what = "unknown key" if kind == "extra_forbidden" else f"key {_show(loc[-1] if loc else None)} is not a string"
         return site_path, f"{what}; allowed keys: {_allowed_keys(parent)}"
-    site = _Site(loc)
+    site = _Site(loc, root)
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         key = str(ctx.get("discriminator", "kind")).strip("'\"")
         path = f"{site.path}.{key}"
@@ -334,10 +334,12 @@ def _pydantic_problem(err: dict) -> Problem:
     return site.path, f"{_show(value)}: {err.get('msg', 'invalid')}; allowed: {_describe_site(site, nullable=True)}"
 
 
-def _problems_from_validation(label: str, exc: ValidationError, prefix: str = "") -> list[str]:
+def problems_from_validation(label: str, exc: ValidationError, prefix: str = "",
+                             root: type[BaseModel] = Scenario) -> list[str]:
+    """Return one ``<label>: <field path>: <what is wrong>; allowed: ...`` line per error of a ``root`` model."""
     lines = []
     for err in exc.errors():
-        path, message = _pydantic_problem(err)
+        path, message = _pydantic_problem(err, root)
         lines.append(f"{label}: {prefix}{path}: {message}")
     return lines
 
@@ -428,7 +430,7 @@ def _expand(label: str, sc: Scenario) -> Scenario:
         with np.errstate(all="ignore"):
             made, problems = _generate_robots(sc)
     except ValidationError as exc:
-        raise ScenarioError(_problems_from_validation(label, exc, prefix="robot_generator: robots: ")) from None
+        raise ScenarioError(problems_from_validation(label, exc, prefix="robot_generator: robots: ")) from None
     except (ValueError, OverflowError) as exc:
         raise ScenarioError([f"{label}: robot_generator: cannot draw robots ({exc}); allowed: a finite region and ranges"]) from None
     if problems:
@@ -447,7 +449,7 @@ def _validated(label: str, data: dict) -> Scenario:
     try:
         scenario = Scenario.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(_problems_from_validation(label, exc)) from None
+        raise ScenarioError(problems_from_validation(label, exc)) from None
     problems = validate_scenario(scenario)
     if problems:
         raise ScenarioError(_format(label, problems))

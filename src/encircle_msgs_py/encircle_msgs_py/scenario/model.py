@@ -1,9 +1,9 @@
 """The scenario schema: every field a scenario file may hold, with the paper's defaults.
 
-A scenario is the contract shared by the world and every robot: the world reads it to build
-the truth, each robot reads it to know its own body, its sensors' noise and the team roster.
-That is why it lives in ``encircle_msgs_py`` (which both may import) and not in the world
-package: a robot must never depend on the package that owns the truth.
+A scenario is the whole experiment: the world reads it to build the truth; a robot never
+sees it, only its own configuration cut from it (``encircle_msgs_py.robot_config``). Both
+live in ``encircle_msgs_py`` (which both sides may import) and not in the world package: a
+robot must never depend on the package that owns the truth.
 
 Models are pydantic v2, frozen, and forbid unknown keys, so a typo in a file is an error that
 names the field. Units are in the field names (``_m``, ``_s``, ``_mps``, ``_rad``, ``_radps``).
@@ -292,6 +292,22 @@ class CameraSpec(Strict):
     """Hide detections behind extended obstacles (beyond the paper, ARCHITECTURE.md)."""
 
 
+class DesignSpec(Strict):
+    """Design bounds the user sets for the robots: what they assume, never read from the truth.
+
+    A robot does not know how fast the target or a point obstacle really moves; it plans
+    with these bounds (cell compensation, mover avoidance, the cap of a mover's velocity
+    fit). A run whose truth exceeds them is outside the design envelope and says so in its
+    ``metrics.json`` and output (docs/robot_config.md).
+    """
+
+    assumed_target_max_speed_mps: NonNegativeFloat = TARGET_SPEED_MPS
+    """The target's top speed the robots assume: the paper's 20 km/h (§II-A)."""
+    assumed_obstacle_max_speed_mps: NonNegativeFloat = OBSTACLE_SPEED_MPS
+    """Every point obstacle's top speed the robots assume: 10 km/h, 0.278 m per 0.1 s step, the
+    speed of the dynamic obstacles in the original code's runs (the paper states none)."""
+
+
 class MetricsSpec(Strict):
     """How the paper's metrics are computed (eq. 23; REFERENCE §9, §11.14)."""
 
@@ -323,6 +339,7 @@ class Scenario(Strict):
     control: ControlSpec = ControlSpec()
     radio: RadioSpec = RadioSpec()
     camera: CameraSpec = CameraSpec()
+    design: DesignSpec = DesignSpec()
     metrics: MetricsSpec = MetricsSpec()
 
     @model_validator(mode="before")
