@@ -6,6 +6,7 @@ import math
 import numpy as np
 from encircle_agent.cell import CellParams, ObstacleShape, build_cell
 from encircle_agent.evade import EvadeParams, check_command, mover_velocity, velocity_samples
+from encircle_msgs_py.robot_config import robot_config
 from shapely.geometry import Point, Polygon, box
 
 TARGET_SPEED = 20.0 / 3.6
@@ -216,13 +217,13 @@ def test_the_truths_drift_is_covered_at_three_sigma_whatever_the_cells_conventio
 
     scenario = load_scenario("crowded", seed=10)
     assert scenario.noise.process_noise_on == "truth" and scenario.cell.coverage_convention == "reference"
-    agent = Agent(scenario, scenario.robot_ids[0])
+    agent = Agent(robot_config(scenario, scenario.robot_ids[0]))
     q = agent.noise.process[:2, :2]
     three_sigma = 3.0 * math.sqrt(np.linalg.eigvalsh(q).max())
     assert math.isclose(agent._cell_params.obstacle_uncertainty_m, three_sigma)
     seen = agent._seen_from_here(np.zeros((2, 2)), "map", None)  # a point obstacle's covariance
     assert math.isclose(float(coverage_radius(seen, 3.0, "reference")), three_sigma)
-    on_estimate = Agent(load_scenario("crowded", seed=10, overrides={"noise": {"convention": "paper"}}), 1)
+    on_estimate = Agent(robot_config(load_scenario("crowded", seed=10, overrides={"noise": {"convention": "paper"}}), 1))
     assert on_estimate._cell_params.obstacle_uncertainty_m == 0.0  # the truth is exact then
 
 

@@ -5,6 +5,7 @@ import pytest
 from encircle_agent.agent import Agent
 from encircle_agent.outlines import OutlineTracker
 from encircle_msgs_py.records import Detections, LinkTable, ObstacleOutline
+from encircle_msgs_py.robot_config import robot_config
 from encircle_msgs_py.scenario import load_scenario
 
 SQUARE = np.array([[2.0, -1.0], [4.0, -1.0], [4.0, 1.0], [2.0, 1.0]])  # relative to the robot
@@ -101,7 +102,7 @@ def test_the_agent_builds_its_cell_from_the_averaged_outline(memory):
     scenario = load_scenario("default", overrides={"noise": {"convention": "paper"},
                                                    "cell": {"outline_memory_steps": memory}})
     rid = scenario.robot_ids[0]
-    agent = Agent(scenario, rid)
+    agent = Agent(robot_config(scenario, rid))
     rng = np.random.default_rng(5)
     frame = "body" if agent.unicycle else "map"
     truth = SQUARE.copy()  # the agent never moves (no command yet: the first steps)

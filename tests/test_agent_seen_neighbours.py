@@ -15,6 +15,7 @@ import numpy as np
 from encircle_agent.agent import Agent
 from encircle_agent.cell import build_cell
 from encircle_msgs_py.records import Detection, Detections, GpsFix, LinkTable
+from encircle_msgs_py.robot_config import robot_config
 from encircle_msgs_py.scenario import load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
 
@@ -25,7 +26,7 @@ def _agent_with_wrong_consensus(shift_m: float, detection_bound: bool = True) ->
     """Robot 1 sees robot 2 1.2 m away; the consensus puts robot 2 ``shift_m`` farther, overconfident."""
     overrides = {"cell": {"detection_bound": detection_bound}}
     scenario = with_robot_count(load_scenario("table2_linear", overrides=overrides), 2)
-    agent = Agent(scenario, 1)
+    agent = Agent(robot_config(scenario, 1))
     x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
     rel = np.array([1.2, 0.0])
     links = LinkTable(0, 0.0, (1, 2), frozenset({(1, 2), (2, 1)}))
@@ -87,7 +88,7 @@ def _agent_unsure_of_itself(detection_bound: bool) -> Agent:
     """Robot 1 (P = 4 I: λ_P = 6 m with 3σ) sees robots 2 and 3 about 1.5 m away, left and right."""
     scenario = with_robot_count(load_scenario("table2_linear", overrides={
         "cell": {"detection_bound": detection_bound, "coverage_convention": "paper"}}), 3)
-    agent = Agent(scenario, 1)
+    agent = Agent(robot_config(scenario, 1))
     x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
     links = LinkTable(0, 0.0, (1, 2, 3), frozenset({(1, 2), (2, 1), (1, 3), (3, 1)}))
     gps = GpsFix(1, 0, 0.0, x1.copy(), 100.0 * np.eye(2))  # an uninformative fix: P stays ≈ P0 = I
@@ -118,7 +119,7 @@ def _reach_toward_a_point_obstacle(margin: str) -> tuple[float, float]:
     """Robot 1 (λ_P = 3 m: the prior, paper σ) sees a static point obstacle 7 m ahead; return its cell's reach and R_s."""
     overrides = {"noise": {"convention": "paper"}, "cell": {"obstacle_margin": margin}}
     scenario = with_robot_count(load_scenario("table2_linear", overrides=overrides), 2)
-    agent = Agent(scenario, 1)
+    agent = Agent(robot_config(scenario, 1))
     rel = np.array([7.0, 0.0])
     links = LinkTable(0, 0.0, (1,), frozenset())
     agent.begin_step(0, 0.0, None, Detections(1, 0, 0.0, (Detection("obstacle", 900, rel, 0.09 * np.eye(2), "map"),)), links)

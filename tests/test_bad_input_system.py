@@ -42,6 +42,7 @@ from encircle_msgs_py.records import (  # noqa: E402
     TargetEstimate,
 )
 from encircle_msgs_py.rejections import WARN_PERIOD_S  # noqa: E402
+from encircle_msgs_py.robot_config import robot_config  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import HarnessObserver, run_harness  # noqa: E402
@@ -207,7 +208,7 @@ class Garbage(Node):
                         Float64MultiArray(data=[1.0] * 7)]
         outsider = codecs.serialize_consensus_packet(ConsensusPacket(99, 5, 1, packet.entity_ids, packet.information,
                                                                      packet.information_vector))
-        stream(Float64MultiArray, topics.RADIO_CONSENSUS, consensus_qos(scenario),
+        stream(Float64MultiArray, topics.RADIO_CONSENSUS, consensus_qos(robot_config(scenario, scenario.robot_ids[0])),
                fuzzed(typed, lambda m: codecs.decode_consensus_packet(m, ids), rng)
                + wrong_layout + [outsider, raw[:-8], raw[:30], raw + b"\x00" * 8, b"", b"\x00\x01\x00\x00" + bytes(64)]
                + [bytes(rng.integers(0, 256, int(rng.integers(1, 200)), dtype=np.uint8)) for _ in range(8)]
@@ -277,7 +278,7 @@ def run_system(scenario, out, context, garbage: bool, corrupt=None):
     """Run world + robots (+ garbage) on one executor; return (world, robots, garbage, finished, wall s)."""
     sim = Parameter("use_sim_time", value=True)
     world = WorldNode(scenario, context=context, parameter_overrides=[sim, Parameter("out", value=str(out))])
-    robots = [RobotNode(i, scenario, context=context, parameter_overrides=[sim]) for i in scenario.robot_ids]
+    robots = [RobotNode(robot_config(scenario, i), context=context, parameter_overrides=[sim]) for i in scenario.robot_ids]
     if corrupt is not None:
         corrupt(robots)
     executor = make_executor(context=context)
@@ -360,7 +361,7 @@ def test_a_flood_on_one_topic_leaves_the_others_warnings_alone():
     domain = 1 + (int(os.environ.get("ROS_DOMAIN_ID", "0")) + 50) % 200
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
     scenario = tiny_scenario()
-    robot = RobotNode(1, scenario, context=ctx)
+    robot = RobotNode(robot_config(scenario, 1), context=ctx)
     lines: list[str] = []
     robot.rejections._warn = lines.append
     robot.rejections.period_s = 600.0  # the flood may outlast 5 s on a loaded machine

@@ -24,6 +24,7 @@ pytest.importorskip("rclpy")
 
 from encircle_agent.agent import Agent  # noqa: E402
 from encircle_msgs_py.records import GpsFix  # noqa: E402
+from encircle_msgs_py.robot_config import robot_config  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
@@ -226,7 +227,7 @@ def test_a_restarted_robot_rejoins_from_its_prior_and_the_run_goes_on(tmp_path, 
 
     # The new process's EKF restarted from the prior: its first estimate has the covariance of
     # P0 = I after one GPS update, whatever the fix (linear robot), unlike the old process's.
-    fresh = Agent(scenario, 3)
+    fresh = Agent(robot_config(scenario, 3))
     fresh.estimator.update_gps(GpsFix(3, 0, 0.0, np.zeros(2), fresh.noise.gps))
     expected = fresh.estimator.position_covariance
     stamps = {round(stamp / 1e8): m for topic, stamp, m in read_recording(out, {"/robot_3/estimate"})}

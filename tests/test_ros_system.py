@@ -20,6 +20,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from encircle_agent.robot_node import ConsensusInbox, RobotNode, make_executor, spin_until  # noqa: E402
+from encircle_msgs_py.robot_config import RobotConfig, robot_config  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
@@ -52,6 +53,11 @@ OFF_GRID_NS = 123  # the stamp of every malformed message the probe sends
 
 def tiny_scenario(n_robots: int = 3, **overrides):
     return with_robot_count(load_scenario("default", overrides={**TINY, **overrides}), n_robots)
+
+
+def shipped_config(scenario, robot_id: int) -> RobotConfig:
+    """Return a robot's config as the launcher ships it: written to YAML and read back."""
+    return RobotConfig.from_yaml(robot_config(scenario, robot_id).to_yaml())
 
 
 def _probe_qos(durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
@@ -147,7 +153,7 @@ def run_system(scenario, out, context, with_probe: bool = True, round_timeout_s:
     sim = Parameter("use_sim_time", value=True)
     world = WorldNode(scenario, context=context, parameter_overrides=[
         sim, Parameter("out", value=str(out)), Parameter("command_timeout_s", value=command_timeout_s)])
-    robots = [RobotNode(i, scenario, own_inbox=not shared_inbox, context=context, parameter_overrides=[
+    robots = [RobotNode(shipped_config(scenario, i), own_inbox=not shared_inbox, context=context, parameter_overrides=[
         sim, Parameter("round_timeout_s", value=round_timeout_s)]) for i in scenario.robot_ids]
     if shared_inbox:
         ConsensusInbox(robots)
@@ -358,7 +364,7 @@ def test_a_robot_declared_failed_rejoins_when_it_comes_back(other_domain, tmp_pa
     sim = Parameter("use_sim_time", value=True)
     world = WorldNode(scenario, context=other_domain, parameter_overrides=[
         sim, Parameter("out", value=str(tmp_path)), Parameter("command_timeout_s", value=1.0)])
-    robots = [RobotNode(i, scenario, context=other_domain, parameter_overrides=[
+    robots = [RobotNode(shipped_config(scenario, i), context=other_domain, parameter_overrides=[
         sim, Parameter("round_timeout_s", value=0.1), Parameter("rejoin_hold_steps", value=3)])
         for i in scenario.robot_ids]
     executor = make_executor(context=other_domain)
@@ -373,7 +379,7 @@ def test_a_robot_declared_failed_rejoins_when_it_comes_back(other_domain, tmp_pa
         if comeback == "new_node":
             silent.destroy_node()
             nodes.remove(silent)
-            fresh = RobotNode(silent.robot_id, scenario, context=other_domain, parameter_overrides=[
+            fresh = RobotNode(shipped_config(scenario, silent.robot_id), context=other_domain, parameter_overrides=[
                 sim, Parameter("round_timeout_s", value=0.1), Parameter("rejoin_hold_steps", value=3)])
             nodes.append(fresh)
             assert fresh.incarnation_s != silent.incarnation_s

@@ -9,7 +9,9 @@ drives them from its subscriptions):
 2. ``consensus_packet`` / ``consensus_absorb`` — once per round, until ``consensus_finished``;
 3. ``finish_step`` — safe cell, planner and controller; returns the command and a report.
 
-The agent sees only its own command, GPS fix, detections and what its radio delivered.
+The agent is built from its own configuration only (``encircle_msgs_py.robot_config``: its
+body, noise, random streams, the team manifest, the mission and the design bounds) and sees
+only its own command, GPS fix, detections and what its radio delivered.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from encircle_msgs_py.records import (
     LinkTable,
     TargetEstimate,
 )
-from encircle_msgs_py.scenario import Scenario, entity_rng, robot_noise
+from encircle_msgs_py.robot_config import RobotConfig
 from encircle_msgs_py.scenario.noise import sample_gaussian
 from shapely.geometry import Point, Polygon
 
@@ -62,52 +64,53 @@ class StepDiagnostics:
 class Agent:
     """The pure-core robot: owns its estimator, belief, consensus, planner and controller."""
 
-    def __init__(self, scenario: Scenario, robot_id: int) -> None:
-        self.scenario = scenario
-        self.robot_id = robot_id
-        self.spec = scenario.robot(robot_id)
-        self.roster = scenario.robot_ids
-        self.dt_s = scenario.dt_s
-        self.noise = robot_noise(scenario, robot_id)
+    def __init__(self, config: RobotConfig) -> None:
+        self.config = config
+        mission = config.mission
+        self.robot_id = robot_id = config.robot_id
+        self.spec = config.robot
+        self.roster = config.team.ids
+        self.dt_s = mission.dt_s
+        self.noise = config.noise.robot_noise()
         # The raw and body-only cells (Fig. 6) cost two extra cell builds; off unless asked.
         self.keep_cell_diagnostics = False
         self.unicycle = self.spec.dynamics == "unicycle"
-        self.flooding = scenario.consensus.method == "flooding"
+        self.flooding = mission.consensus.method == "flooding"
         self._consensus: WlsConsensus | FloodingConsensus = (
-            FloodingConsensus(robot_id, self.roster, scenario.consensus) if self.flooding
-            else WlsConsensus(robot_id, self.roster, scenario.consensus))
-        self._target_speed_mps = scenario.target.speed_mps
-        self._obstacle_speeds = {o.id: (o.speed_mps if o.motion != "static" else 0.0)
-                                 for o in scenario.punctual_obstacles}
-        m = scenario.map
-        closing = scenario.cell.closing_radius_m or self.spec.camera_range_m / 2.0
+            FloodingConsensus(robot_id, self.roster, mission.consensus) if self.flooding
+            else WlsConsensus(robot_id, self.roster, mission.consensus))
+        # The target's true speed is the world's: the robot bounds it by the user's design bound.
+        self._target_speed_mps = config.design.assumed_target_max_speed_mps
+        m = mission.map
+        cell = mission.cell
+        closing = cell.closing_radius_m or self.spec.camera_range_m / 2.0
         self._cell_params = CellParams(
-            coverage_factor=scenario.cell.coverage_factor,
-            coverage_convention=scenario.cell.coverage_convention,
+            coverage_factor=cell.coverage_factor,
+            coverage_convention=cell.coverage_convention,
             closing_radius_m=closing,
             body_radius_m=self.spec.radius_m,
             max_speed_mps=self.spec.max_speed_mps,
             dt_s=self.dt_s,
-            body_compensation=scenario.cell.body_compensation if self.unicycle else "scalar",
+            body_compensation=cell.body_compensation if self.unicycle else "scalar",
             max_turn_rate_radps=self.spec.max_turn_rate_radps,
-            compensate_moving_generators=scenario.cell.compensate_moving_generators,
+            compensate_moving_generators=cell.compensate_moving_generators,
             map_bounds=(m.x_min_m, m.y_min_m, m.x_max_m, m.y_max_m),
-            obstacle_uncertainty_m=self._obstacle_uncertainty(scenario),
-            retreat_from_margin=scenario.cell.retreat_from_margin,
+            obstacle_uncertainty_m=self._obstacle_uncertainty(),
+            retreat_from_margin=cell.retreat_from_margin,
         )
         # The truth's one-step drift (eq. 1–2 noise) that the robot's own motion model does not know.
         self._drift_full = (np.asarray(self.noise.process, dtype=float).copy()
-                            if scenario.noise.process_noise_on == "truth"
+                            if mission.noise.process_noise_on == "truth"
                             else np.zeros_like(np.asarray(self.noise.process, dtype=float)))
         # Its coverage at κσ whatever the cell's convention: √(3λ) covers 1.7σ, and a robot at an
         # obstacle's margin meets that one-sided tail every step it stands there (crowded,
         # reference noise, seed 10: a 0.23 m push past a 0.16 m drift margin). Scaled so that the
         # cell's coverage radius of the point obstacles' covariance includes the same κσ.
         drift_xy = self._drift_full[:2, :2]
-        own = float(coverage_radius(drift_xy, scenario.cell.coverage_factor, scenario.cell.coverage_convention))
-        scale = (self._drift_margin(scenario) / own) ** 2 if own > 0.0 else 0.0
+        own = float(coverage_radius(drift_xy, cell.coverage_factor, cell.coverage_convention))
+        scale = (self._drift_margin() / own) ** 2 if own > 0.0 else 0.0
         self._drift_cov = scale * drift_xy
-        horizon = int(round(scenario.control.target_avoidance_horizon_s / self.dt_s))
+        horizon = int(round(mission.control.target_avoidance_horizon_s / self.dt_s))
         self._evade = EvadeParams(self.unicycle, self.spec.max_speed_mps, self.spec.max_turn_rate_radps,
                                   self.dt_s, horizon, self._target_speed_mps * self.dt_s) if horizon > 0 else None
         self.reset()
@@ -115,25 +118,26 @@ class Agent:
     # -- life cycle -------------------------------------------------------------------------
 
     def reset(self) -> None:
-        """Start from the prior: the scenario pose with P0 = I, nothing known of the others."""
+        """Start from the prior: the configured start pose with P0 = I, nothing known of the others."""
+        mission = self.config.mission
         self.estimator = make_estimator(
             self.spec.dynamics,
             np.asarray(self.spec.position_m, dtype=float),
             self.spec.heading_rad,
             self.noise,
-            self.scenario.noise.heading_prior_sigma_rad,
+            mission.noise.heading_prior_sigma_rad,
         )
-        self.belief = Belief(self.roster, self.scenario.consensus)
+        self.belief = Belief(self.roster, mission.consensus)
         self.planner = Planner(
-            self.scenario.planner,
-            self.scenario.formation,
+            mission.planner,
+            mission.formation,
             self.spec.comm_range_m,
-            entity_rng(self.scenario.seed, "agent", self.robot_id),
+            self.config.random_streams.planner.generator(),
         )
         self.last_command: Command | None = None
-        self._estimate_rng = entity_rng(self.scenario.seed, "estimate_motion", self.robot_id)
+        self._estimate_rng = self.config.random_streams.estimate_motion.generator()
         heading_drift = float(self._drift_full[2, 2]) if self.unicycle else 0.0
-        self._outlines = OutlineTracker(self.unicycle, self.scenario.cell.outline_memory_steps,
+        self._outlines = OutlineTracker(self.unicycle, mission.cell.outline_memory_steps,
                                         self._drift_full[:2, :2], heading_drift)
         # id → z, C (for the cell), top speed, σ of z in the map frame (for the velocity fit)
         self._moving_obstacles: dict[int, tuple[np.ndarray, np.ndarray, float, float]] = {}
@@ -160,7 +164,7 @@ class Agent:
     def join_mid_run(self, hold_steps: int) -> None:
         """Prepare to join a run in progress (a restarted robot) from the prior, before the first step.
 
-        The EKF starts from the prior (the scenario pose, P0) wherever the robot now is, so the
+        The EKF starts from the prior (its configured start pose, P0) wherever the robot now is, so the
         robot stands still for ``hold_steps`` steps while its GPS updates pull the estimate to
         where it is; its first consensus has no warm-up rounds (the team has none to match).
         """
@@ -182,7 +186,7 @@ class Agent:
             gps = None  # a fix that is not a number is no fix (the codecs never deliver one)
         if self._started:
             disturbance = None
-            if self.scenario.noise.process_noise_on == "estimate":  # REFERENCE §4.2
+            if self.config.mission.noise.process_noise_on == "estimate":  # REFERENCE §4.2
                 disturbance = sample_gaussian(self._estimate_rng, self.noise.process)
             self.estimator.predict(self.last_command, self.dt_s, disturbance)
             self._outlines.move(command_input(self.spec.dynamics, self.last_command, self.dt_s))
@@ -205,7 +209,7 @@ class Agent:
             if not (np.all(np.isfinite(z)) and np.all(np.isfinite(c))):
                 continue  # a detection that is not a number tells nothing
             if det.kind == "obstacle":
-                speed = self._obstacle_speeds.get(det.entity_id, 0.0)
+                speed = self._obstacle_max_speed_mps(det)
                 sigma = _sigma(c)  # z's error in the map frame, x̂'s included
                 relative = self._cell_params.obstacle_uncertainty_m is not None
                 if relative:  # cell.obstacle_margin: relative, as the outlines (see _seen_from_here)
@@ -235,7 +239,7 @@ class Agent:
         self.stage_s["ekf"] = t1 - t0
         own_position, own_cov = position, self.estimator.position_covariance
         if lost:  # tell the others nothing of itself rather than a non-finite block
-            own_position, own_cov = np.zeros(2), self.scenario.consensus.saturation_m2 * np.eye(2)
+            own_position, own_cov = np.zeros(2), self.config.mission.consensus.saturation_m2 * np.eye(2)
         if self.flooding:
             idx, F, a = self.belief.measured(self.robot_id, own_position, own_cov, self._measured)
             self._consensus.start(step, [self.belief.entity_ids[k] for k in idx.tolist()], F, a, links,
@@ -244,11 +248,11 @@ class Agent:
             self.stage_s["consensus"] += self.clock() - t1
             return
         F, a = self.belief.local(self.robot_id, own_position, own_cov, self._measured)
-        rounds = self.scenario.consensus.rounds
+        rounds = self.config.mission.consensus.rounds
         if not self._started and not self._joined_mid_run:
             # REFERENCE §3: a warm-up of consensus before the first motion; here as extra
             # rounds of the first step's consensus.
-            rounds += self.scenario.consensus.warmup_rounds
+            rounds += self.config.mission.consensus.warmup_rounds
         self._consensus.start(step, F, a, links.senders_to(self.robot_id), rounds)
         self._started = True
         self.stage_s["consensus"] += self.clock() - t1
@@ -335,7 +339,7 @@ class Agent:
             k = index[j]
             self._bound_by(generators, j, fused.positions[k], fused.covariances[k], "robot", position, pos_cov)
         target_bounds = False
-        if TARGET_ID in self._measured or _known(target_cov, self.scenario.planner.lost_threshold_m2):
+        if TARGET_ID in self._measured or _known(target_cov, self.config.mission.planner.lost_threshold_m2):
             if np.linalg.norm(target_pos - position) <= self.spec.comm_range_m:
                 target_bounds = True
                 self._bound_by(generators, TARGET_ID, target_pos, target_cov, "target", position, pos_cov,
@@ -367,11 +371,11 @@ class Agent:
             mode, goal = plan.mode, plan.goal_m
             t3 = self.clock()
             self.stage_s["planning"] = t3 - t2
-            kp = self.scenario.kp_per_s
+            kp = self.config.mission.kp_per_s
             if self.unicycle:
                 v, w = unicycle_velocity(position, heading, goal, self.spec.max_speed_mps,
                                          self.spec.max_turn_rate_radps, kp, self.dt_s, cell.polygon,
-                                         self.scenario.control.unicycle_speed_weighting)
+                                         self.config.mission.control.unicycle_speed_weighting)
                 linear, angular = np.array([v, 0.0]), float(w)
             else:
                 linear = linear_velocity(position, goal, self.spec.max_speed_mps, kp)
@@ -395,21 +399,31 @@ class Agent:
         self.stage_s["control"] = self.clock() - t3
         return command, report
 
-    def _obstacle_uncertainty(self, scenario: Scenario) -> float | None:
+    def _obstacle_max_speed_mps(self, detection: Detection) -> float:
+        """Return the top speed to assume for a detected point obstacle (the cell's shift, avoidance, fit cap).
+
+        The robot cannot know which point obstacles move or how fast: every one is bounded by
+        the user's ``design.assumed_obstacle_max_speed_mps``. This is the one seam where the
+        robot's own judgement of an obstacle (a tracker that tells a standing one) enters.
+        """
+        return self.config.design.assumed_obstacle_max_speed_mps
+
+    def _obstacle_uncertainty(self) -> float | None:
         """Return the extended obstacles' margin besides δ + λ_CAM (``cell.obstacle_margin``).
 
         ``relative``: the outline is seen from x̂ this step, so only the truth's own drift over
         the step is left (``_drift_margin``), and nothing when the process noise is on the estimate.
         """
-        if scenario.cell.obstacle_margin == "paper":
+        if self.config.mission.cell.obstacle_margin == "paper":
             return None
-        return self._drift_margin(scenario)
+        return self._drift_margin()
 
-    def _drift_margin(self, scenario: Scenario) -> float:
+    def _drift_margin(self) -> float:
         """Return the truth's one-step drift at κσ, κ·√λmax(Q_xy) (0 with the process noise on the estimate)."""
-        if scenario.noise.process_noise_on != "truth":
+        mission = self.config.mission
+        if mission.noise.process_noise_on != "truth":
             return 0.0
-        return float(coverage_radius(self.noise.process[:2, :2], scenario.cell.coverage_factor, "paper"))
+        return float(coverage_radius(self.noise.process[:2, :2], mission.cell.coverage_factor, "paper"))
 
     def _seen_from_here(self, camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:
         """Return the covariance of an obstacle's detection relative to x̂: the camera's, plus the truth's drift.
@@ -446,7 +460,7 @@ class Agent:
         detection, which does not flip, stands in for it.
         """
         fused = Generator(z, cov, kind, max_step_m=max_step_m)
-        seen = self._seen.get(entity) if self.scenario.cell.detection_bound else None
+        seen = self._seen.get(entity) if self.config.mission.cell.detection_bound else None
         if seen is None:
             generators.append(fused)
             return
@@ -491,7 +505,7 @@ class Agent:
         """
         movers, velocities, safe = [], [], []
         if target_pos is not None:
-            seen = self._seen.get(TARGET_ID) if self.scenario.cell.detection_bound else None
+            seen = self._seen.get(TARGET_ID) if self.config.mission.cell.detection_bound else None
             z, lam = target_pos, self._pull(pos_cov) + self._pull(target_cov)
             if seen is not None and self._pull(seen[1]) < lam:
                 z, lam = seen[0], self._pull(seen[1])

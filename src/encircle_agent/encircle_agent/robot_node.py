@@ -10,7 +10,7 @@ the steady clock; no callback ever blocks.
    matched with every robot (publishers and subscriptions; with the live robots of the link
    table once one arrived) and the world's topics are matched. A process whose first link
    table shows a run in progress (a restarted robot) keeps announcing: the world takes it
-   back from its next step. Its EKF starts from the prior (the scenario pose, P0), so it
+   back from its next step. Its EKF starts from the prior (its configured pose, P0), so it
    stands still for ``rejoin_hold_steps`` steps (default 10) while GPS pulls the estimate to
    where it is, and its first consensus has no warm-up rounds. A live process that finds itself
    missing from a link table (the world declared it failed: it stalled past the command
@@ -34,9 +34,13 @@ the steady clock; no callback ever blocks.
    world input while idle (twice that before the first input), with exit status 1 and the
    error "no input from the world for N s (the world process is gone or stuck); exiting".
 
-Run one robot: ``python -m encircle_agent.robot_node --ros-args -p robot_id:=1 -p
-scenario:=<path|name>`` (or ``ros2 run encircle_agent robot_node ...``); every robot of the
-scenario in one process and one executor: add ``--all``; some of them: ``--ids 1,2,3``.
+A robot knows only its own configuration (``encircle_msgs_py.robot_config``). Run one robot:
+``python -m encircle_agent.robot_node --ros-args -p config:=<run>/robot_configs/robot_1.yaml``
+(what ``encircle run`` does; or ``ros2 run encircle_agent robot_node ...``). By hand from a
+scenario: ``-p robot_id:=1 -p scenario:=<path|name> [-p seed:=K]``: the node cuts the robot's
+configuration from it and drops the scenario at once. Several robots in one process and one
+executor: ``--ids 1,2,3`` or ``--all`` (every robot of the scenario, or every config file of
+the folder ``-p config:=<run>/robot_configs``).
 Several robots in one process share one ``/radio/consensus`` subscription
 (``ConsensusInbox``): each packet is taken from DDS once and handed to every node of the
 process but its sender, instead of once per node.
@@ -50,13 +54,21 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from encircle_msgs_py.codecs import Rejection
 from encircle_msgs_py.records import TARGET_ID, Detections, GpsFix, LinkTable
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
-from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from encircle_msgs_py.robot_config import (
+    RobotConfig,
+    RobotConfigError,
+    ScenarioError,
+    config_path,
+    configs_from_scenario,
+    load_robot_config,
+)
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
@@ -151,15 +163,15 @@ def publisher_count(node: Node, subscription: Subscription) -> int:
         return node.count_publishers(subscription.topic_name)
 
 
-def consensus_qos(scenario: Scenario) -> QoSProfile:
+def consensus_qos(config: RobotConfig) -> QoSProfile:
     """Return ``qos.CONSENSUS(N)``, deep enough also for one sender's burst of a whole step.
 
     A robot that hears nobody runs all its rounds at once; its readers must not lose the
     early ones. Depth does not take part in QoS matching, so watchers may use the plain profile.
     """
-    n = len(scenario.robot_ids)
+    n = len(config.team.ids)
     profile = qos.CONSENSUS(n)
-    rounds = scenario.consensus.rounds + scenario.consensus.warmup_rounds
+    rounds = config.mission.consensus.rounds + config.mission.consensus.warmup_rounds
     profile.depth = max(profile.depth, n * (rounds + 2))
     return profile
 
@@ -173,28 +185,21 @@ def declare_float(node: Node, name: str, default: float) -> float:
 class RobotNode(Node):
     """One robot: the ``Agent`` core driven by its subscriptions (module docstring)."""
 
-    def __init__(self, robot_id: int, scenario: Scenario | None = None, own_inbox: bool = True,
-                 **node_kwargs) -> None:
+    def __init__(self, config: RobotConfig, own_inbox: bool = True, **node_kwargs) -> None:
         """``own_inbox=False``: no own consensus subscription; a ``ConsensusInbox`` feeds this node."""
+        robot_id = config.robot_id
         super().__init__(f"{topics.ROBOT_PREFIX}{robot_id}", **node_kwargs)
         self.robot_id = robot_id
         self.declare_parameter("robot_id", robot_id)
-        path = self.declare_parameter("scenario", "default").value
-        seed = int(self.declare_parameter("seed", -1).value)
         self.round_timeout_s = declare_float(self, "round_timeout_s", ROUND_TIMEOUT_S)
         self.world_timeout_s = declare_float(self, "world_timeout_s", WORLD_TIMEOUT_S)
         self.rejoin_hold_steps = int(self.declare_parameter("rejoin_hold_steps", REJOIN_HOLD_STEPS).value)
         self.cell_stage_steps = int(self.declare_parameter("cell_stage_steps", codecs.CELL_STAGE_STEPS).value)
-        if scenario is None:
-            scenario = load_scenario(path, seed=None if seed < 0 else seed)
-        if robot_id not in scenario.robot_ids:
-            raise ValueError(f"robot_id {robot_id} is not in scenario {scenario.name!r} "
-                             f"(roster: {list(scenario.robot_ids)})")
-        self.scenario = scenario
-        self.roster = scenario.robot_ids
-        self.dt_s = float(scenario.dt_s)
-        self.dynamics = scenario.robot(robot_id).dynamics
-        self.agent = Agent(scenario, robot_id)
+        self.config = config
+        self.roster = config.team.ids
+        self.dt_s = float(config.mission.dt_s)
+        self.dynamics = config.robot.dynamics
+        self.agent = Agent(config)
         self._roster_set = frozenset(self.roster)
         self._entities = self._roster_set | {TARGET_ID}
         # Averaging (mdw, metropolis) and flooding packets share the topic with their own layouts.
@@ -206,7 +211,7 @@ class RobotNode(Node):
 
         me = robot_id
         self._consensus_pub = self.create_publisher(Float64MultiArray, topics.RADIO_CONSENSUS,
-                                                    consensus_qos(scenario))
+                                                    consensus_qos(config))
         self._cmd_pub = self.create_publisher(TwistStamped, topics.cmd_vel(me), qos.COMMAND)
         self._estimate_pub = self.create_publisher(PoseWithCovarianceStamped, topics.estimate(me), qos.WATCH)
         self._target_pub = self.create_publisher(PoseWithCovarianceStamped, topics.target_estimate(me), qos.WATCH)
@@ -224,12 +229,12 @@ class RobotNode(Node):
         self._shared_inbox = not own_inbox
         if own_inbox:
             self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS,
-                                                           self._on_packet, consensus_qos(scenario), raw=True)
+                                                           self._on_packet, consensus_qos(config), raw=True)
         self._shutdown_sub = self.create_subscription(Header, topics.ROBOTS_SHUTDOWN, self._on_shutdown,
                                                       qos.LATCHED_ORDER)
 
         self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
-        rounds = scenario.consensus.rounds + scenario.consensus.warmup_rounds
+        rounds = config.mission.consensus.rounds + config.mission.consensus.warmup_rounds
         self._max_mailboxes = MAX_PENDING_STEPS * (rounds + 2)  # (step, round) boxes held, like the inputs
         self._gps: dict[int, GpsFix] = {}
         self._detections: dict[int, Detections] = {}
@@ -261,7 +266,7 @@ class RobotNode(Node):
         self._clock = time.thread_time if self.profile is not None else time.perf_counter
         self.agent.clock = self._clock
         self._timer = self.create_timer(TICK_S, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.get_logger().info(f"robot {me} up: scenario {scenario.name!r}, seed {scenario.seed}, "
+        self.get_logger().info(f"robot {me} up: mission {config.mission.name!r}, "
                                f"{len(self.roster)} robots; waiting for peers and the world")
 
     # -- inputs -----------------------------------------------------------------------------------
@@ -339,7 +344,7 @@ class RobotNode(Node):
         self._gps.clear()
         self._detections.clear()
         self._links.clear()
-        self.agent = Agent(self.scenario, self.robot_id)
+        self.agent = Agent(self.config)
         self.agent.clock = self._clock
         self.joined_at = None
         self._joining = True
@@ -609,7 +614,7 @@ class ConsensusInbox:
         self.nodes = list(nodes)
         host = self.nodes[0]
         self.subscription = host.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
-                                                     consensus_qos(host.scenario), raw=True)
+                                                     consensus_qos(host.config), raw=True)
         for node in self.nodes:
             node._consensus_sub = self.subscription
 
@@ -620,27 +625,65 @@ class ConsensusInbox:
                 node._on_packet(msg)
 
 
+def _config_folder_ids(folder: Path) -> tuple[int, ...]:
+    """Return the robot ids of a folder of config files (``robot_<id>.yaml``), ascending."""
+    ids = []
+    for path in folder.glob("robot_*.yaml"):
+        tail = path.stem[len("robot_"):]
+        if tail.isdigit():
+            ids.append(int(tail))
+    if not ids:
+        raise RobotConfigError([f"{folder}: no robot_<id>.yaml config file in this folder"])
+    return tuple(sorted(ids))
+
+
+def read_configs(config: str, robot_id: int, scenario: str, seed: int, all_robots: bool = False,
+                 some: str = "") -> list[RobotConfig]:
+    """Return the configs of the robots to host, from the node parameters and options.
+
+    ``config``: a config file (one robot), or a folder of them (with ``--all``, ``--ids`` or
+    ``robot_id``). Without it, ``scenario`` (+ ``seed`` ≥ 0) and ``robot_id`` / ``--ids`` /
+    ``--all``: the configs are cut from the scenario, which is dropped at once.
+    """
+    ids: tuple[int, ...] | None = None
+    if some:
+        try:
+            ids = tuple(int(i) for i in some.split(",") if i.strip())
+        except ValueError:
+            raise ValueError(f"--ids {some!r}: not a comma-separated list of robot ids") from None
+    elif not all_robots and robot_id >= 1:
+        ids = (robot_id,)
+    if config:
+        path = Path(config)
+        if not path.is_dir():
+            if all_robots or some:
+                raise ValueError(f"config {config!r} is one robot's file; --all and --ids need a folder of them")
+            loaded = load_robot_config(path)
+            if robot_id >= 1 and robot_id != loaded.robot_id:
+                raise ValueError(f"robot_id {robot_id} does not match config {config!r} (robot {loaded.robot_id})")
+            return [loaded]
+        ids = _config_folder_ids(path) if ids is None else ids
+        return [load_robot_config(config_path(path, i)) for i in ids]
+    if ids is None and not all_robots:
+        raise ValueError("set the config parameter (--ros-args -p config:=<file>), or robot_id with scenario "
+                         "(-p robot_id:=<id> -p scenario:=<path|name>), or pass --all")
+    return list(configs_from_scenario(scenario, seed=None if seed < 0 else seed, robot_ids=ids).values())
+
+
 def _make_nodes(all_robots: bool, some: str = "") -> list[RobotNode]:
-    """Read robot_id / scenario / seed once, then create one node (one per robot with --all or --ids)."""
+    """Read config / robot_id / scenario / seed once, then create one node (one per robot with --all or --ids)."""
     boot = Node("robot_node", start_parameter_services=False, enable_rosout=False)
     try:
+        config = str(boot.declare_parameter("config", "").value)
         robot_id = int(boot.declare_parameter("robot_id", 0).value)
         path = boot.declare_parameter("scenario", "default").value
         seed = int(boot.declare_parameter("seed", -1).value)
     finally:
         boot.destroy_node()
-    scenario = load_scenario(path, seed=None if seed < 0 else seed)
-    if all_robots:
-        ids = scenario.robot_ids
-    elif some:
-        ids = tuple(int(i) for i in some.split(",") if i)
-    elif robot_id < 1:
-        raise ValueError("set the robot_id parameter (--ros-args -p robot_id:=<id>), or pass --all")
-    else:
-        ids = (robot_id,)
-    if len(ids) == 1:
-        return [RobotNode(ids[0], scenario)]
-    nodes = [RobotNode(i, scenario, own_inbox=False) for i in ids]
+    configs = read_configs(config, robot_id, path, seed, all_robots, some)
+    if len(configs) == 1:
+        return [RobotNode(configs[0])]
+    nodes = [RobotNode(c, own_inbox=False) for c in configs]
     ConsensusInbox(nodes)
     return nodes
 
@@ -666,7 +709,7 @@ def main(args: list[str] | None = None) -> int:
         code = 0 if stop.requested else max(n.exit_code for n in nodes)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
-    except (ScenarioError, ValueError) as err:
+    except (ScenarioError, RobotConfigError, ValueError) as err:
         print(f"robot_node: {err}", file=sys.stderr)
         code = 2
     finally:

@@ -46,6 +46,7 @@ from encircle_agent.step_profile import PROFILE_ENV, peak_memory_mb
 from encircle_msgs_py.cdr import pack_multiarray
 from encircle_msgs_py.codecs import CONSENSUS_LABELS, CONSENSUS_ROW, FLOOD_LABELS, FLOOD_ROW
 from encircle_msgs_py.records import AgentReport, Command
+from encircle_msgs_py.robot_config import CONFIG_FOLDER, write_robot_configs
 from encircle_msgs_py.scenario import Scenario, load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
 
@@ -200,11 +201,10 @@ def _spawn(name: str, command: list[str], env: Mapping[str, str], logs: Path) ->
     return Child(name, process, log)
 
 
-def _robot_command(scenario_path: Path, group: list[int], layout: str) -> list[str]:
+def _robot_command(configs: Path, group: list[int], layout: str) -> list[str]:
     if layout == "ros_procs":
-        return robot_command(scenario_path, group[0])
-    return [sys.executable, "-m", "encircle_agent.robot_node", "--ids", ",".join(map(str, group)), "--ros-args",
-            "-p", f"scenario:={scenario_path}", "-p", "use_sim_time:=true"]
+        return robot_command(configs, group[0])
+    return robot_command(configs, None, ids=group)
 
 
 def _wait_all(children: Sequence[Child], timeout_s: float) -> bool:
@@ -230,7 +230,9 @@ def run_ros_case(robots: int, method: str, steps: int | None, layout: str, folde
     env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
     path = run_dir / "scenario.yaml"
     groups = _groups(scenario.robot_ids, layout)
-    children = [_spawn(f"robots_{k}", _robot_command(path, g, layout), env, logs) for k, g in enumerate(groups)]
+    configs = run_dir / CONFIG_FOLDER
+    write_robot_configs(scenario, configs)
+    children = [_spawn(f"robots_{k}", _robot_command(configs, g, layout), env, logs) for k, g in enumerate(groups)]
     world = _spawn("world", world_command(path, run_dir), env, logs)
     expected = steps if steps is not None else scenario_steps(scenario)
     try:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from encircle_agent.agent import Agent, run_team_consensus
 from encircle_msgs_py.records import AgentReport, Command, ConsensusPacket, LinkTable
+from encircle_msgs_py.robot_config import robot_config
 from encircle_msgs_py.scenario import Scenario
 
 from .world import World
@@ -106,7 +107,7 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
     """
     world = World(scenario)
     ids = world.robot_ids
-    agents = {i: Agent(scenario, i) for i in ids}
+    agents = {i: Agent(robot_config(scenario, i)) for i in ids}  # each robot knows only its own config
     radio = InMemoryRadio()
     endpoints = {i: radio.endpoint(i) for i in ids}
     rec = _Recorder(world)

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from encircle_msgs_py.robot_config import CONFIG_FOLDER, config_path, write_robot_configs
 from encircle_msgs_py.scenario import Scenario
 
 from . import progress as progress_bar
@@ -128,13 +129,17 @@ def world_command(scenario_path: Path, run_dir: Path, realtime: bool = False,
             "-p", "progress:=true", "-p", f"realtime:={'true' if realtime else 'false'}", *_params(params)]
 
 
-def robot_command(scenario_path: Path, robot_id: int | None, params: Mapping[str, object] | None = None,
+def robot_command(configs: Path, robot_id: int | None, params: Mapping[str, object] | None = None,
                   ids: Sequence[int] | None = None) -> list[str]:
-    """Return one robot node's command line, or (``robot_id`` None) that of every robot (or ``ids``) in one process."""
+    """Return one robot node's command line, or (``robot_id`` None) that of every robot (or ``ids``) in one process.
+
+    ``configs``: the folder of the robots' config files (``write_robot_configs``): a robot
+    node gets its own file, never the scenario.
+    """
     which = [] if robot_id is not None else (["--ids", ",".join(str(i) for i in ids)] if ids else ["--all"])
-    robot = [] if robot_id is None else ["-p", f"robot_id:={robot_id}"]
-    return [sys.executable, "-m", "encircle_agent.robot_node", *which, "--ros-args", *robot,
-            "-p", f"scenario:={scenario_path}", "-p", "use_sim_time:=true", *_params(params)]
+    config = configs if robot_id is None else config_path(configs, robot_id)
+    return [sys.executable, "-m", "encircle_agent.robot_node", *which, "--ros-args",
+            "-p", f"config:={config}", "-p", "use_sim_time:=true", *_params(params)]
 
 
 @dataclass
@@ -271,6 +276,9 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     run_dir = Path(run_dir).resolve()
     write_scenario(run_dir, scenario)
     scenario_path = run_dir / "scenario.yaml"
+    configs = run_dir / CONFIG_FOLDER
+    if with_robots:
+        write_robot_configs(scenario, configs, ids)
     logs = run_dir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     env = ros_environment()
@@ -294,11 +302,11 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     try:
         if with_robots and robots_in_one_process:
             with _held_signals():
-                children.append(_start("robots", robot_command(scenario_path, None, robot_params, ids), env, logs))
+                children.append(_start("robots", robot_command(configs, None, robot_params, ids), env, logs))
         elif with_robots:
             for i in ids:
                 with _held_signals():
-                    children.append(_start(f"robot_{i}", robot_command(scenario_path, i, robot_params), env, logs))
+                    children.append(_start(f"robot_{i}", robot_command(configs, i, robot_params), env, logs))
         if with_world:
             with _held_signals():
                 world = _start("world", world_command(scenario_path, run_dir, realtime, world_params), env, logs,
