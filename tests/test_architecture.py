@@ -44,3 +44,39 @@ def test_no_robot_module_names_a_world_topic():
     for path in _modules("encircle_agent"):
         text = path.read_text()
         assert "/world/" not in text and "WORLD_TRUTH" not in text, path.name
+
+
+# What a robot may not reach: the scenario (truth included), its loader, and what is derived
+# from the scenario's seed or the whole scenario (robot_noise, entity_rng). It gets a RobotConfig.
+SCENARIO_NAMES = {"Scenario", "load_scenario", "load_scenario_text", "load_scenario_data", "robot_noise",
+                  "entity_rng", "write_robot_configs", "resolved_yaml", "with_robot_count"}
+
+
+def _names(path: Path) -> set[str]:
+    """Return every name a module imports or refers to (imports, names, attributes, module paths)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            names |= {a.name for a in node.names} | set((node.module or "").split("."))
+        elif isinstance(node, ast.Import):
+            names |= {part for a in node.names for part in a.name.split(".")}
+        elif isinstance(node, ast.Name):
+            names.add(node.id)
+        elif isinstance(node, ast.Attribute):
+            names.add(node.attr)
+    return names
+
+
+def test_no_robot_module_reaches_the_scenario():
+    for path in _modules("encircle_agent"):
+        names = _names(path)
+        assert not names & SCENARIO_NAMES, f"{path.relative_to(ROOT)} refers to {names & SCENARIO_NAMES}"
+        assert "loader" not in names, f"{path.relative_to(ROOT)} imports the scenario loader"
+
+
+def test_the_check_sees_a_scenario_reference(tmp_path):
+    """The check above would catch a robot module that loads a scenario."""
+    bad = tmp_path / "bad.py"
+    bad.write_text("from encircle_msgs_py import scenario\n\ndef f(p):\n    return scenario.load_scenario(p).target\n")
+    assert "load_scenario" in _names(bad)

@@ -183,7 +183,7 @@ def test_metrics_json_has_the_schema_and_null_for_nan(tmp_path):
         "schema_version", "scenario", "seed", "steps", "duration_s", "noise_convention", "process_noise_on", "pairing",
         "distance_filter", "collisions", "collision_events", "min_clearance_m", "min_robot_clearance_m",
         "min_obstacle_clearance_m", "time_to_encircle_s", "failed_robots", "rejoined_robots", "live_at_end",
-        "robots",
+        "design_envelope", "robots",
     }
     assert data["schema_version"] == 1 and data["scenario"] == "metrics-test" and data["seed"] == 42
     assert data["steps"] == 2 and data["duration_s"] == pytest.approx(0.2)

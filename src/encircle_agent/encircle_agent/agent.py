@@ -71,7 +71,7 @@ class Agent:
         self.spec = config.robot
         self.roster = config.team.ids
         self.dt_s = mission.dt_s
-        self.noise = config.noise.robot_noise()
+        self.noise = config.noise.matrices()
         # The raw and body-only cells (Fig. 6) cost two extra cell builds; off unless asked.
         self.keep_cell_diagnostics = False
         self.unicycle = self.spec.dynamics == "unicycle"

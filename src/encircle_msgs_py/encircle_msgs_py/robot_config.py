@@ -114,7 +114,8 @@ class SensorNoise(Strict):
     def of(cls, noise: RobotNoise) -> SensorNoise:
         return cls(process=_matrix(noise.process), gps_m2=_matrix(noise.gps), camera_m2=_matrix(noise.camera))
 
-    def robot_noise(self) -> RobotNoise:
+    def matrices(self) -> RobotNoise:
+        """Return the covariances as the filter takes them (numpy arrays)."""
         return RobotNoise(process=np.array(self.process, dtype=float), gps=np.array(self.gps_m2, dtype=float),
                           camera=np.array(self.camera_m2, dtype=float))
 

@@ -24,6 +24,7 @@ from encircle_msgs_py.scenario import ScenarioError, load_scenario
 from encircle_msgs_py.scenario import cli as scenario_cli
 
 from . import progress as progress_bar
+from .envelope import design_envelope, envelope_warning
 from .run_folder import default_run_dir, metrics_table
 
 
@@ -66,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check-scenario", help="validate a scenario and print it resolved")
     check.add_argument("scenario", help="scenario name or path")
     check.add_argument("--seed", type=int)
+    check.add_argument("--robot", type=int, metavar="ID", help="print robot ID's configuration: what it knows")
 
     report = sub.add_parser("report", help="make a run's report (plots, animation) from its recording")
     report.add_argument("run_dir", type=Path, help="the run folder")
@@ -115,6 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "check-scenario":
         extra = ["--seed", str(args.seed)] if args.seed is not None else []
+        extra += ["--robot", str(args.robot)] if args.robot is not None else []
         return scenario_cli.main([args.scenario, *extra])
     if args.command == "run":
         return _run(args)
@@ -156,6 +159,9 @@ def _run(args: argparse.Namespace) -> int:
         print(f"encircle run: {problem}", file=sys.stderr)
         return 2
     run_dir = args.out if args.out is not None else default_run_dir(scenario)
+    warning = envelope_warning(design_envelope(scenario))
+    if warning:  # said before the run and again in its summary (metrics.json, the table)
+        print(f"encircle run: WARNING: {warning}", file=sys.stderr)
     if args.mode == "ros":
         from .launcher import run_ros
 

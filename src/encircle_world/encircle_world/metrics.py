@@ -47,6 +47,9 @@ Definitions (T the true target, R the formation radius, ε its tolerance):
     failed_robots: [{robot_id, step}]    # declared failed at step (silent past the world's timeout)
     rejoined_robots: [{robot_id, step}]  # live again from step (a restarted robot process)
     live_at_end: [int]                   # the robots live at the end of the run
+    design_envelope: {inside: bool, violations: [{kind, id, true_speed_mps, assumed_max_speed_mps}]}
+        # the truth's speeds against the robots' design bounds (envelope.py); kind: target |
+        # punctual_obstacle; id: 0 for the target, or the obstacle id
     robots: {"<id>": {dynamics, mu_distance, sigma_distance, mu_angle, sigma_angle,
                       steps_in_range, steps_on_circle}}
         # steps_in_range: scored steps with ‖x − T‖ ≤ R_c; steps_on_circle: scored steps in S
@@ -63,6 +66,7 @@ import numpy as np
 from encircle_msgs_py.scenario.model import Scenario
 
 from .collisions import Clearance
+from .envelope import design_envelope
 
 SCHEMA_VERSION = 1
 _TWO_PI = 2.0 * math.pi
@@ -227,6 +231,7 @@ class MetricsRecorder:
             "failed_robots": list(self._failed),
             "rejoined_robots": list(self._rejoined),
             "live_at_end": sorted(self._live_at_end),
+            "design_envelope": design_envelope(s),
             "robots": robots,
         }
 

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 from encircle_msgs_py.scenario import Scenario, resolved_yaml
 
+from .envelope import envelope_warning
+
 
 def default_run_dir(scenario: Scenario, root: Path = Path("runs")) -> Path:
     """Return ``runs/<timestamp>-<scenario>-s<seed>``, made unique if it exists."""
@@ -69,6 +71,9 @@ def metrics_table(metrics: dict) -> str:
         f"- minimum clearance: {_fmt(metrics.get('min_clearance_m'))} m",
         f"- time to encircle: {'never' if tte is None else f'{tte:.1f} s'}",
     ]
+    envelope = metrics.get("design_envelope")
+    if envelope is not None:
+        lines.append(f"- design envelope: {envelope_warning(envelope) or 'inside (the truth within the design bounds)'}")
     return "\n".join(lines)
 
 

@@ -1,6 +1,8 @@
-"""``check-scenario PATH_OR_NAME [--seed K]``: validate a scenario and print it resolved.
+"""``check-scenario PATH_OR_NAME [--seed K] [--robot ID]``: validate a scenario and print it resolved.
 
-Exit code 0 with the resolved YAML on stdout, or 2 with one problem per line on stderr.
+With ``--robot ID``: print instead what robot ID knows, its configuration (``robot_config``),
+as the launcher ships it to the robot's node. Exit code 0 with the YAML on stdout, or 2 with
+one problem per line on stderr.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("scenario", metavar="PATH_OR_NAME", help="a .yaml file, or the name of a packaged scenario")
     parser.add_argument("--seed", type=int, default=None, help="replace the file's seed (before the robot generator runs)")
+    parser.add_argument("--robot", type=int, default=None, metavar="ID",
+                        help="print robot ID's configuration (what it knows) instead of the scenario")
     return parser
 
 
@@ -39,7 +43,16 @@ def main(argv: list[str] | None = None) -> int:
         for line in exc.problems:
             print(line, file=sys.stderr)
         return 2
-    sys.stdout.write(resolved_yaml(scenario))
+    if args.robot is None:
+        sys.stdout.write(resolved_yaml(scenario))
+        return 0
+    from ..robot_config import robot_config  # it imports the loader: not at module level
+
+    if args.robot not in scenario.robot_ids:
+        print(f"--robot: {args.robot} is not a robot of scenario {scenario.name!r}; allowed: "
+              f"{', '.join(map(str, scenario.robot_ids))}", file=sys.stderr)
+        return 2
+    sys.stdout.write(robot_config(scenario, args.robot).to_yaml())
     return 0
 
 
