@@ -15,6 +15,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+from encircle_msgs_py.robot_config import CONFIG_FOLDER, config_path, load_robot_config, robot_config  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
@@ -25,6 +26,7 @@ from encircle_world.launcher import (  # noqa: E402
     format_progress,
     parse_progress,
     respawn_environment,
+    robot_command,
     ros_environment,
 )
 from encircle_world.recording import read_recording  # noqa: E402
@@ -102,6 +104,12 @@ def test_the_launcher_runs_the_system_and_writes_the_run_folder(tmp_path, extra,
                                                                "robot_3.log"})
     assert "starting step 0" in (out / "logs" / "world.log").read_text()
     assert "ROS_DOMAIN_ID=1" in result.stderr  # a private domain in 100–199
+    # Each robot node got its own config file, cut from the scenario, and never the scenario.
+    scenario = tiny_scenario(1.0)
+    for i in scenario.robot_ids:
+        assert load_robot_config(config_path(out / CONFIG_FOLDER, i)) == robot_config(scenario, i)
+    assert robot_command(out / CONFIG_FOLDER, 2)[-4:-2] == ["-p", f"config:={config_path(out / CONFIG_FOLDER, 2)}"]
+    assert not any("scenario" in part for part in robot_command(out / CONFIG_FOLDER, None, ids=[1, 2]))
     # Separate processes, same lockstep: the harness's trajectories.
     positions = np.load(out / "trajectories.npz")["positions_m"]
     np.testing.assert_allclose(positions, harness_positions, rtol=0, atol=1e-9)

@@ -204,3 +204,22 @@ def test_a_target_faster_than_the_bound_is_reported_outside_the_envelope(tmp_pat
     assert "WARNING: OUTSIDE the design envelope: the target moves at 6.500 m/s" in err.getvalue()
     assert "- design envelope: OUTSIDE the design envelope: the target moves at 6.500 m/s" in out.getvalue()
     assert "OUTSIDE the design envelope" in (tmp_path / "run" / "metrics.md").read_text()
+
+
+def test_a_robot_node_reads_its_config_file_or_cuts_it_from_a_scenario_by_hand(tmp_path):
+    read_configs = pytest.importorskip("encircle_agent.robot_node").read_configs
+    scenario = load_scenario("default", seed=4)
+    paths = write_robot_configs(scenario, tmp_path)
+    assert read_configs(str(paths[2]), 0, "default", -1) == [robot_config(scenario, 2)]
+    assert read_configs(str(tmp_path), 0, "", -1, all_robots=True) == [robot_config(scenario, i) for i in range(1, 6)]
+    assert read_configs(str(tmp_path), 0, "", -1, some="4,1") == [robot_config(scenario, 4), robot_config(scenario, 1)]
+    assert read_configs("", 3, "default", 4) == [robot_config(scenario, 3)]  # the old scenario + robot_id way
+    with pytest.raises(ValueError, match="does not match"):
+        read_configs(str(paths[2]), 3, "", -1)
+    with pytest.raises(ValueError, match="set the config parameter"):
+        read_configs("", 0, "default", -1)
+    with pytest.raises(RobotConfigError, match="robot_id 9 is not in scenario"):
+        read_configs("", 9, "default", -1)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RobotConfigError, match="no robot_<id>.yaml"):
+        read_configs(str(tmp_path / "empty"), 0, "", -1, all_robots=True)
