@@ -110,6 +110,8 @@ def test_the_launcher_runs_the_system_and_writes_the_run_folder(tmp_path, extra,
         assert load_robot_config(config_path(out / CONFIG_FOLDER, i)) == robot_config(scenario, i)
     assert robot_command(out / CONFIG_FOLDER, 2)[-4:-2] == ["-p", f"config:={config_path(out / CONFIG_FOLDER, 2)}"]
     assert not any("scenario" in part for part in robot_command(out / CONFIG_FOLDER, None, ids=[1, 2]))
+    assert metrics["design_envelope"] == {"inside": True, "violations": []}
+    assert "- design envelope: inside" in result.stdout  # the printed summary, as in harness mode
     # Separate processes, same lockstep: the harness's trajectories.
     positions = np.load(out / "trajectories.npz")["positions_m"]
     np.testing.assert_allclose(positions, harness_positions, rtol=0, atol=1e-9)

@@ -214,7 +214,8 @@ class CellSpec(Strict):
     scenario: the noise convention's (the paper's σ with the paper's 3σ, the original code's
     covariances with its √3σ)."""
     compensate_moving_generators: bool = True
-    """Shift the target and dynamic obstacles by their largest one-step displacement (§11.8)."""
+    """Shift the target and the point obstacles by their largest one-step displacement at the design
+    bounds' speeds (``design``: the robot knows no true speed)."""
     body_compensation: Literal["scalar", "faithful_vector"] = "scalar"
     """``faithful_vector`` reproduces the unicycle v_max vector bug (REFERENCE §6.2c, §11.5)."""
     closing_radius_m: PositiveFloat | None = None
@@ -272,7 +273,7 @@ class ControlSpec(Strict):
     unicycle_speed_weighting: Literal["cosine", "none"] = "cosine"
     """eq. 21's cos γ (reversing allowed) or the unweighted variant of Fig. 7b."""
     target_avoidance_horizon_s: NonNegativeFloat = 1.0
-    """Beyond the paper (``encircle_agent/evade.py``): predict the target and the moving obstacles
+    """Beyond the paper (``encircle_agent/evade.py``): predict the target and the point obstacles
     in sight straight on over this horizon and, if the command would bring the robot within a
     mover's δ + λ + v·dt, take the in-cell command with the largest worst slack. 0 disables it
     (the paper's controller)."""
