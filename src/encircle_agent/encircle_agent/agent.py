@@ -499,7 +499,8 @@ class Agent:
                       cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
         """Replace the command by an escape if it would bring the robot too near a mover (evade.py).
 
-        Movers: the target (when it bounds the cell) and every moving obstacle seen this step.
+        Movers: the target (when it bounds the cell) and every point obstacle seen this step whose
+        ``_obstacle_max_speed_mps`` is above 0, each at that bound.
         Safe distance δ + λ + v·dt: λ of the detection (relative to x̂, so no λ_P) for what is
         seen this step, λ_P + λ_T for the fused target estimate otherwise.
         """
