@@ -223,3 +223,23 @@ def test_a_robot_node_reads_its_config_file_or_cuts_it_from_a_scenario_by_hand(t
     (tmp_path / "empty").mkdir()
     with pytest.raises(RobotConfigError, match="no robot_<id>.yaml"):
         read_configs(str(tmp_path / "empty"), 0, "", -1, all_robots=True)
+
+
+def test_no_scenario_is_reachable_from_an_agent():
+    from encircle_msgs_py.scenario import Scenario
+
+    agent = Agent(robot_config(load_scenario("default"), 2))
+    seen, todo = set(), [agent]
+    while todo:
+        obj = todo.pop()
+        if id(obj) in seen or isinstance(obj, (str, bytes, int, float, np.ndarray)):
+            continue
+        seen.add(id(obj))
+        assert not isinstance(obj, Scenario), "an agent holds a Scenario"
+        if isinstance(obj, dict):
+            todo += list(obj.values())
+        elif isinstance(obj, (list, tuple, set, frozenset)):
+            todo += list(obj)
+        elif hasattr(obj, "__dict__") and not isinstance(obj, type):
+            todo += list(vars(obj).values())
+    assert len(seen) > 50  # the walk went through the agent's parts
