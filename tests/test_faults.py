@@ -134,7 +134,7 @@ def test_a_killed_robot_is_declared_failed_stays_an_obstacle_and_the_others_resp
     launcher, out = start_launcher(tmp_path, scenario, "--command-timeout", str(COMMAND_TIMEOUT_S))
     world_log = out / "logs" / "world.log"
     wait_for_log(launcher, world_log, "step 100 done")
-    victim = node_pid(launcher.pid, r"robot_id:=4\b")
+    victim = node_pid(launcher.pid, r"robot_4\.yaml\b")
     os.kill(victim, signal.SIGKILL)
     killed_s = time.time()
     code, stderr = finish(launcher)
@@ -193,7 +193,7 @@ def test_a_restarted_robot_rejoins_from_its_prior_and_the_run_goes_on(tmp_path, 
                                    "--respawn-delay", str(respawn_delay_s))
     logs = out / "logs"
     wait_for_log(launcher, logs / "world.log", "step 50 done")
-    os.kill(node_pid(launcher.pid, r"robot_id:=3\b"), signal.SIGKILL)
+    os.kill(node_pid(launcher.pid, r"robot_3\.yaml\b"), signal.SIGKILL)
     killed_s = time.time()
     wait_for_log(launcher, logs / "world.log", "robot 3 rejoined at step", timeout_s=60.0)
     rejoined_s = log_time_s(logs / "world.log", "robot 3 rejoined at step")
@@ -247,7 +247,7 @@ def test_robots_exit_with_a_clear_message_when_the_world_process_dies(tmp_path):
     launcher, out = start_launcher(tmp_path, scenario, "--world-timeout", str(WORLD_TIMEOUT_S))
     logs = out / "logs"
     wait_for_log(launcher, logs / "world.log", "step 50 done")
-    robots = {i: node_pid(launcher.pid, rf"robot_id:={i}\b") for i in (1, 2, 3, 4)}
+    robots = {i: node_pid(launcher.pid, rf"robot_{i}\.yaml\b") for i in (1, 2, 3, 4)}
     os.kill(node_pid(launcher.pid, r"encircle_world\.world_node"), signal.SIGKILL)
     killed_s = time.monotonic()
     exit_s: dict[int, float] = {}
