@@ -39,6 +39,7 @@ import numpy as np
 from encircle_msgs_py.scenario.model import Scenario
 
 from .collisions import Clearance
+from .envelope import design_envelope
 
 SCHEMA_VERSION = 1
 _TWO_PI = 2.0 * math.pi
@@ -203,6 +204,7 @@ class MetricsRecorder:
             "failed_robots": list(self._failed),
             "rejoined_robots": list(self._rejoined),
             "live_at_end": sorted(self._live_at_end),
+            "design_envelope": design_envelope(s),
             "robots": robots,
         }
 

@@ -1,9 +1,9 @@
 """The scenario schema: every field a scenario file may hold, with the paper's defaults.
 
-A scenario is the contract shared by the world and every robot: the world reads it to build
-the truth, each robot reads it to know its own body, its sensors' noise and the team roster.
-That is why it lives in ``encircle_msgs_py`` (which both may import) and not in the world
-package: a robot must never depend on the package that owns the truth.
+A scenario is the whole experiment: the world reads it to build the truth; a robot never
+sees it, only its own configuration cut from it (``encircle_msgs_py.robot_config``). Both
+live in ``encircle_msgs_py`` (which both sides may import) and not in the world package: a
+robot must never depend on the package that owns the truth.
 
 Models are pydantic v2, frozen, and forbid unknown keys, so a typo in a file is an error that
 names the field. Units are in the field names (``_m``, ``_s``, ``_mps``, ``_rad``, ``_radps``).
@@ -214,7 +214,8 @@ class CellSpec(Strict):
     scenario: the noise convention's (the paper's σ with the paper's 3σ, the original code's
     covariances with its √3σ)."""
     compensate_moving_generators: bool = True
-    """Shift the target and dynamic obstacles by their largest one-step displacement (docs/original_implementation.md §11.8)."""
+    """Shift the target and the point obstacles by their largest one-step displacement at the design
+    bounds' speeds (``design``: the robot knows no true speed)."""
     body_compensation: Literal["scalar", "faithful_vector"] = "scalar"
     """``faithful_vector`` reproduces the unicycle v_max vector bug (docs/original_implementation.md §6.2c, §11.5)."""
     closing_radius_m: PositiveFloat | None = None
@@ -272,7 +273,7 @@ class ControlSpec(Strict):
     unicycle_speed_weighting: Literal["cosine", "none"] = "cosine"
     """eq. 21's cos γ (reversing allowed) or the unweighted variant of Fig. 7b."""
     target_avoidance_horizon_s: NonNegativeFloat = 1.0
-    """Beyond the paper (``encircle_agent/evade.py``): predict the target and the moving obstacles
+    """Beyond the paper (``encircle_agent/evade.py``): predict the target and the point obstacles
     in sight straight on over this horizon and, if the command would bring the robot within a
     mover's δ + λ + v·dt, take the in-cell command with the largest worst slack. 0 disables it
     (the paper's controller)."""
@@ -290,6 +291,22 @@ class CameraSpec(Strict):
 
     occlusion: bool = True
     """Hide detections behind extended obstacles (beyond the paper, docs/architecture.md)."""
+
+
+class DesignSpec(Strict):
+    """Design bounds the user sets for the robots: what they assume, never read from the truth.
+
+    A robot does not know how fast the target or a point obstacle really moves; it plans
+    with these bounds (cell compensation, mover avoidance, the cap of a mover's velocity
+    fit). A run whose truth exceeds them is outside the design envelope and says so in its
+    ``metrics.json`` and output (docs/robot_config.md).
+    """
+
+    assumed_target_max_speed_mps: NonNegativeFloat = TARGET_SPEED_MPS
+    """The target's top speed the robots assume: the paper's 20 km/h (§II-A)."""
+    assumed_obstacle_max_speed_mps: NonNegativeFloat = OBSTACLE_SPEED_MPS
+    """Every point obstacle's top speed the robots assume: 10 km/h, 0.278 m per 0.1 s step, the
+    speed of the dynamic obstacles in the original code's runs (the paper states none)."""
 
 
 class MetricsSpec(Strict):
@@ -323,6 +340,7 @@ class Scenario(Strict):
     control: ControlSpec = ControlSpec()
     radio: RadioSpec = RadioSpec()
     camera: CameraSpec = CameraSpec()
+    design: DesignSpec = DesignSpec()
     metrics: MetricsSpec = MetricsSpec()
 
     @model_validator(mode="before")
