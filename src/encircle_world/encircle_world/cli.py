@@ -24,7 +24,7 @@ from encircle_msgs_py.scenario import ScenarioError, load_scenario
 from encircle_msgs_py.scenario import cli as scenario_cli
 
 from . import progress as progress_bar
-from .run_folder import default_run_dir, metrics_table
+from .run_folder import RunFolderError, default_run_dir, metrics_table
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,7 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--robots", type=int, help="keep only the first N robots")
     run.add_argument("--duration", type=float, help="stop after this many simulated seconds")
-    run.add_argument("--out", type=Path, help="run folder (default: runs/<time>-<scenario>-s<seed>)")
+    run.add_argument("--out", type=Path, help="run folder (default: runs/<time>-<scenario>-s<seed>); "
+                                               "must be new or empty unless --force")
+    run.add_argument("--force", action="store_true",
+                     help="--out names an earlier run's folder: delete its contents first, then run")
     run.add_argument("--mode", choices=("ros", "harness"), default="ros",
                      help="ros (default): the world and every robot as ROS 2 nodes in their own "
                           "processes; harness: every core in this process, no ROS")
@@ -156,6 +159,14 @@ def _run(args: argparse.Namespace) -> int:
         print(f"encircle run: {problem}", file=sys.stderr)
         return 2
     run_dir = args.out if args.out is not None else default_run_dir(scenario)
+    try:
+        return _run_in(args, scenario, run_dir)
+    except RunFolderError as err:
+        print(f"encircle run: {err}", file=sys.stderr)
+        return 2
+
+
+def _run_in(args: argparse.Namespace, scenario, run_dir: Path) -> int:
     if args.mode == "ros":
         from .launcher import run_ros
 
@@ -165,7 +176,7 @@ def _run(args: argparse.Namespace) -> int:
         code = run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
                        realtime=args.realtime, quiet=args.quiet, respawn=args.respawn,
                        respawn_delay_s=args.respawn_delay, world_params=world_params, robot_params=robot_params,
-                       only=args.only, robot_ids=args.robot_ids)
+                       only=args.only, robot_ids=args.robot_ids, force=args.force)
         if args.report and code != 130:
             code = max(code, _report(Path(run_dir).resolve(), None, True))
         return code
@@ -182,7 +193,7 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         with stop:
-            result = run_recorded(scenario, run_dir, progress=on_step)
+            result = run_recorded(scenario, run_dir, progress=on_step, force=args.force)
     except KeyboardInterrupt:
         print(f"\nencircle: interrupted; run folder {run_dir} (recording closed)", file=sys.stderr)
         return 130

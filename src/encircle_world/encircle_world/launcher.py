@@ -54,7 +54,7 @@ from encircle_msgs_py.scenario import Scenario
 
 from . import progress as progress_bar
 from .metrics import MetricsRecorder
-from .run_folder import metrics_table, write_metrics, write_scenario
+from .run_folder import claim_run_dir, metrics_table, write_metrics, write_scenario
 
 PROGRESS_PREFIX = "ENCIRCLE_PROGRESS"
 DOMAIN_RANGE = (100, 199)
@@ -243,7 +243,7 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
             realtime: bool = False, quiet: bool = False, respawn: bool = False,
             respawn_delay_s: float = 0.0, world_params: Mapping[str, object] | None = None,
             robot_params: Mapping[str, object] | None = None,
-            only: str | None = None, robot_ids: Sequence[int] | None = None) -> int:
+            only: str | None = None, robot_ids: Sequence[int] | None = None, force: bool = False) -> int:
     """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status (``EXIT_*``).
 
     ``respawn``: start a robot process again when it dies during the run (it rejoins),
@@ -251,7 +251,9 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     ``world_params`` / ``robot_params``: more node parameters (``command_timeout_s``,
     ``world_timeout_s``, ``round_timeout_s``, ...);
     ``only``: start just the world (``"world"``) or just robots (``"robots"``) on this host;
-    ``robot_ids``: which robots this host starts (default every robot of the scenario).
+    ``robot_ids``: which robots this host starts (default every robot of the scenario);
+    ``force``: replace the contents of an earlier run's folder (``run_folder.claim_run_dir``;
+    without it a non-empty ``run_dir`` raises ``RunFolderError`` before anything is written).
     """
     if only is not None and only not in ONLY:
         raise ValueError(f"only must be one of {ONLY}, got {only!r}")
@@ -268,7 +270,7 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
               file=sys.stderr)
         return EXIT_BAD_INPUT
     with_world, with_robots = only != "robots", only != "world"
-    run_dir = Path(run_dir).resolve()
+    run_dir = claim_run_dir(Path(run_dir).resolve(), force)
     write_scenario(run_dir, scenario)
     scenario_path = run_dir / "scenario.yaml"
     logs = run_dir / "logs"

@@ -37,7 +37,7 @@ from encircle_msgs_py import codecs, topics
 from . import markers
 from .harness import HarnessObserver, HarnessResult, run_harness
 from .metrics import json_ready
-from .run_folder import write_metrics, write_scenario, write_trajectories
+from .run_folder import claim_run_dir, write_metrics, write_scenario, write_trajectories
 from .world import World
 
 RECORDING_DIR = "recording"
@@ -220,13 +220,16 @@ class HarnessRecording(HarnessObserver):
 
 
 def run_recorded(scenario: Scenario, run_dir: Path, progress: Callable[[World, Mapping[int, str]], None] | None = None,
-                 cell_stage_steps: int = CELL_STAGE_STEPS) -> HarnessResult:
+                 cell_stage_steps: int = CELL_STAGE_STEPS, force: bool = False) -> HarnessResult:
     """Run ``scenario`` in the harness and write its whole run folder, recording included.
+
+    ``run_dir`` must be new or empty (``RunFolderError`` before anything is written), unless
+    ``force``: then an earlier run's contents are deleted first (``run_folder.claim_run_dir``).
 
     Interrupted (``KeyboardInterrupt``), it still closes the recording and writes
     ``metrics.json`` with ``"interrupted": true``, then re-raises.
     """
-    run_dir = Path(run_dir)
+    run_dir = claim_run_dir(Path(run_dir), force)
     write_scenario(run_dir, scenario)
     recording = HarnessRecording(run_dir, scenario, cell_stage_steps)
     try:

@@ -69,7 +69,7 @@ from encircle_msgs_py import codecs, qos, topics
 
 from .launcher import format_progress
 from .metrics import json_ready
-from .recording import Recorder, step_stamp_ns, summary_message, wants_cell_stages, world_watch
+from .recording import RECORDING_DIR, Recorder, step_stamp_ns, summary_message, wants_cell_stages, world_watch
 from .run_folder import default_run_dir, write_metrics, write_scenario, write_trajectories
 from .world import World
 
@@ -104,6 +104,11 @@ class WorldNode(Node):
         self.ids = self.world.robot_ids
         self.dt_s = self.world.dt_s
         self.run_dir = Path(out) if out else default_run_dir(scenario)
+        if record and (self.run_dir / RECORDING_DIR).exists():
+            # The launcher refuses such a folder first; started alone, the world refuses it too
+            # rather than mixing its files with an earlier run's.
+            raise ValueError(f"out {self.run_dir}: holds an earlier run's {RECORDING_DIR}/; "
+                             "name a new folder (encircle run --force replaces one)")
         if not (self.run_dir / "scenario.yaml").exists():
             write_scenario(self.run_dir, scenario)
         self._specs = {i: scenario.robot(i) for i in self.ids}
