@@ -3,7 +3,8 @@
 Sub-commands: ``run`` (the demo: a scenario through the ROS 2 system or the in-process
 harness; ``--report`` makes its report at the end), ``report`` (plots and animation of a run
 folder, from its recording), ``experiment`` (the paper's experiments over many seeds),
-``check-scenario`` (validate and print a resolved scenario), ``bench`` (steps/s, stage times,
+``check-scenario`` (validate and print a resolved scenario), ``repair`` (rewrite a recording cut
+short by a crash into a whole one), ``bench`` (steps/s, stage times,
 rounds, bytes and memory of the harness and the ROS layouts, against the raw round floor) and ``topic``
 (``list|echo|hz`` on live topics, see ``encircle_msgs_py.topic_tool``). Exit codes: 0
 success, 1 a run failed (collision, the world process failed), 2 bad input, 3 the run never
@@ -24,7 +25,7 @@ from encircle_msgs_py.scenario import ScenarioError, load_scenario
 from encircle_msgs_py.scenario import cli as scenario_cli
 
 from . import progress as progress_bar
-from .run_folder import RunFolderError, default_run_dir, metrics_table
+from .run_folder import RunFolderError, RunFolderWriteError, default_run_dir, metrics_table
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -75,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--robot", type=int, help="the robot of the localisation plot (default: first unicycle)")
     report.add_argument("--no-animation", action="store_true", help="plots only, no GIF/MP4")
 
+    repair = sub.add_parser("repair", help="rewrite a recording cut short by a crash into a whole one, in place")
+    repair.add_argument("run_dir", type=Path, help="the run folder")
+
     experiment = sub.add_parser("experiment", help="run one of the paper's experiments over many seeds")
     experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "safety", "all"))
     experiment.add_argument("--seeds", type=int,
@@ -123,6 +127,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args)
     if args.command == "report":
         return _report(args.run_dir, args.robot, not args.no_animation)
+    if args.command == "repair":
+        return _repair(args.run_dir)
     if args.command == "experiment":
         return _experiment(args)
     if args.command == "bench":
@@ -197,6 +203,10 @@ def _run_in(args: argparse.Namespace, scenario, run_dir: Path) -> int:
     except KeyboardInterrupt:
         print(f"\nencircle: interrupted; run folder {run_dir} (recording closed)", file=sys.stderr)
         return 130
+    except RunFolderWriteError as err:
+        print(f"\nencircle run: the run folder stopped taking writes: {err}; run stopped, the files already "
+              "written stay readable", file=sys.stderr)
+        return 1
     finally:
         if bar is not None:
             bar.close()
@@ -249,15 +259,40 @@ class _StepInterrupt:
 
 
 def _report(run_dir: Path, robot: int | None, animation: bool) -> int:
+    from .recording import cut_short_note
     from .report import make_report
 
     try:
         files = make_report(run_dir, robot_id=robot, with_animation=animation)
+        note = cut_short_note(run_dir)
     except (FileNotFoundError, ValueError) as err:
         print(f"encircle report: {err}", file=sys.stderr)
         return 2
+    if note:
+        print(f"encircle report: {note}; the report shows every step up to there "
+              f"(encircle repair {run_dir} makes the recording whole for other tools)", file=sys.stderr)
     for f in files:
         print(f"report: {f}")
+    return 0
+
+
+def _repair(run_dir: Path) -> int:
+    from .recording import RECORDING_DIR, repair
+
+    if not (run_dir / RECORDING_DIR).is_dir():
+        print(f"encircle repair: {run_dir}: no {RECORDING_DIR}/ folder to repair", file=sys.stderr)
+        return 2
+    try:
+        done = repair(run_dir)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"encircle repair: {err}", file=sys.stderr)
+        return 2
+    end = "" if done.last_stamp_ns is None else f" up to t = {done.last_stamp_ns / 1e9:.2f} s"
+    if done.was_complete:
+        print(f"repair: {done.recording} is whole ({done.messages} messages{end}); nothing to do")
+    else:
+        print(f"repair: {done.recording}: kept {done.messages} complete messages{end}, dropped the torn tail "
+              f"({done.dropped_bytes} bytes), wrote a fresh summary, footer and metadata.yaml")
     return 0
 
 

@@ -36,6 +36,7 @@ Exit status (``EXIT_*``):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -71,6 +72,17 @@ def format_progress(t_s: float, modes: Mapping[str, int], clearance_m: float) ->
     """Return the world's progress line: ``ENCIRCLE_PROGRESS t_s=1.2 clearance_m=0.53 modes=keep:2``."""
     mode_text = ",".join(f"{m}:{n}" for m, n in sorted(modes.items()))
     return f"{PROGRESS_PREFIX} t_s={t_s!r} clearance_m={clearance_m!r} modes={mode_text}"
+
+
+STOPPED_PREFIX = "ENCIRCLE_STOPPED"
+
+
+def format_stopped(why: str) -> str:
+    """Return the world's line saying why it stopped the run early (the launcher shows it on stderr).
+
+    It goes through the world's stdout pipe, not its log: a full disk may take the log too.
+    """
+    return f"{STOPPED_PREFIX} {why}"
 
 
 def parse_progress(line: str) -> tuple[float, dict[str, int], float] | None:
@@ -187,10 +199,15 @@ def stop(children: list[Child], interrupt_grace_s: float = INTERRUPT_GRACE_S,
 
 
 def _read_world(stdout: IO[str], log: IO[str], bar: progress_bar.ProgressBar | None) -> None:
+    # Drains the pipe to its end whatever happens to the log (a full disk): a full pipe would
+    # block the world on its next progress line.
     for line in stdout:
+        if line.startswith(STOPPED_PREFIX + " "):
+            print(f"\nencircle: world: {line[len(STOPPED_PREFIX) + 1:].rstrip()}", file=sys.stderr)
         parsed = parse_progress(line)
         if parsed is None:
-            log.write(line)
+            with contextlib.suppress(OSError, ValueError):
+                log.write(line)
         elif bar is not None:
             t_s, modes, clearance_m = parsed
             bar.update(t_s, modes, clearance_m)
@@ -371,7 +388,22 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
         write_placeholder(run_dir, scenario, "interrupted before the world node was up" if interrupted
                           else f"the world process ended ({_describe(code if code is not None else 0)}) "
                                "without writing metrics.json")
+    if world is not None and world.process.returncode != 0:
+        _say_if_cut_short(run_dir)
     return _outcome(run_dir, world, [c for c in children if c is not world], interrupted, world_missing)
+
+
+def _say_if_cut_short(run_dir: Path) -> None:
+    """Tell the user a world that died left its recording unfinished, and what to do with it."""
+    from .recording import RECORDING_DIR, cut_short_note
+
+    try:
+        note = cut_short_note(run_dir) if (run_dir / RECORDING_DIR).is_dir() else ""
+    except (OSError, ValueError):
+        return
+    if note:
+        print(f"encircle: {note}; `encircle report {run_dir}` reads it as it is, "
+              f"`encircle repair {run_dir}` rewrites it whole", file=sys.stderr)
 
 
 def write_placeholder(run_dir: Path, scenario: Scenario, why: str) -> None:

@@ -18,7 +18,9 @@ interrupted run's recording is complete up to its last step.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import shutil
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
@@ -29,15 +31,17 @@ from encircle_agent.agent import Agent
 from encircle_msgs_py.codecs import CELL_STAGE_STEPS, encode_cell_stages, encode_command, encode_report
 from encircle_msgs_py.records import AgentReport, Command
 from encircle_msgs_py.scenario import Scenario
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 
 from encircle_msgs_py import codecs, topics
 
 from . import markers
+from . import recording_recovery as recovery
 from .harness import HarnessObserver, HarnessResult, run_harness
 from .metrics import json_ready
-from .run_folder import claim_run_dir, write_metrics, write_scenario, write_trajectories
+from .run_folder import RunFolderWriteError, claim_run_dir, write_metrics, write_scenario, write_trajectories
 from .world import World
 
 RECORDING_DIR = "recording"
@@ -53,18 +57,82 @@ def ros_type_name(msg: Any) -> str:
     return f"{module[0]}/msg/{type(msg).__name__}"
 
 
+class _StepChunkedMcap(McapWriter):
+    """rosbags' MCAP storage, whose chunk can also be closed on demand (``flush``), not only at 1 MiB.
+
+    A chunk is written to the file only when it closes; held in memory until 1 MiB, a killed
+    writer lost up to its last few hundred steps. Closed at every step, a crash costs one step.
+    """
+
+    def flush(self) -> None:
+        if self.chunk.msgs:
+            self.close_chunk()
+        self.bio.flush()
+
+
+class _MetadataOnly:
+    """A stand-in storage for ``Writer.close``: it writes metadata.yaml and leaves the real storage open."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def close(self, version: int, metadata: str) -> None:
+        pass
+
+
+class _RecordingWriter(Writer):
+    """rosbags' rosbag2 writer with step-chunked MCAP and a ``metadata.yaml`` written while recording."""
+
+    STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _StepChunkedMcap}
+
+    def flush(self) -> None:
+        assert isinstance(self.storage, _StepChunkedMcap)
+        self.storage.flush()
+
+    def write_metadata(self) -> None:
+        """Write ``metadata.yaml`` for what is recorded so far (rosbags' own format, via its close)."""
+        storage, custom = self.storage, dict(self.custom_data)
+        assert storage is not None
+        self.storage = _MetadataOnly(storage.path)
+        self.custom_data = {**custom, "encircle.recording": OPEN_MARK}
+        try:
+            self.close()
+        finally:
+            self.storage, self.custom_data = storage, custom
+
+
+OPEN_MARK = "open: rewritten when the recording closes; if it never was, see encircle repair"
+
+
 class Recorder:
-    """Append messages to an MCAP rosbag2; one connection per topic, created on first use."""
+    """Append messages to an MCAP rosbag2; one connection per topic, created on first use.
+
+    ``metadata.yaml`` is written at once (no topics yet) and again at ``close``; ``flush`` (every step)
+    puts everything recorded so far on disk as whole MCAP chunks, so a writer killed between
+    steps leaves a file ``recording_recovery`` reads and repairs up to that step. A write that
+    fails (a full disk) stops the recording: ``error`` holds why, and every later write is a no-op.
+    """
 
     def __init__(self, run_dir: Path) -> None:
         self.path = Path(run_dir) / RECORDING_DIR
         if self.path.exists():
             raise FileExistsError(f"{self.path} exists; a run folder is recorded once")
-        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer = _RecordingWriter(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
         self._connections: dict[str, Any] = {}
         self.counts: Counter[str] = Counter()
         self.closed = False
+        self.error: OSError | None = None
+        self._guarded(self._writer.write_metadata)
+
+    def _guarded(self, action: Callable[[], None]) -> None:
+        try:
+            action()
+        except OSError as err:
+            self.error = err
+            self.closed = True
+            with contextlib.suppress(OSError, WriterError, AssertionError):
+                self._writer.abort()  # closes the file; what reached it stays readable (recording_recovery)
 
     def write(self, topic: str, msg: Any, stamp_ns: int) -> None:
         """Record ``msg`` on ``topic`` at ``stamp_ns`` (sim time in nanoseconds)."""
@@ -74,14 +142,20 @@ class Recorder:
         if conn is None:
             conn = self._writer.add_connection(topic, ros_type_name(msg), typestore=_TYPESTORE)
             self._connections[topic] = conn
-        self._writer.write(conn, int(stamp_ns), codecs.serialize(msg))
-        self.counts[topic] += 1
+        self._guarded(lambda: self._writer.write(conn, int(stamp_ns), codecs.serialize(msg)))
+        if not self.closed:
+            self.counts[topic] += 1
+
+    def flush(self) -> None:
+        """Put every message recorded so far in the file, as whole chunks (a step's end)."""
+        if not self.closed:
+            self._guarded(self._writer.flush)
 
     def close(self) -> None:
         """Finish the file (metadata and MCAP summary); safe to call twice."""
         if not self.closed:
+            self._guarded(self._writer.close)
             self.closed = True
-            self._writer.close()
 
     def __enter__(self) -> Recorder:
         return self
@@ -90,11 +164,29 @@ class Recorder:
         self.close()
 
 
-def read_recording(run_dir: Path, topics: set[str] | None = None) -> Iterator[tuple[str, int, Any]]:
-    """Yield (topic, stamp_ns, message) from a run's recording, deserialised with rosbags."""
+def _bag_dir(run_dir: Path) -> Path:
     path = Path(run_dir)
-    if (path / RECORDING_DIR).exists():
-        path = path / RECORDING_DIR
+    return path / RECORDING_DIR if (path / RECORDING_DIR).exists() else path
+
+
+def is_cut_short(run_dir: Path) -> bool:
+    """Return whether a run's recording was never finished by its writer (no MCAP footer)."""
+    return not recovery.is_complete(recovery.mcap_file(_bag_dir(run_dir)))
+
+
+def read_recording(run_dir: Path, topics: set[str] | None = None) -> Iterator[tuple[str, int, Any]]:
+    """Yield (topic, stamp_ns, message) from a run's recording, deserialised with rosbags.
+
+    A recording cut short (its writer died) is read with recovery instead: every complete
+    message up to the crash, in file order (``recording_recovery``).
+    """
+    path = _bag_dir(run_dir)
+    if is_cut_short(path):
+        for channel, schema, message in recovery.recover_messages(path):
+            if topics is None or channel.topic in topics:
+                msgtype = schema.name if schema is not None else ""
+                yield channel.topic, message.log_time, _TYPESTORE.deserialize_cdr(message.data, msgtype)
+        return
     with Reader(path) as reader:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         for conn, stamp, raw in reader.messages(connections=conns):
@@ -102,12 +194,67 @@ def read_recording(run_dir: Path, topics: set[str] | None = None) -> Iterator[tu
 
 
 def message_counts(run_dir: Path) -> dict[str, int]:
-    """Return how many messages each topic of a recording holds (from its metadata)."""
-    path = Path(run_dir)
-    if (path / RECORDING_DIR).exists():
-        path = path / RECORDING_DIR
+    """Return how many messages each topic of a recording holds (from its metadata; counted if cut short)."""
+    path = _bag_dir(run_dir)
+    if is_cut_short(path):
+        return dict(recovery.scan(path).counts)
     with Reader(path) as reader:
         return {c.topic: c.msgcount for c in reader.connections}
+
+
+def cut_short_note(run_dir: Path) -> str:
+    """Return '' for a finished recording, else where a cut-short one ends and what it keeps."""
+    path = _bag_dir(run_dir)
+    if not is_cut_short(path):
+        return ""
+    found = recovery.scan(path)
+    end = "no message" if found.last_stamp_ns is None else f"t = {found.last_stamp_ns / 1e9:.2f} s"
+    return (f"the recording was cut short (its writer died before closing it): its last complete message is "
+            f"at {end}, after {found.counts.get(topics.WORLD_TRUTH, 0)} steps of {topics.WORLD_TRUTH}; "
+            + (f"{found.dropped_bytes} bytes of a torn last record are left out" if found.dropped_bytes
+               else "no record was torn"))
+
+
+def repair(run_dir: Path) -> recovery.Repair:
+    """Rewrite a run's recording cut short by a crash, in place, into one every reader opens.
+
+    Like ``mcap recover``: every complete message is kept (``recording_recovery``), the torn
+    tail dropped, and a fresh summary, footer and ``metadata.yaml`` written, by rosbags'
+    writer into ``recording.repairing/`` beside it; then renames swap the two folders (the old
+    one is ``recording.torn/`` until the new one is in place) and the old one is removed. A
+    whole recording is left as it is.
+    """
+    bag = _bag_dir(run_dir)
+    source = recovery.mcap_file(bag)
+    if recovery.is_complete(source):
+        found = recovery.scan(source)
+        return recovery.Repair(bag, True, sum(found.counts.values()), 0, found.last_stamp_ns)
+    staging, aside = recovery.staging_paths(bag)
+    for leftover in (staging, aside):
+        if leftover.exists():
+            shutil.rmtree(leftover)
+    new_bag = staging / bag.name  # rosbags names the .mcap after its folder: recording.mcap again
+    found = recovery.Recovered(source, False, source.stat().st_size, recovery.complete_records_end(source))
+    writer = Writer(new_bag, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    connections: dict[int, Any] = {}
+    try:
+        for channel, schema, message in recovery.recover_messages(source, found):
+            conn = connections.get(channel.id)
+            if conn is None:
+                msgtype = schema.name if schema is not None else ""
+                conn = writer.add_connection(channel.topic, msgtype, typestore=_TYPESTORE)
+                connections[channel.id] = conn
+            writer.write(conn, message.log_time, message.data)
+        writer.close()
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    bag.rename(aside)
+    new_bag.rename(bag)
+    shutil.rmtree(aside)
+    shutil.rmtree(staging)
+    return recovery.Repair(bag, False, sum(found.counts.values()), found.dropped_bytes, found.last_stamp_ns)
 
 
 def recorded_topics(robot_ids: tuple[int, ...]) -> list[str]:
@@ -210,6 +357,10 @@ class HarnessRecording(HarnessObserver):
         for topic, msg in world_watch(world, self._radii, self.scenario.formation.radius_m, cells, goals, modes,
                                       self._extended).items():
             write(topic, msg, stamp)
+        self.recorder.flush()
+        if self.recorder.error is not None:
+            raise RunFolderWriteError(f"{self.recorder.path}: {self.recorder.error.strerror or self.recorder.error}"
+                                      f" at step {world.step}; the recording keeps the steps before")
 
     def finish(self, summary: Mapping) -> None:
         """Record ``/world/summary`` at the last step's stamp and close the recording."""
@@ -237,14 +388,26 @@ def run_recorded(scenario: Scenario, run_dir: Path, progress: Callable[[World, M
     except BaseException as exc:
         summary = recording.world.metrics.summary() if recording.world is not None else {}
         summary["interrupted"] = True
+        if recording.world is not None:
+            summary["last_completed_step"] = recording.world.step
         recording.finish(summary)
         if isinstance(exc, KeyboardInterrupt):
             write_metrics(run_dir, summary)
+        elif isinstance(exc, RunFolderWriteError):
+            with contextlib.suppress(OSError):  # atomic: the whole file or none
+                write_metrics(run_dir, summary)
         raise
     recording.finish(result.metrics)
-    write_metrics(run_dir, result.metrics)
-    write_trajectories(run_dir, times_s=result.times_s, positions_m=result.positions_m,
-                       headings_rad=result.headings_rad, target_m=result.target_m,
-                       estimates_m=result.estimates_m, target_estimates_m=result.target_estimates_m,
-                       goals_m=result.goals_m, commands=result.commands, min_clearance_m=result.min_clearance_m)
+    error = recording.recorder.error
+    try:
+        if error is not None:
+            raise error
+        write_metrics(run_dir, result.metrics)
+        write_trajectories(run_dir, times_s=result.times_s, positions_m=result.positions_m,
+                           headings_rad=result.headings_rad, target_m=result.target_m,
+                           estimates_m=result.estimates_m, target_estimates_m=result.target_estimates_m,
+                           goals_m=result.goals_m, commands=result.commands,
+                           min_clearance_m=result.min_clearance_m)
+    except OSError as err:
+        raise RunFolderWriteError(f"{run_dir}: {err.strerror or err} (writing the run's final files)") from None
     return result

@@ -38,7 +38,7 @@ from matplotlib.patches import Polygon as PolygonPatch
 from encircle_msgs_py import topics
 
 from .metrics import spacing_errors
-from .recording import RECORDING_DIR, read_recording
+from .recording import RECORDING_DIR, is_cut_short, read_recording
 
 REPORT_DIR = "report"
 DPI = 100
@@ -114,7 +114,8 @@ def _open_ring(xy: np.ndarray) -> np.ndarray:
 def load_run(run_dir: Path) -> RunData:
     """Read a run's recording into ``RunData`` (one pass over the file)."""
     run_dir = Path(run_dir)
-    if not (run_dir / RECORDING_DIR / "metadata.yaml").exists():
+    bag = run_dir / RECORDING_DIR
+    if not (bag / "metadata.yaml").exists() and not any(bag.glob("*.mcap")):
         raise FileNotFoundError(f"{run_dir}: no recording ({RECORDING_DIR}/metadata.yaml) to make a report from")
     messages: dict[str, list[tuple[int, object]]] = {}
     for topic, stamp, msg in read_recording(run_dir):
@@ -200,6 +201,8 @@ def load_run(run_dir: Path) -> RunData:
         moving = np.ptp(valid, axis=0).max(axis=1) > 1e-9 if len(valid) > 1 else moving
     formation_radius = 3.0 if math.isnan(formation_radius) else formation_radius
     tolerance, title = _scenario_extras(run_dir, formation_radius)
+    if is_cut_short(run_dir):
+        title += f" (cut short at step {last})"
     return RunData(ids, dt_s, np.arange(size) * dt_s, robots, headings, target, obstacles, est, est_heading, sigma,
                    tgt, goals, modes, cells, sorted(stages, key=lambda s: (s[0], s[1])), radii, unicycle,
                    formation_radius, tolerance, extended, moving, title)

@@ -12,12 +12,16 @@ first deletes the old contents of an earlier run's folder, so the files of two r
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import shutil
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 from encircle_msgs_py.scenario import Scenario, resolved_yaml
@@ -33,8 +37,17 @@ def default_run_dir(scenario: Scenario, root: Path = Path("runs")) -> Path:
     return path
 
 
+PROBE_BYTES = 64 * 1024  # about what a run writes before its first step
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
 class RunFolderError(ValueError):
     """A run folder that cannot take a new run (the message names ``--out``)."""
+
+
+class RunFolderWriteError(RuntimeError):
+    """A run folder that stopped taking writes during a run (a full disk): the run stops, its files stay readable."""
 
 
 def claim_run_dir(run_dir: Path, force: bool = False) -> Path:
@@ -57,9 +70,11 @@ def claim_run_dir(run_dir: Path, force: bool = False) -> Path:
                              "--force only replaces a run folder")
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
-        # Root passes every permission check, so probe: a read-only mount or folder fails here.
-        with tempfile.NamedTemporaryFile(dir=run_dir, prefix=".probe-"):
-            pass
+        # Root passes every permission check, so probe: a read-only mount or folder, or a disk
+        # too full for the first files, fails here.
+        with tempfile.NamedTemporaryFile(dir=run_dir, prefix=".probe-") as probe:
+            probe.write(bytes(PROBE_BYTES))
+            probe.flush()
     except OSError as err:
         raise RunFolderError(f"--out {run_dir}: cannot be written ({err.strerror or err})") from None
     for entry in entries:
@@ -71,19 +86,45 @@ def claim_run_dir(run_dir: Path, force: bool = False) -> Path:
 
 
 def write_scenario(run_dir: Path, scenario: Scenario) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "scenario.yaml").write_text(resolved_yaml(scenario))
+    """Write ``scenario.yaml`` (``RunFolderError`` naming ``--out`` if the folder cannot take it)."""
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        replace_atomically(run_dir / "scenario.yaml", lambda f: f.write(resolved_yaml(scenario).encode()))
+    except OSError as err:
+        raise RunFolderError(f"--out {run_dir}: cannot be written ({err.strerror or err})") from None
+
+
+def replace_atomically(path: Path, write: Callable[[IO[bytes]], None]) -> None:
+    """Write ``path`` through ``write`` into a temporary file beside it, then rename it over ``path``.
+
+    A reader (or a crash) sees the old file or the new one, never half of one; on an error
+    (a full disk) the temporary file is removed and the old file stays as it was.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes it private; the run's other files follow the umask
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def write_metrics(run_dir: Path, metrics: dict) -> None:
-    """Write ``metrics.json`` (NaN as null) and the ``metrics.md`` table."""
+    """Write ``metrics.json`` (NaN as null) and the ``metrics.md`` table, each atomically."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "metrics.json").write_text(json.dumps(_nan_to_none(metrics), indent=2, sort_keys=True) + "\n")
-    (run_dir / "metrics.md").write_text(metrics_table(metrics) + "\n")
+    text = json.dumps(_nan_to_none(metrics), indent=2, sort_keys=True) + "\n"
+    replace_atomically(run_dir / "metrics.json", lambda f: f.write(text.encode()))
+    replace_atomically(run_dir / "metrics.md", lambda f: f.write((metrics_table(metrics) + "\n").encode()))
 
 
-def write_trajectories(run_dir: Path, **arrays: np.ndarray) -> None:
-    np.savez_compressed(run_dir / "trajectories.npz", **arrays)
+def write_trajectories(run_dir: Path, compressed: bool = True, **arrays: np.ndarray) -> None:
+    """Write ``trajectories.npz`` atomically (``compressed`` False: faster, for checkpoints)."""
+    save = np.savez_compressed if compressed else np.savez
+    replace_atomically(run_dir / "trajectories.npz", lambda f: save(f, **arrays))
 
 
 def metrics_table(metrics: dict) -> str:
@@ -105,13 +146,17 @@ def metrics_table(metrics: dict) -> str:
             cells.append("–" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     tte = metrics.get("time_to_encircle_s")
+    steps = metrics.get("steps")
     lines += [
         "",
-        f"- scenario `{metrics.get('scenario')}`, seed {metrics.get('seed')}, {metrics.get('steps')} steps",
+        f"- scenario `{metrics.get('scenario')}`, seed {metrics.get('seed')}, {steps} steps",
         f"- collisions: {metrics.get('collisions')}",
         f"- minimum clearance: {_fmt(metrics.get('min_clearance_m'))} m",
         f"- time to encircle: {'never' if tte is None else f'{tte:.1f} s'}",
     ]
+    if metrics.get("interrupted"):
+        lines.append(f"- interrupted: these are the metrics of steps 1–{metrics.get('last_completed_step', steps)}"
+                     " (a checkpoint, or where the run stopped)")
     return "\n".join(lines)
 
 

@@ -67,7 +67,8 @@ from visualization_msgs.msg import MarkerArray
 
 from encircle_msgs_py import codecs, qos, topics
 
-from .launcher import format_progress
+from .checkpoint import CHECKPOINT_STEPS, CheckpointSchedule
+from .launcher import format_progress, format_stopped
 from .metrics import json_ready
 from .recording import RECORDING_DIR, Recorder, step_stamp_ns, summary_message, wants_cell_stages, world_watch
 from .run_folder import default_run_dir, write_metrics, write_scenario, write_trajectories
@@ -97,6 +98,9 @@ class WorldNode(Node):
         self.progress = bool(self.declare_parameter("progress", False).value)
         record = bool(self.declare_parameter("record", True).value)
         self.cell_stage_steps = int(self.declare_parameter("cell_stage_steps", codecs.CELL_STAGE_STEPS).value)
+        self.checkpoints = CheckpointSchedule(int(self.declare_parameter("checkpoint_steps", CHECKPOINT_STEPS).value))
+        self.write_error = ""  # why the run folder stopped taking writes (a full disk), if it did
+        self._flush_s = 0.0  # wall time spent putting the recording on disk at each step's end
         if scenario is None:
             scenario = load_scenario(path, seed=None if seed < 0 else seed)
         self.scenario = scenario
@@ -321,7 +325,15 @@ class WorldNode(Node):
         self.world.apply(commands)
         self._record(commands)
         self._publish_watch()
-        if self.world.done:
+        self._keep_on_disk()
+        if self.world.step % LOG_EVERY_STEPS == 0:  # a heartbeat in world.log, for whoever reads it later
+            saved = " (checkpoint written)" if self.checkpoints.last_step == self.world.step else ""
+            self.get_logger().info(f"step {self.world.step} done (t = {self.world.t_s:.1f} s){saved}: "
+                                   f"{dict(sorted(self.mode_counts().items()))}, min clearance "
+                                   f"{float(self.world.last_clearance.min_clearance_m):.2f} m")
+        if self.write_error:
+            self._stop_on_write_error()
+        elif self.world.done:
             self._end_run()
         else:
             self._admit_rejoining()
@@ -400,12 +412,50 @@ class WorldNode(Node):
         for topic, msg in watch.items():
             publishers[topic].publish(msg)
             self._log(topic, msg, stamp_ns)
-        if self.world.step % LOG_EVERY_STEPS == 0:  # a heartbeat in world.log, for whoever reads it later
-            self.get_logger().info(f"step {self.world.step} done (t = {self.world.t_s:.1f} s): "
-                                   f"{dict(sorted(modes.items()))}, min clearance "
-                                   f"{float(self.world.last_clearance.min_clearance_m):.2f} m")
         if self.progress:
             print(format_progress(self.world.t_s, modes, float(self.world.last_clearance.min_clearance_m)), flush=True)
+
+    def _keep_on_disk(self) -> None:
+        """Flush the recording (every step) and write a checkpoint when one is due (``checkpoint.py``)."""
+        if self.recorder is not None:
+            flush_started_s = time.perf_counter()
+            self.recorder.flush()
+            self._flush_s += time.perf_counter() - flush_started_s
+            if self.recorder.error is not None:
+                self.write_error = f"{self.recorder.path}: {self.recorder.error.strerror or self.recorder.error}"
+                return
+        started_s = time.perf_counter()
+        if not self.world.done and self.checkpoints.due(self.world.step, started_s):
+            try:
+                self.write_checkpoint()
+            except OSError as err:
+                self.write_error = f"{self.run_dir}: {err.strerror or err} (writing a checkpoint)"
+                return
+            self.checkpoints.done(self.world.step, started_s, time.perf_counter())
+
+    def write_checkpoint(self) -> None:
+        """Write metrics.json (``"interrupted"``, ``"last_completed_step"``) and trajectories.npz of the run so far.
+
+        Each file replaces the last atomically: a crash leaves the previous checkpoint whole.
+        """
+        summary = self.world.metrics.summary()
+        summary.update({"interrupted": True, "last_completed_step": self.world.step})
+        write_metrics(self.run_dir, summary)
+        write_trajectories(self.run_dir, compressed=False, **self.trajectories())
+
+    def _stop_on_write_error(self) -> None:
+        """End the run at once: the run folder takes no more writes; what is on disk stays readable."""
+        why = (f"the run folder stopped taking writes at step {self.world.step}: {self.write_error}; "
+               f"run stopped, metrics.json holds step {self.checkpoints.last_step} (the last checkpoint)")
+        self.get_logger().error(why)
+        print(format_stopped(why), flush=True)
+        self._shutdown_pub.publish(codecs.encode_step(self.world.step, self.dt_s))
+        self.exit_code = 1
+        self._written = True  # a final write would fail too, or leave a half file: keep the checkpoint
+        if self.recorder is not None:
+            self.recorder.close()
+        self._state = DONE
+        self.finished = True
 
     def mode_counts(self) -> Counter:
         """Return the robots per mode, as last reported (``failed`` for robots the world failed)."""
@@ -531,9 +581,26 @@ class WorldNode(Node):
             self._written = True
             summary = self.world.metrics.summary()
             if interrupted and not self.world.done:
-                summary["interrupted"] = True
-            write_metrics(self.run_dir, summary)
-            write_trajectories(self.run_dir, **self.trajectories())
+                summary.update({"interrupted": True, "last_completed_step": self.world.step})
+            try:
+                write_metrics(self.run_dir, summary)
+                write_trajectories(self.run_dir, **self.trajectories())
+            except OSError as err:  # a full disk: the last checkpoint stays in place, whole
+                self.write_error = f"{self.run_dir}: {err.strerror or err} (writing the final metrics)"
+                self.get_logger().error(f"could not write the run's final files: {self.write_error}; "
+                                        f"metrics.json holds step {self.checkpoints.last_step} (the last checkpoint)")
+                print(format_stopped(self.write_error), flush=True)
+                self.exit_code = 1
+            if self.world.step:
+                run_s = max(time.monotonic() - self._run_started_s, 1e-9)
+                steps = self.world.step
+                self.get_logger().info(
+                    f"keeping the run on disk: {self.checkpoints.count} checkpoints (every "
+                    f"{self.checkpoints.every_steps} steps) {self.checkpoints.total_cost_s * 1e3:.1f} ms in all, "
+                    f"recording flushes {self._flush_s * 1e3:.1f} ms in all; per step "
+                    f"{(self.checkpoints.total_cost_s + self._flush_s) / steps * 1e3:.3f} ms of "
+                    f"{run_s / steps * 1e3:.1f} ms = "
+                    f"{100 * (self.checkpoints.total_cost_s + self._flush_s) / run_s:.2f} % of the run's wall time")
             folder = profile_dir()
             if folder is not None:  # for the benchmark: when each step began, on the wall clock
                 self._step_wall_s.append(time.perf_counter())
