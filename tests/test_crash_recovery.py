@@ -143,6 +143,7 @@ def _child_pid(parent: int, marker: bytes) -> int | None:
     return None
 
 
+@pytest.mark.ros
 def test_a_world_killed_mid_run_leaves_checkpoints_and_a_recording_that_repairs(tmp_path, capsys):
     """SIGKILL the world of a small ROS run right after step 100: nothing before it is lost."""
     scenario_path = tmp_path / "tiny.yaml"
@@ -224,6 +225,7 @@ def test_a_disk_that_fills_stops_a_harness_run_cleanly(small_disk, tmp_path, cap
     assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
 
 
+@pytest.mark.ros
 def test_a_disk_that_fills_stops_a_ros_run_cleanly(small_disk, tmp_path):
     scenario_path = tmp_path / "tiny.yaml"
     scenario_path.write_text(resolved_yaml(tiny_scenario(30.0)))

@@ -110,6 +110,7 @@ def test_a_read_only_out_is_refused(tmp_path, capsys):
             read_only.chmod(0o755)
 
 
+@pytest.mark.ros
 def test_force_replaces_an_earlier_run_in_ros_mode(earlier_run, tmp_path):
     scenario_path, earlier = earlier_run
     out = tmp_path / "run"

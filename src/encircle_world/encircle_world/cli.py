@@ -4,7 +4,7 @@ Sub-commands: ``run`` (the demo: a scenario through the ROS 2 system or the in-p
 harness; ``--report`` makes its report at the end), ``report`` (plots and animation of a run
 folder, from its recording), ``experiment`` (the paper's experiments over many seeds),
 ``check-scenario`` (validate and print a resolved scenario), ``repair`` (rewrite a recording cut
-short by a crash into a whole one), ``bench`` (steps/s, stage times,
+short by a crash into a whole one), ``soak`` (a long ROS run watched for leaks), ``bench`` (steps/s, stage times,
 rounds, bytes and memory of the harness and the ROS layouts, against the raw round floor) and ``topic``
 (``list|echo|hz`` on live topics, see ``encircle_msgs_py.topic_tool``). Exit codes: 0
 success, 1 a run failed (collision, the world process failed), 2 bad input, 3 the run never
@@ -79,6 +79,16 @@ def build_parser() -> argparse.ArgumentParser:
     repair = sub.add_parser("repair", help="rewrite a recording cut short by a crash into a whole one, in place")
     repair.add_argument("run_dir", type=Path, help="the run folder")
 
+    soak = sub.add_parser("soak", help="run the default scenario in ROS for M minutes, target path looped; "
+                                       "fail on memory growth or a falling step rate")
+    soak.add_argument("--minutes", type=float, required=True, help="how long to run (wall minutes)")
+    soak.add_argument("--sample-s", type=float, default=60.0, help="seconds between samples (default 60)")
+    soak.add_argument("--warmup-minutes", type=float, default=5.0,
+                      help="judge growth from the sample at this minute to the end (default 5)")
+    soak.add_argument("--scenario", default="default", help="scenario name or path (default: default)")
+    soak.add_argument("--robots", type=int, help="keep only the first N robots")
+    soak.add_argument("--out", type=Path, help="run folder (default: runs/soak-<time>-<scenario>-s<seed>)")
+
     experiment = sub.add_parser("experiment", help="run one of the paper's experiments over many seeds")
     experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "safety", "all"))
     experiment.add_argument("--seeds", type=int,
@@ -127,6 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args)
     if args.command == "report":
         return _report(args.run_dir, args.robot, not args.no_animation)
+    if args.command == "soak":
+        return _soak(args)
     if args.command == "repair":
         return _repair(args.run_dir)
     if args.command == "experiment":
@@ -274,6 +286,25 @@ def _report(run_dir: Path, robot: int | None, animation: bool) -> int:
     for f in files:
         print(f"report: {f}")
     return 0
+
+
+def _soak(args: argparse.Namespace) -> int:
+    from .soak import run_soak
+
+    for name in ("minutes", "sample_s"):
+        value = getattr(args, name)
+        if not 0 < value < float("inf"):
+            print(f"encircle soak: --{name.replace('_', '-')}: {value} is not a positive number", file=sys.stderr)
+            return 2
+    if not 0 <= args.warmup_minutes < float("inf"):
+        print(f"encircle soak: --warmup-minutes: {args.warmup_minutes} is not a number >= 0", file=sys.stderr)
+        return 2
+    try:
+        return run_soak(args.minutes, args.sample_s, args.warmup_minutes, args.scenario, args.robots, args.out)
+    except ScenarioError as err:
+        for problem in err.problems:
+            print(problem, file=sys.stderr)
+        return 2
 
 
 def _repair(run_dir: Path) -> int:
