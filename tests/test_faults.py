@@ -267,8 +267,9 @@ def test_robots_exit_with_a_clear_message_when_the_world_process_dies(tmp_path):
                 "stuck); exiting") in text
     assert code == EXIT_FAILED
     assert "the world process ended (killed by SIGKILL)" in stderr
-    metrics = json.loads((out / "metrics.json").read_text())  # the launcher's placeholder: it still parses
-    assert metrics["steps"] == 0 and "world_error" in metrics
+    metrics = json.loads((out / "metrics.json").read_text())  # the world's step-50 checkpoint, whole
+    assert metrics["interrupted"] is True and metrics["steps"] == metrics["last_completed_step"] >= 50
+    assert "world_error" not in metrics  # no placeholder over it
 
 
 def test_a_ros_run_at_30_percent_packet_loss_finishes_without_collisions(tmp_path):
