@@ -14,6 +14,10 @@ Recorded topics (``recorded_topics``), every message stamped with its step's sim
 receives from the robots; the harness records the same messages built with the same codecs
 (``HarnessRecording``, ``run_recorded``). A recorder is closed on Ctrl-C too, so an
 interrupted run's recording is complete up to its last step.
+
+A writer that dies cannot close its file: ``metadata.yaml`` is therefore written at the start,
+the MCAP chunk is flushed at every step's end, and a recording without its footer is read
+with recovery (``recording_recovery``) and made whole by ``repair`` (docs/faults.md).
 """
 
 from __future__ import annotations

@@ -23,6 +23,13 @@ callbacks and a 50 ms timer on the steady clock; no callback ever blocks.
    the run folder ``out``. Interrupted (Ctrl-C, SIGTERM), it writes them too, with
    ``"interrupted": true``.
 
+On disk during the run (docs/faults.md): the recording is flushed at the end of every step,
+and every ``checkpoint_steps`` steps (default 50) ``metrics.json`` (``"interrupted"``,
+``"last_completed_step"``) and ``trajectories.npz`` are replaced atomically, so a world killed
+mid-run leaves the run up to its last checkpoint and a recording up to its last step. A write
+that fails (a full disk) ends the run at once: the robots get the shutdown order, the reason
+goes to stdout (``launcher.format_stopped``) and the log, the exit status is 1.
+
 Recording (``record``, default on): the run folder's ``recording/`` (MCAP, ``recording.py``)
 holds what the world publishes (truth, markers, metrics, summary) and what it receives from
 the robots (cmd_vel, estimate, target_estimate, goal, cell, mode, cell_stages), each stamped
