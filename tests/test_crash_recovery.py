@@ -3,6 +3,7 @@
 import hashlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -201,6 +202,8 @@ def small_disk(tmp_path):
     """A 1.5 MB tmpfs mounted for the test (skipped where mounting is not allowed)."""
     mount = tmp_path / "disk"
     mount.mkdir()
+    if shutil.which("mount") is None:
+        pytest.skip("no mount command here")
     done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1536k", "tmpfs", str(mount)],
                           capture_output=True, text=True, timeout=10)
     if done.returncode != 0:

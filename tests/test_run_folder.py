@@ -3,6 +3,7 @@
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -92,8 +93,8 @@ def test_an_out_that_cannot_be_written_is_refused(tmp_path, mode, capsys):
 def test_a_read_only_out_is_refused(tmp_path, capsys):
     read_only = tmp_path / "ro"
     read_only.mkdir()
-    mounted = subprocess.run(["mount", "--bind", "-o", "ro", str(read_only), str(read_only)],
-                             capture_output=True, timeout=10).returncode == 0
+    mounted = shutil.which("mount") is not None and subprocess.run(
+        ["mount", "--bind", "-o", "ro", str(read_only), str(read_only)], capture_output=True, timeout=10).returncode == 0
     if not mounted:
         if os.geteuid() == 0:
             pytest.skip("cannot bind-mount read-only here (root, so file modes do not stop writes)")
