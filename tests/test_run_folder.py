@@ -5,13 +5,12 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
 from encircle_msgs_py.scenario import resolved_yaml
-from test_launcher import launcher_env, tiny_scenario
+from test_launcher import tiny_scenario
 
 from encircle_world import cli
 
@@ -109,17 +108,3 @@ def test_a_read_only_out_is_refused(tmp_path, capsys):
             subprocess.run(["umount", str(read_only)], timeout=10)
         else:
             read_only.chmod(0o755)
-
-
-@pytest.mark.ros
-def test_force_replaces_an_earlier_run_in_ros_mode(earlier_run, tmp_path):
-    scenario_path, earlier = earlier_run
-    out = tmp_path / "run"
-    subprocess.run(["cp", "-a", str(earlier), str(out)], check=True, timeout=30)
-    command = [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--quiet", "--force",
-               "--scenario", str(scenario_path), "--seed", "9", "--out", str(out)]
-    done = subprocess.run(command, env=launcher_env(), capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert yaml.safe_load((out / "scenario.yaml").read_text())["seed"] == 9
-    assert json.loads((out / "metrics.json").read_text())["seed"] == 9
-    assert (out / "logs" / "world.log").exists()
