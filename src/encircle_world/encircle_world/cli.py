@@ -3,7 +3,8 @@
 Sub-commands: ``run`` (the demo: a scenario through the ROS 2 system or the in-process
 harness; ``--report`` makes its report at the end), ``report`` (plots and animation of a run
 folder, from its recording), ``experiment`` (the paper's experiments over many seeds),
-``check-scenario`` (validate and print a resolved scenario), ``bench`` (steps/s, stage times,
+``check-scenario`` (validate and print a resolved scenario), ``repair`` (rewrite a recording cut
+short by a crash into a whole one), ``soak`` (a long ROS run watched for leaks), ``bench`` (steps/s, stage times,
 rounds, bytes and memory of the harness and the ROS layouts, against the raw round floor) and ``topic``
 (``list|echo|hz`` on live topics, see ``encircle_msgs_py.topic_tool``). Exit codes: 0
 success, 1 a run failed (collision, the world process failed), 2 bad input, 3 the run never
@@ -25,7 +26,7 @@ from encircle_msgs_py.scenario import cli as scenario_cli
 
 from . import progress as progress_bar
 from .envelope import design_envelope, envelope_warning
-from .run_folder import default_run_dir, metrics_table
+from .run_folder import RunFolderError, RunFolderWriteError, default_run_dir, metrics_table
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,7 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--robots", type=int, help="keep only the first N robots")
     run.add_argument("--duration", type=float, help="stop after this many simulated seconds")
-    run.add_argument("--out", type=Path, help="run folder (default: runs/<time>-<scenario>-s<seed>)")
+    run.add_argument("--out", type=Path, help="run folder (default: runs/<time>-<scenario>-s<seed>); "
+                                               "must be new or empty unless --force")
+    run.add_argument("--force", action="store_true",
+                     help="--out names an earlier run's folder: delete its contents first, then run")
     run.add_argument("--mode", choices=("ros", "harness"), default="ros",
                      help="ros (default): the world and every robot as ROS 2 nodes in their own "
                           "processes; harness: every core in this process, no ROS")
@@ -73,6 +77,19 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("run_dir", type=Path, help="the run folder")
     report.add_argument("--robot", type=int, help="the robot of the localisation plot (default: first unicycle)")
     report.add_argument("--no-animation", action="store_true", help="plots only, no GIF/MP4")
+
+    repair = sub.add_parser("repair", help="rewrite a recording cut short by a crash into a whole one, in place")
+    repair.add_argument("run_dir", type=Path, help="the run folder")
+
+    soak = sub.add_parser("soak", help="run the default scenario in ROS for M minutes, target path looped; "
+                                       "fail on memory growth or a falling step rate")
+    soak.add_argument("--minutes", type=float, required=True, help="how long to run (wall minutes)")
+    soak.add_argument("--sample-s", type=float, default=60.0, help="seconds between samples (default 60)")
+    soak.add_argument("--warmup-minutes", type=float, default=5.0,
+                      help="judge growth from the sample at this minute to the end (default 5)")
+    soak.add_argument("--scenario", default="default", help="scenario name or path (default: default)")
+    soak.add_argument("--robots", type=int, help="keep only the first N robots")
+    soak.add_argument("--out", type=Path, help="run folder (default: runs/soak-<time>-<scenario>-s<seed>)")
 
     experiment = sub.add_parser("experiment", help="run one of the paper's experiments over many seeds")
     experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "safety", "all"))
@@ -123,6 +140,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args)
     if args.command == "report":
         return _report(args.run_dir, args.robot, not args.no_animation)
+    if args.command == "soak":
+        return _soak(args)
+    if args.command == "repair":
+        return _repair(args.run_dir)
     if args.command == "experiment":
         return _experiment(args)
     if args.command == "bench":
@@ -162,6 +183,14 @@ def _run(args: argparse.Namespace) -> int:
     warning = envelope_warning(design_envelope(scenario))
     if warning:  # said before the run and again in its summary (metrics.json, the table)
         print(f"encircle run: WARNING: {warning}", file=sys.stderr)
+    try:
+        return _run_in(args, scenario, run_dir)
+    except RunFolderError as err:
+        print(f"encircle run: {err}", file=sys.stderr)
+        return 2
+
+
+def _run_in(args: argparse.Namespace, scenario, run_dir: Path) -> int:
     if args.mode == "ros":
         from .launcher import run_ros
 
@@ -171,7 +200,7 @@ def _run(args: argparse.Namespace) -> int:
         code = run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
                        realtime=args.realtime, quiet=args.quiet, respawn=args.respawn,
                        respawn_delay_s=args.respawn_delay, world_params=world_params, robot_params=robot_params,
-                       only=args.only, robot_ids=args.robot_ids)
+                       only=args.only, robot_ids=args.robot_ids, force=args.force)
         if args.report and code != 130:
             code = max(code, _report(Path(run_dir).resolve(), None, True))
         return code
@@ -188,10 +217,14 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         with stop:
-            result = run_recorded(scenario, run_dir, progress=on_step)
+            result = run_recorded(scenario, run_dir, progress=on_step, force=args.force)
     except KeyboardInterrupt:
         print(f"\nencircle: interrupted; run folder {run_dir} (recording closed)", file=sys.stderr)
         return 130
+    except RunFolderWriteError as err:
+        print(f"\nencircle run: the run folder stopped taking writes: {err}; run stopped, the files already "
+              "written stay readable", file=sys.stderr)
+        return 1
     finally:
         if bar is not None:
             bar.close()
@@ -244,15 +277,59 @@ class _StepInterrupt:
 
 
 def _report(run_dir: Path, robot: int | None, animation: bool) -> int:
+    from .recording import cut_short_note
     from .report import make_report
 
     try:
         files = make_report(run_dir, robot_id=robot, with_animation=animation)
+        note = cut_short_note(run_dir)
     except (FileNotFoundError, ValueError) as err:
         print(f"encircle report: {err}", file=sys.stderr)
         return 2
+    if note:
+        print(f"encircle report: {note}; the report shows every step up to there "
+              f"(encircle repair {run_dir} makes the recording whole for other tools)", file=sys.stderr)
     for f in files:
         print(f"report: {f}")
+    return 0
+
+
+def _soak(args: argparse.Namespace) -> int:
+    from .soak import run_soak
+
+    for name in ("minutes", "sample_s"):
+        value = getattr(args, name)
+        if not 0 < value < float("inf"):
+            print(f"encircle soak: --{name.replace('_', '-')}: {value} is not a positive number", file=sys.stderr)
+            return 2
+    if not 0 <= args.warmup_minutes < float("inf"):
+        print(f"encircle soak: --warmup-minutes: {args.warmup_minutes} is not a number >= 0", file=sys.stderr)
+        return 2
+    try:
+        return run_soak(args.minutes, args.sample_s, args.warmup_minutes, args.scenario, args.robots, args.out)
+    except ScenarioError as err:
+        for problem in err.problems:
+            print(problem, file=sys.stderr)
+        return 2
+
+
+def _repair(run_dir: Path) -> int:
+    from .recording import RECORDING_DIR, repair
+
+    if not (run_dir / RECORDING_DIR).is_dir():
+        print(f"encircle repair: {run_dir}: no {RECORDING_DIR}/ folder to repair", file=sys.stderr)
+        return 2
+    try:
+        done = repair(run_dir)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"encircle repair: {err}", file=sys.stderr)
+        return 2
+    end = "" if done.last_stamp_ns is None else f" up to t = {done.last_stamp_ns / 1e9:.2f} s"
+    if done.was_complete:
+        print(f"repair: {done.recording} is whole ({done.messages} messages{end}); nothing to do")
+    else:
+        print(f"repair: {done.recording}: kept {done.messages} complete messages{end}, dropped the torn tail "
+              f"({done.dropped_bytes} bytes), wrote a fresh summary, footer and metadata.yaml")
     return 0
 
 

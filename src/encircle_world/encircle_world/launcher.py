@@ -36,6 +36,7 @@ Exit status (``EXIT_*``):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -55,7 +56,7 @@ from encircle_msgs_py.scenario import Scenario
 
 from . import progress as progress_bar
 from .metrics import MetricsRecorder
-from .run_folder import metrics_table, write_metrics, write_scenario
+from .run_folder import claim_run_dir, metrics_table, write_metrics, write_scenario
 
 PROGRESS_PREFIX = "ENCIRCLE_PROGRESS"
 DOMAIN_RANGE = (100, 199)
@@ -72,6 +73,17 @@ def format_progress(t_s: float, modes: Mapping[str, int], clearance_m: float) ->
     """Return the world's progress line: ``ENCIRCLE_PROGRESS t_s=1.2 clearance_m=0.53 modes=keep:2``."""
     mode_text = ",".join(f"{m}:{n}" for m, n in sorted(modes.items()))
     return f"{PROGRESS_PREFIX} t_s={t_s!r} clearance_m={clearance_m!r} modes={mode_text}"
+
+
+STOPPED_PREFIX = "ENCIRCLE_STOPPED"
+
+
+def format_stopped(why: str) -> str:
+    """Return the world's line saying why it stopped the run early (the launcher shows it on stderr).
+
+    It goes through the world's stdout pipe, not its log: a full disk may take the log too.
+    """
+    return f"{STOPPED_PREFIX} {why}"
 
 
 def parse_progress(line: str) -> tuple[float, dict[str, int], float] | None:
@@ -192,10 +204,15 @@ def stop(children: list[Child], interrupt_grace_s: float = INTERRUPT_GRACE_S,
 
 
 def _read_world(stdout: IO[str], log: IO[str], bar: progress_bar.ProgressBar | None) -> None:
+    # Drains the pipe to its end whatever happens to the log (a full disk): a full pipe would
+    # block the world on its next progress line.
     for line in stdout:
+        if line.startswith(STOPPED_PREFIX + " "):
+            print(f"\nencircle: world: {line[len(STOPPED_PREFIX) + 1:].rstrip()}", file=sys.stderr)
         parsed = parse_progress(line)
         if parsed is None:
-            log.write(line)
+            with contextlib.suppress(OSError, ValueError):
+                log.write(line)
         elif bar is not None:
             t_s, modes, clearance_m = parsed
             bar.update(t_s, modes, clearance_m)
@@ -248,7 +265,7 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
             realtime: bool = False, quiet: bool = False, respawn: bool = False,
             respawn_delay_s: float = 0.0, world_params: Mapping[str, object] | None = None,
             robot_params: Mapping[str, object] | None = None,
-            only: str | None = None, robot_ids: Sequence[int] | None = None) -> int:
+            only: str | None = None, robot_ids: Sequence[int] | None = None, force: bool = False) -> int:
     """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status (``EXIT_*``).
 
     ``respawn``: start a robot process again when it dies during the run (it rejoins),
@@ -256,7 +273,9 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     ``world_params`` / ``robot_params``: more node parameters (``command_timeout_s``,
     ``world_timeout_s``, ``round_timeout_s``, ...);
     ``only``: start just the world (``"world"``) or just robots (``"robots"``) on this host;
-    ``robot_ids``: which robots this host starts (default every robot of the scenario).
+    ``robot_ids``: which robots this host starts (default every robot of the scenario);
+    ``force``: replace the contents of an earlier run's folder (``run_folder.claim_run_dir``;
+    without it a non-empty ``run_dir`` raises ``RunFolderError`` before anything is written).
     """
     if only is not None and only not in ONLY:
         raise ValueError(f"only must be one of {ONLY}, got {only!r}")
@@ -273,7 +292,7 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
               file=sys.stderr)
         return EXIT_BAD_INPUT
     with_world, with_robots = only != "robots", only != "world"
-    run_dir = Path(run_dir).resolve()
+    run_dir = claim_run_dir(Path(run_dir).resolve(), force)
     write_scenario(run_dir, scenario)
     scenario_path = run_dir / "scenario.yaml"
     configs = run_dir / CONFIG_FOLDER
@@ -377,7 +396,22 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
         write_placeholder(run_dir, scenario, "interrupted before the world node was up" if interrupted
                           else f"the world process ended ({_describe(code if code is not None else 0)}) "
                                "without writing metrics.json")
+    if world is not None and world.process.returncode != 0:
+        _say_if_cut_short(run_dir)
     return _outcome(run_dir, world, [c for c in children if c is not world], interrupted, world_missing)
+
+
+def _say_if_cut_short(run_dir: Path) -> None:
+    """Tell the user a world that died left its recording unfinished, and what to do with it."""
+    from .recording import RECORDING_DIR, cut_short_note
+
+    try:
+        note = cut_short_note(run_dir) if (run_dir / RECORDING_DIR).is_dir() else ""
+    except (OSError, ValueError):
+        return
+    if note:
+        print(f"encircle: {note}; `encircle report {run_dir}` reads it as it is, "
+              f"`encircle repair {run_dir}` rewrites it whole", file=sys.stderr)
 
 
 def write_placeholder(run_dir: Path, scenario: Scenario, why: str) -> None:

@@ -4,14 +4,24 @@
 ``scenario.yaml`` (resolved, with its seed — it reloads to the same scenario),
 ``metrics.json`` (schema in ``metrics.py``), ``metrics.md`` (a per-robot table) and
 ``trajectories.npz`` (true and estimated paths, for plots).
+
+A run folder holds one run: ``claim_run_dir`` refuses a folder that already holds files (an
+earlier run's, or anything else) before the run writes anything, unless ``force``, which
+first deletes the old contents of an earlier run's folder, so the files of two runs never mix.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
+import shutil
+import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 from encircle_msgs_py.scenario import Scenario, resolved_yaml
@@ -29,20 +39,94 @@ def default_run_dir(scenario: Scenario, root: Path = Path("runs")) -> Path:
     return path
 
 
+PROBE_BYTES = 64 * 1024  # about what a run writes before its first step
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
+class RunFolderError(ValueError):
+    """A run folder that cannot take a new run (the message names ``--out``)."""
+
+
+class RunFolderWriteError(RuntimeError):
+    """A run folder that stopped taking writes during a run (a full disk): the run stops, its files stay readable."""
+
+
+def claim_run_dir(run_dir: Path, force: bool = False) -> Path:
+    """Make ``run_dir`` an empty, writable folder for a new run, or raise ``RunFolderError``.
+
+    Refused: a path that is not a folder, a folder that cannot be written, and (unless
+    ``force``) a folder with anything in it. ``force`` empties an earlier run's folder (one
+    holding ``scenario.yaml``) first; any other non-empty folder is refused even then, so a
+    mistyped ``--out`` never deletes what is not a run.
+    """
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise RunFolderError(f"--out {run_dir}: exists and is not a folder")
+    entries = sorted(run_dir.iterdir()) if run_dir.is_dir() else []
+    if entries and not force:
+        raise RunFolderError(f"--out {run_dir}: already holds {len(entries)} entries (an earlier run?); "
+                             "name a new or empty folder, or add --force to replace its contents")
+    if entries and not (run_dir / "scenario.yaml").is_file():
+        raise RunFolderError(f"--out {run_dir}: holds files but no scenario.yaml, so it is not a run folder; "
+                             "--force only replaces a run folder")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        # Root passes every permission check, so probe: a read-only mount or folder, or a disk
+        # too full for the first files, fails here.
+        with tempfile.NamedTemporaryFile(dir=run_dir, prefix=".probe-") as probe:
+            probe.write(bytes(PROBE_BYTES))
+            probe.flush()
+    except OSError as err:
+        raise RunFolderError(f"--out {run_dir}: cannot be written ({err.strerror or err})") from None
+    for entry in entries:
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+    return run_dir
+
+
 def write_scenario(run_dir: Path, scenario: Scenario) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "scenario.yaml").write_text(resolved_yaml(scenario))
+    """Write ``scenario.yaml`` (``RunFolderError`` naming ``--out`` if the folder cannot take it)."""
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        replace_atomically(run_dir / "scenario.yaml", lambda f: f.write(resolved_yaml(scenario).encode()))
+    except OSError as err:
+        raise RunFolderError(f"--out {run_dir}: cannot be written ({err.strerror or err})") from None
+
+
+def replace_atomically(path: Path, write: Callable[[IO[bytes]], None]) -> None:
+    """Write ``path`` through ``write`` into a temporary file beside it, then rename it over ``path``.
+
+    A reader (or a crash) sees the old file or the new one, never half of one; on an error
+    (a full disk) the temporary file is removed and the old file stays as it was.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes it private; the run's other files follow the umask
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def write_metrics(run_dir: Path, metrics: dict) -> None:
-    """Write ``metrics.json`` (NaN as null) and the ``metrics.md`` table."""
+    """Write ``metrics.json`` (NaN as null) and the ``metrics.md`` table, each atomically."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "metrics.json").write_text(json.dumps(_nan_to_none(metrics), indent=2, sort_keys=True) + "\n")
-    (run_dir / "metrics.md").write_text(metrics_table(metrics) + "\n")
+    text = json.dumps(_nan_to_none(metrics), indent=2, sort_keys=True) + "\n"
+    replace_atomically(run_dir / "metrics.json", lambda f: f.write(text.encode()))
+    replace_atomically(run_dir / "metrics.md", lambda f: f.write((metrics_table(metrics) + "\n").encode()))
 
 
-def write_trajectories(run_dir: Path, **arrays: np.ndarray) -> None:
-    np.savez_compressed(run_dir / "trajectories.npz", **arrays)
+def write_trajectories(run_dir: Path, compressed: bool = True, **arrays: np.ndarray) -> None:
+    """Write ``trajectories.npz`` atomically (``compressed`` False: faster, for checkpoints)."""
+    save = np.savez_compressed if compressed else np.savez
+    replace_atomically(run_dir / "trajectories.npz", lambda f: save(f, **arrays))
 
 
 def metrics_table(metrics: dict) -> str:
@@ -64,9 +148,10 @@ def metrics_table(metrics: dict) -> str:
             cells.append("–" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     tte = metrics.get("time_to_encircle_s")
+    steps = metrics.get("steps")
     lines += [
         "",
-        f"- scenario `{metrics.get('scenario')}`, seed {metrics.get('seed')}, {metrics.get('steps')} steps",
+        f"- scenario `{metrics.get('scenario')}`, seed {metrics.get('seed')}, {steps} steps",
         f"- collisions: {metrics.get('collisions')}",
         f"- minimum clearance: {_fmt(metrics.get('min_clearance_m'))} m",
         f"- time to encircle: {'never' if tte is None else f'{tte:.1f} s'}",
@@ -74,6 +159,9 @@ def metrics_table(metrics: dict) -> str:
     envelope = metrics.get("design_envelope")
     if envelope is not None:
         lines.append(f"- design envelope: {envelope_warning(envelope) or 'inside (the truth within the design bounds)'}")
+    if metrics.get("interrupted"):
+        lines.append(f"- interrupted: these are the metrics of steps 1–{metrics.get('last_completed_step', steps)}"
+                     " (a checkpoint, or where the run stopped)")
     return "\n".join(lines)
 
 
