@@ -57,10 +57,10 @@ def test_the_process_table_names_the_launcher_and_its_nodes():
 @pytest.mark.slow
 def test_a_short_soak_samples_every_process_and_writes_its_verdict(tmp_path):
     out = tmp_path / "soak"
-    command = [sys.executable, "-m", "encircle_world.cli", "soak", "--minutes", "0.75", "--sample-s", "5",
+    command = [sys.executable, "-m", "encircle_world.cli", "soak", "--minutes", "0.4", "--sample-s", "4",
                "--warmup-minutes", "0", "--robots", "3", "--out", str(out)]
     done = subprocess.run(command, env=launcher_env(), capture_output=True, text=True, timeout=180)
-    assert done.returncode in (0, 1), done.stderr[-3000:]  # 5 s windows on a shared machine: either verdict
+    assert done.returncode in (0, 1), done.stderr[-3000:]  # 4 s windows on a shared machine: either verdict
     lines = [line for line in done.stdout.splitlines() if "steps/s" in line]
     assert len(lines) >= 2, done.stdout
     for name in ("launcher", "world", "robot_1", "robot_2", "robot_3"):

@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -107,8 +108,9 @@ def processes(root_pid: int) -> dict[str, int]:
         if b"encircle_world.world_node" in argv:
             found["world"] = int(entry)
         elif b"encircle_agent.robot_node" in argv:
-            ids = [a.split(b":=")[1].decode() for a in argv if a.startswith(b"robot_id:=")]
-            found[f"robot_{ids[0]}" if ids else "robots"] = int(entry)
+            # A robot's own process is started on its config file, robot_configs/robot_<i>.yaml.
+            ids = [re.search(rb"robot_(\d+)\.yaml$", a) for a in argv if a.startswith(b"config:=")]
+            found[f"robot_{ids[0].group(1).decode()}" if ids and ids[0] else "robots"] = int(entry)
     return found
 
 
