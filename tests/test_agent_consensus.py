@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -43,7 +44,7 @@ def _run_team(roster, F, a, edges, method="mdw", covariance="corrected", rounds=
     team = []
     for n, rid in enumerate(roster):
         c = WlsConsensus(rid, roster, spec)
-        c.start(step, F[n], a[n], _neighbours(edges, rid), rounds=rounds)
+        c.start(step, F[n], a[n], rounds=rounds)
         team.append(c)
     fused = run_lockstep(team, {rid: channel.endpoint(rid) for rid in roster})
     return fused, channel
@@ -126,16 +127,17 @@ def test_a_round_preserves_the_total_information(seed, n, method):
     spec = ConsensusSpec(method=method, rounds=1)
     team = [WlsConsensus(rid, roster, spec) for rid in roster]
     for c, Fi, ai in zip(team, F, a, strict=True):
-        c.start(0, Fi, ai, _neighbours(edges, c.own_id))
-    packets = [c.packet() for c in team]
-    for c in team:
-        c.absorb({p.sender_id: p for p in packets if p.sender_id in c.neighbours})
+        c.start(0, Fi, ai)
+    for _ in range(team[0].rounds_total):  # metropolis: the hello round first
+        packets = [c.packet() for c in team]
+        for c in team:
+            c.absorb({p.sender_id: p for p in packets if p.sender_id in _neighbours(edges, c.own_id)})
     after = [c.packet() for c in team]
     np.testing.assert_allclose(sum(p.information for p in after), F.sum(axis=0), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(sum(p.information_vector for p in after), a.sum(axis=0),
                                rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(sum(p.component_indicator for p in after), np.ones(n), atol=1e-12)
-    assert all(c.finished and c.rounds_done == 1 for c in team)
+    assert all(c.finished and c.rounds_done == (2 if method == "metropolis" else 1) for c in team)
 
 
 # -- (c) disconnected components ------------------------------------------------------------
@@ -189,7 +191,7 @@ def test_run_consensus_equals_the_lockstep_run():
     spec = ConsensusSpec(rounds=30)
     for n, rid in enumerate(roster):
         c = WlsConsensus(rid, roster, spec)
-        c.start(3, F[n], a[n], _neighbours(edges, rid))
+        c.start(3, F[n], a[n])
         radio = _Replay(channel, rid)
         result = run_consensus(c, radio)
         assert len(radio.sent) == 30
@@ -220,7 +222,7 @@ def _fig5_mean_error(n_robots: int, steps: int = 300) -> float:
                             cam, "map")
             z, C = project_detection(det, x, None, np.eye(2))
             F, a = beliefs[rid].local(rid, x, np.eye(2), {TARGET_ID: (z, C)})
-            c.start(k, F, a, tuple(r for r in roster if r != rid))
+            c.start(k, F, a)
         fused = run_lockstep(team, {rid: channel.endpoint(rid) for rid in roster})
         for rid in roster:
             beliefs[rid].store(fused[rid])
@@ -254,7 +256,7 @@ def _step(roster, beliefs, P, truth, seen, spec, step, rng, cam):
         F, a = beliefs[rid].local(rid, truth[rid], P[rid], meas)
         before[rid] = np.linalg.inv(F)
         c = WlsConsensus(rid, roster, spec)
-        c.start(step, F, a, tuple(r for r in roster if r != rid))
+        c.start(step, F, a)
         team.append(c)
     fused = run_lockstep(team, {rid: channel.endpoint(rid) for rid in roster})
     for rid in roster:
@@ -365,7 +367,7 @@ def test_stale_share_lets_a_lost_target_grow_uncertain_in_a_large_team():
                 meas = {TARGET_ID: (np.zeros(2), 0.01 * np.eye(2))} if step == 0 else {}
                 F, a = beliefs[rid].local(rid, np.array([rid, 0.0]), 0.01 * np.eye(2), meas)
                 c = WlsConsensus(rid, roster, spec)
-                c.start(step, F, a, tuple(r for r in roster if r != rid))
+                c.start(step, F, a)
                 team.append(c)
             fused = run_lockstep(team, {rid: channel.endpoint(rid) for rid in roster})
             for rid in roster:
@@ -388,7 +390,7 @@ def _packet(sender, step, rnd, F, a, roster, degree=2):
     return ConsensusPacket(sender, step, rnd, entity_order(roster), F, a, degree, ind)
 
 
-def test_packets_from_non_neighbours_or_other_steps_or_rounds_are_ignored():
+def test_packets_from_outside_the_roster_or_other_steps_or_rounds_are_ignored():
     roster = (1, 2, 3, 4)
     rng = np.random.default_rng(4)
     F, a = _random_blocks(rng, 4, 5)
@@ -396,13 +398,17 @@ def test_packets_from_non_neighbours_or_other_steps_or_rounds_are_ignored():
 
     def fresh():
         c = WlsConsensus(1, roster, spec)
-        c.start(7, F[0], a[0], (2, 3))
+        c.start(7, F[0], a[0])
         return c
 
     good = _packet(2, 7, 0, F[1], a[1], roster)
+    outsider = _packet(2, 7, 0, F[3], a[3], roster)
+    outsider = ConsensusPacket(9, 7, 0, outsider.entity_ids, outsider.information, outsider.information_vector, 2,
+                               outsider.component_indicator)
     noise = {
-        4: _packet(4, 7, 0, F[3], a[3], roster),  # not a neighbour
+        9: outsider,  # not a robot of the roster
         3: _packet(3, 6, 0, F[2], a[2], roster),  # wrong step
+        1: _packet(1, 7, 0, F[3], a[3], roster),  # its own packet, echoed
     }
     reference = fresh()
     reference.absorb({2: good})
@@ -413,7 +419,7 @@ def test_packets_from_non_neighbours_or_other_steps_or_rounds_are_ignored():
     late = fresh()
     late.absorb({2: good, 3: _packet(3, 7, 1, F[2], a[2], roster)})  # wrong round
     np.testing.assert_array_equal(late.packet().information, reference.packet().information)
-    assert c.rounds_done == 1 and c.packet().round == 1
+    assert c.rounds_done == 1 and c.packet().round == 1 and c.heard == (2,)
     alone = fresh()
     alone.absorb({})  # a round with no packet changes nothing
     np.testing.assert_array_equal(alone.packet().information, F[0])
@@ -428,7 +434,10 @@ def test_processing_does_not_depend_on_arrival_order():
     for method in ("mdw", "metropolis"):
         for order in (packets, packets[::-1], [packets[2], packets[0], packets[3], packets[1]]):
             c = WlsConsensus(1, roster, ConsensusSpec(method=method))
-            c.start(0, F[0], a[0], (5, 4, 3, 2))
+            c.start(0, F[0], a[0])
+            if method == "metropolis":
+                c.absorb({p.sender_id: dataclasses.replace(p, round=0) for p in order})  # hello
+                order = [dataclasses.replace(p, round=1) for p in order]
             c.absorb({p.sender_id: p for p in order})
             results.append((method, c.packet()))
     for (m1, p1), (m2, p2) in itertools.combinations(results, 2):
@@ -442,13 +451,16 @@ def test_packet_carries_degree_indicator_and_round():
     roster = (3, 5, 8)
     c = WlsConsensus(5, roster, ConsensusSpec(rounds=2))
     F, a = _random_blocks(np.random.default_rng(0), 1, 4)
-    c.start(12, F[0], a[0], (3, 8, 5))
+    c.start(12, F[0], a[0], heard_steps=np.array([4.0, -1.0, 9.0]))
     p = c.packet()
-    assert (p.sender_id, p.step, p.round, p.degree) == (5, 12, 0, 2)
+    assert (p.sender_id, p.step, p.round, p.degree) == (5, 12, 0, 0)  # it has heard nobody yet
     assert p.entity_ids == (3, 5, 8, TARGET_ID)
     np.testing.assert_array_equal(p.component_indicator, [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(p.heard_steps, [4.0, 12.0, 9.0])  # its own entry: this step
     assert c.rounds_total == 2 and not c.finished
-    c.absorb({})
+    c.absorb({3: dataclasses.replace(p, sender_id=3, heard_steps=np.array([12.0, 10.0, 2.0]))})
+    assert c.packet().degree == 1 and c.heard == (3,)
+    np.testing.assert_array_equal(c.heard_steps, [12.0, 12.0, 9.0])  # merged by max
     c.absorb({})
     assert c.finished and c.packet().done
     c.absorb({})  # after the last round: nothing happens
@@ -468,13 +480,17 @@ def test_team_rounds_give_the_per_robot_rounds_bit_for_bit(method):
     for _ in range(2):
         team = [WlsConsensus(i, roster, spec) for i in roster]
         for k, c in enumerate(team):
-            c.start(4, F[k], a[k], _neighbours(edges, c.own_id))
+            c.start(4, F[k], a[k], heard_steps=np.arange(6.0) - k)
         teams.append(team)
     channel = Channel(edges)
     per_robot = run_lockstep(teams[0], {c.own_id: channel.endpoint(c.own_id) for c in teams[0]})
-    assert run_team_rounds(teams[1]) == len(roster) * 17
-    for c in teams[1]:
+    senders = {i: _neighbours(edges, i) for i in roster}  # the radio's table, never the cores'
+    rounds = 17 + (1 if method == "metropolis" else 0)  # metropolis: the hello round
+    assert run_team_rounds(teams[1], senders) == len(roster) * rounds
+    for c, d in zip(teams[1], teams[0], strict=True):
         assert c.finished
         fused = c.result()
         np.testing.assert_array_equal(fused.positions, per_robot[c.own_id].positions)
         np.testing.assert_array_equal(fused.covariances, per_robot[c.own_id].covariances)
+        np.testing.assert_array_equal(c.heard_steps, d.heard_steps)
+        assert c.heard == d.heard == _neighbours(edges, c.own_id) and c.degree == d.degree

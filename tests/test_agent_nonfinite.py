@@ -163,12 +163,12 @@ def test_a_non_finite_detection_never_reaches_a_command(value):
     # codecs reject such messages; the core must also hold when handed them directly).
     original = Agent.begin_step
 
-    def begin_step(self, step, stamp_s, gps, detections, links):
+    def begin_step(self, step, stamp_s, gps, detections):
         if self.robot_id == UNICYCLE and step == CORRUPT_AT:
             bad = Detection("target", 0, np.array([value, 1.0]), np.eye(2), "body")
             items = tuple(d for d in detections.items if d.kind != "target") + (bad,)
             detections = Detections(UNICYCLE, step, stamp_s, items, detections.outlines)
-        return original(self, step, stamp_s, gps, detections, links)
+        return original(self, step, stamp_s, gps, detections)
 
     Agent.begin_step = begin_step
     try:
@@ -182,10 +182,10 @@ def test_a_non_finite_detection_never_reaches_a_command(value):
 def test_a_non_finite_gps_fix_never_reaches_a_command(value):
     original = Agent.begin_step
 
-    def begin_step(self, step, stamp_s, gps, detections, links):
+    def begin_step(self, step, stamp_s, gps, detections):
         if self.robot_id == UNICYCLE and step == CORRUPT_AT and gps is not None:
             gps = GpsFix(UNICYCLE, step, stamp_s, np.array([value, 0.0]), gps.covariance_m2)
-        return original(self, step, stamp_s, gps, detections, links)
+        return original(self, step, stamp_s, gps, detections)
 
     Agent.begin_step = begin_step
     try:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from encircle_agent.agent import Agent
 from encircle_agent.outlines import OutlineTracker
-from encircle_msgs_py.records import Detections, LinkTable, ObstacleOutline
+from encircle_msgs_py.records import Detections, ObstacleOutline
 from encircle_msgs_py.scenario import load_scenario
 
 SQUARE = np.array([[2.0, -1.0], [4.0, -1.0], [4.0, 1.0], [2.0, 1.0]])  # relative to the robot
@@ -110,7 +110,7 @@ def test_the_agent_builds_its_cell_from_the_averaged_outline(memory):
         noisy = truth + rng.normal(0.0, 0.3, truth.shape)
         detections = Detections(robot_id=rid, step=step, stamp_s=0.1 * step, items=(),
                                 outlines=(ObstacleOutline(entity_id=50, vertices_m=noisy, covariance_m2=R_CAM, frame=frame),))
-        agent.begin_step(step, 0.1 * step, None, detections, LinkTable(step, 0.1 * step, (rid,), frozenset()))
+        agent.begin_step(step, 0.1 * step, None, detections)
         agent.last_command = None  # stands still: nothing to carry the outline through
         shape = agent._obstacle_shapes[0]
         heading = agent.estimator.heading

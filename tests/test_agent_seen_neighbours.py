@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 from encircle_agent.agent import Agent
 from encircle_agent.cell import build_cell
-from encircle_msgs_py.records import Detection, Detections, GpsFix, LinkTable
+from encircle_msgs_py.records import Detection, Detections, GpsFix
 from encircle_msgs_py.scenario import load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
 
@@ -28,10 +28,9 @@ def _agent_with_wrong_consensus(shift_m: float, detection_bound: bool = True) ->
     agent = Agent(scenario, 1)
     x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
     rel = np.array([1.2, 0.0])
-    links = LinkTable(0, 0.0, (1, 2), frozenset({(1, 2), (2, 1)}))
     gps = GpsFix(1, 0, 0.0, x1.copy(), 0.04 * np.eye(2))
     seen = Detections(1, 0, 0.0, (Detection("robot", 2, rel, CAM, "map"),))
-    agent.begin_step(0, 0.0, gps, seen, links)
+    agent.begin_step(0, 0.0, gps, seen)
     while not agent.consensus_finished:
         agent.consensus_absorb({})
     fused = agent.consensus.result()
@@ -89,11 +88,10 @@ def _agent_unsure_of_itself(detection_bound: bool) -> Agent:
         "cell": {"detection_bound": detection_bound, "coverage_convention": "paper"}}), 3)
     agent = Agent(scenario, 1)
     x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
-    links = LinkTable(0, 0.0, (1, 2, 3), frozenset({(1, 2), (2, 1), (1, 3), (3, 1)}))
     gps = GpsFix(1, 0, 0.0, x1.copy(), 100.0 * np.eye(2))  # an uninformative fix: P stays ≈ P0 = I
     seen = Detections(1, 0, 0.0, (Detection("robot", 2, np.array([1.5, 0.0]), CAM, "map"),
                                   Detection("robot", 3, np.array([-1.4, 0.3]), CAM, "map")))
-    agent.begin_step(0, 0.0, gps, seen, links)
+    agent.begin_step(0, 0.0, gps, seen)
     while not agent.consensus_finished:
         agent.consensus_absorb({})
     agent.finish_step()
@@ -120,8 +118,7 @@ def _reach_toward_a_point_obstacle(margin: str) -> tuple[float, float]:
     scenario = with_robot_count(load_scenario("table2_linear", overrides=overrides), 2)
     agent = Agent(scenario, 1)
     rel = np.array([7.0, 0.0])
-    links = LinkTable(0, 0.0, (1,), frozenset())
-    agent.begin_step(0, 0.0, None, Detections(1, 0, 0.0, (Detection("obstacle", 900, rel, 0.09 * np.eye(2), "map"),)), links)
+    agent.begin_step(0, 0.0, None, Detections(1, 0, 0.0, (Detection("obstacle", 900, rel, 0.09 * np.eye(2), "map"),)))
     while not agent.consensus_finished:
         agent.consensus_absorb({})
     agent.finish_step()

@@ -28,6 +28,7 @@ from encircle_msgs_py.records import (  # noqa: E402
     GpsFix,
     LinkTable,
     ObstacleOutline,
+    Reception,
     TargetEstimate,
 )
 from geometry_msgs.msg import Point32  # noqa: E402
@@ -106,6 +107,7 @@ def packet(indicator: bool = True, done: bool = False) -> ConsensusPacket:
         sender_id=2, step=STEP, round=31, entity_ids=(1, 2, 3, 5, TARGET_ID), information=blocks,
         information_vector=RNG.normal(size=(k, 2)) * 1e3, degree=2,
         component_indicator=RNG.uniform(size=4) if indicator else None, done=done,
+        heard_steps=np.array([STEP, STEP - 3, -1.0, STEP]) if indicator else None,
     )
 
 
@@ -188,7 +190,9 @@ def test_topic_names_follow_the_per_robot_namespaces():
     assert (topics.CLOCK, topics.RADIO_LINKS, topics.RADIO_CONSENSUS) == ("/clock", "/radio/links", "/radio/consensus")
     assert (topics.WORLD_STEP, topics.ROBOT_READY) == ("/world/step", "/robots/ready")
     assert topics.MAP_FRAME == "map" and topics.base_link(4) == "robot_4/base_link"
-    assert set(topics.robot_topics(2).values()) == {topics.gps(2), topics.detections(2), topics.cmd_vel(2),
+    assert topics.reception(3) == "/robot_3/radio_reception"
+    assert set(topics.robot_topics(2).values()) == {topics.gps(2), topics.detections(2), topics.reception(2),
+                                                     topics.cmd_vel(2),
                                                      topics.estimate(2), topics.target_estimate(2),
                                                      topics.goal(2), topics.cell(2), topics.mode(2)}
 
@@ -309,12 +313,46 @@ def test_consensus_layout_carries_the_header_as_labelled_dimensions():
     msg = codecs.encode_consensus_packet(p)
     dims = [(d.label, d.size, d.stride) for d in msg.layout.dim]
     assert dims == [("sender", 2, 0), ("step", STEP, 0), ("round", 31, 0), ("degree", 2, 0), ("done", 0, 0),
-                    ("entities", 5, 7), ("indicator", 4, 1)]
+                    ("entities", 5, 7), ("indicator", 4, 1), ("heard", 4, 1)]
     data = np.asarray(msg.data)
-    assert len(data) == 5 * 7 + 4
+    assert len(data) == 5 * 7 + 4 + 4
+    np.testing.assert_array_equal(data[-4:], p.heard_steps)
     row = data[7:14]
     assert row[0] == 2 and np.array_equal(row[1:5], p.information[1].ravel())
     assert np.array_equal(row[5:7], p.information_vector[1])
+
+
+@pytest.mark.parametrize("heard", [[1.5, 0.0, 0.0, 0.0], [-2.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+def test_consensus_packet_with_bad_heard_steps_is_rejected(heard):
+    p = dataclasses.replace(packet(), heard_steps=np.array(heard))
+    rejected(codecs.decode_consensus_packet(codecs.encode_consensus_packet(p), ROSTER), "ConsensusPacket")
+
+
+def test_reception_round_trips_and_tells_only_its_robots_senders():
+    r = Reception(3, STEP, T, (1, 5))
+    msg = codecs.encode_reception(r)
+    assert_same(r, codecs.decode_reception(wire(msg), 3, DT, ROSTER))
+    assert msg.status[0].hardware_id == "robot_3/base_link"
+    failed = Reception(2, STEP, T, (), live=False)
+    assert_same(failed, codecs.decode_reception(wire(codecs.encode_reception(failed)), 2, DT, ROSTER))
+    assert Reception.of(link_table(), 3) == Reception(3, STEP, T, (2, 5))
+    assert Reception.of(link_table(), 4) == Reception(4, STEP, T, (), live=False)
+
+
+@pytest.mark.parametrize(("robot_id", "senders", "live", "why"), [
+    (2, "1,5", "1", "frame_id"),  # another robot's reception
+    (3, "5,1", "1", "ascending"),
+    (3, "1,3", "1", "own senders"),
+    (3, "1,9", "1", "roster"),
+    (3, "1", "yes", "live"),
+    (3, "1", "0", "hears nobody"),
+    (3, "1;2", "1", "senders"),
+])
+def test_bad_receptions_are_rejected(robot_id, senders, live, why):
+    msg = codecs.encode_reception(Reception(3, STEP, T, (1,)))
+    msg.status[0].values = [KeyValue(key="senders", value=senders), KeyValue(key="live", value=live)]
+    got = codecs.decode_reception(msg, robot_id, DT, ROSTER)
+    assert isinstance(got, Rejection) and why in got.reason, got
 
 
 def test_empty_consensus_packet_round_trips():

@@ -1,4 +1,7 @@
-"""Exact fusion by flooding: the centralised WLS of each component, in eccentricity + 1 packets."""
+"""Exact fusion by flooding: the centralised WLS of each component, stopping from local information only.
+
+The cores never see the link table: the test channel alone uses it to deliver.
+"""
 
 from __future__ import annotations
 
@@ -62,7 +65,7 @@ def run(roster, links, records, priors, step=0):
     for i in roster:
         c = FloodingConsensus(i, roster, SPEC)
         ids, F, a = records[i]
-        c.start(step, ids, F, a, links, priors[i])
+        c.start(step, ids, F, a, priors[i])
         team.append(c)
     channel = Channel(links)
     fused = run_lockstep(team, {c.own_id: channel.endpoint(c.own_id) for c in team})
@@ -106,61 +109,68 @@ def test_flooding_equals_the_centralised_wls_of_each_component(seed):
         assert fused[i].entity_ids == entities
 
 
-def silent(links: LinkTable, robot_id: int, eccentricity: dict[int, int]) -> bool:
-    """Whether no receiver of ``robot_id`` waits for its done packet (none more eccentric)."""
-    return all(eccentricity[j] <= eccentricity[robot_id] for j in links.receivers_of(robot_id))
+def senders(links: LinkTable, robot_id: int) -> tuple[int, ...]:
+    return links.senders_to(robot_id)
 
 
 @pytest.mark.parametrize("seed", range(8))
-def test_every_robot_sends_its_eccentricity_plus_one_packets_the_last_one_done_if_awaited(seed):
+def test_every_robot_stops_two_rounds_after_its_eccentricity_one_when_it_holds_the_roster(seed):
     rng = np.random.default_rng(100 + seed)
     roster, edges = random_graph(rng, int(rng.integers(3, 12)), p=0.3)
     links = undirected(roster, edges)
     team, _, channel = run(roster, links, random_records(rng, roster), {i: prior(roster, rng) for i in roster})
-    eccentricity = {i: max(distances(links, i).values()) for i in roster}  # undirected: in = out
+    reach = {i: distances(links, i) for i in roster}  # undirected: who reaches i = whom i reaches
     for c in team:
-        e = eccentricity[c.own_id]
+        e = max(reach[c.own_id].values())
+        whole_roster = len(reach[c.own_id]) == len(roster)
         sent = [p for p in channel.sent if p.sender_id == c.own_id]
-        # Holding its whole component after round e − 1, a robot's next packet is its last:
-        # marked done, or not sent at all when no receiver is more eccentric (nobody waits for it).
-        if silent(links, c.own_id, eccentricity):
-            assert [p.round for p in sent] == list(range(e))
-            assert not any(p.done for p in sent)
-        else:
-            assert [p.round for p in sent] == list(range(e + 1))
-            assert [p.done for p in sent] == [False] * e + [True]
-        assert c.rounds_done == e + 1
-    # A step takes diameter + 1 rounds of the most eccentric robots.
-    diameter = max(eccentricity.values())
-    assert max(c.rounds_done for c in team) == diameter + 1
+        # It holds its component after round e − 1: with the whole roster it is done at once,
+        # else round e brings nothing new. Its next packet is its last, marked done; every
+        # packet before it was sent, empty or not.
+        last = e if whole_roster else e + 1
+        assert [p.round for p in sent] == list(range(last + 1))
+        assert [p.done for p in sent] == [False] * last + [True]
+        assert c.rounds_done == last + 1
+        assert c.heard == senders(links, c.own_id)
+        assert c.known_origins == tuple(sorted(reach[c.own_id]))
+        # Each origin relayed once, the last-learned ones in the done packet.
+        relayed = [o for p in sent for o in dict.fromkeys(p.origin_ids)]
+        assert sorted(relayed) == sorted(reach[c.own_id])
 
 
 def _end_of_a_line(seed: int) -> FloodingConsensus:
     """Robot 1 at the end of the line 1 – 2 – 3, started on step 0's random records."""
     roster = (1, 2, 3)
-    links = undirected(roster, [(1, 2), (2, 3)])
     rng = np.random.default_rng(seed)
     records = random_records(rng, roster)
     c1 = FloodingConsensus(1, roster, SPEC)
-    c1.start(0, *records[1], links, prior(roster, rng))
+    c1.start(0, *records[1], prior(roster, rng))
     return c1
 
 
-def _no_news(sender: int, known_origins: tuple[int, ...], done: bool) -> FloodPacket:
-    """A round-0 packet that relays no record."""
-    return FloodPacket(sender, 0, 0, (), (), np.zeros((0, 2, 2)), np.zeros((0, 2)),
+def _no_news(sender: int, known_origins: tuple[int, ...], done: bool, rnd: int = 0) -> FloodPacket:
+    """A packet that relays no record."""
+    return FloodPacket(sender, 0, rnd, (), (), np.zeros((0, 2, 2)), np.zeros((0, 2)),
                        known_origins=known_origins, done=done)
 
 
-def test_a_robot_that_hears_no_new_origin_is_done_without_the_link_table_reach():
-    """The fallback for a lost sender: a round with nothing new ends the fusion just the same."""
+def test_a_round_that_brings_no_new_origin_makes_a_robot_done():
     c1 = _end_of_a_line(21)
+    assert not c1.packet().done
+    c1.absorb({2: _no_news(2, (2,), done=False)})  # robot 2 brought nothing: 3 cannot reach robot 1
+    assert c1.done and not c1.finished and c1.heard == (2,)
+    last = c1.packet()
+    assert last.done and last.round == 1 and not last.origin_ids  # nothing left to relay
+    assert c1.finished and c1.packet() is None  # silent from then on
+    c1.absorb({2: _no_news(2, (2,), done=False, rnd=1)})  # nothing more is absorbed
+    assert c1.rounds_done == 2 and c1.known_origins == (1,)
+
+
+def test_a_robot_that_hears_nobody_is_done_after_round_zero():
+    c1 = _end_of_a_line(22)
     c1.packet()
-    empty = _no_news(2, (2,), done=False)
-    c1.absorb({2: empty})  # robot 2 brought nothing: 3 never arrives, yet robot 1 stops
-    assert c1.done and c1.packet().done
     c1.absorb({})
-    assert c1.finished and c1.known_origins == (1,)
+    assert c1.done and c1.packet().done and c1.finished
 
 
 def test_a_line_relays_each_origin_once_and_each_robot_keeps_each_record_once():
@@ -173,65 +183,70 @@ def test_a_line_relays_each_origin_once_and_each_robot_keeps_each_record_once():
         assert len(relayed) == len(set(relayed))  # deduplicated by origin
         assert len(relayed) <= len(roster)
     assert all(c.known_origins == roster for c in team)
-    # Robot 3 hears origin 1 only from 2 and origin 5 only from 4; origin 2 reaches 3 from 2 only once.
     middle = next(c for c in team if c.own_id == 3)
-    assert middle.rounds_done == 2 + 1  # eccentricity 2: its third packet is its last
+    assert middle.rounds_done == 2 + 1  # eccentricity 2, the whole roster: its third packet is its last
 
 
-def test_a_complete_graph_carries_records_only_in_round_zero():
+def test_a_complete_graph_is_done_after_one_exchange():
     roster = tuple(range(1, 9))
     links = undirected(roster, [(i, j) for i in roster for j in roster if i < j])
     rng = np.random.default_rng(5)
     team, _, channel = run(roster, links, random_records(rng, roster), {i: prior(roster, rng) for i in roster})
-    assert {p.round for p in channel.sent if p.origin_ids} == {0}
-    assert all(c.rounds_done == 2 for c in team)  # round 0 brings everyone: all done after one exchange
-    # Nobody waits for anybody's done packet: one packet per robot and step, its own record.
-    assert sorted(p.sender_id for p in channel.sent) == list(roster)
-    assert not any(p.done for p in channel.sent)
-    assert all(c.records_sent == 1 for c in team)
+    assert all(c.rounds_done == 2 for c in team)  # round 0 brings the whole roster: done at once
+    # Two packets per robot: its own record, then the done packet with what it learned (a
+    # robot cannot know that its receivers heard the same, so it relays).
+    assert sorted(p.sender_id for p in channel.sent) == sorted(roster * 2)
+    assert [p.done for p in channel.sent if p.round == 1] == [True] * len(roster)
+    assert not any(p.done for p in channel.sent if p.round == 0)
 
 
-def test_a_lone_robot_fuses_its_own_record_in_one_packet():
+def test_a_lone_robot_fuses_its_own_record_and_says_done_once():
     roster = (1, 2, 3)
     links = undirected(roster, [(1, 2)])
     rng = np.random.default_rng(8)
     records = random_records(rng, roster, p_measure=0.0)
     team, fused, channel = run(roster, links, records, {i: prior(roster, rng) for i in roster})
     lone = next(c for c in team if c.own_id == 3)
-    assert lone.rounds_done == 1 and lone.known_origins == (3,)  # nobody can reach it: done at once
-    assert not [p for p in channel.sent if p.sender_id == 3]  # and nobody hears it: it sends nothing
+    assert lone.rounds_done == 2 and lone.known_origins == (3,) and lone.heard == ()
+    assert [(p.round, p.done) for p in channel.sent if p.sender_id == 3] == [(0, False), (1, True)]
     F, a = dense(roster, records[3])
     k = entity_order(roster).index(3)
     np.testing.assert_allclose(fused[3].positions[k], np.linalg.solve(F[k], a[k]), atol=1e-12)
 
 
-def test_a_robot_that_lost_a_packet_does_not_wait_for_silent_neighbours():
-    """Complete graph of 3: everyone is silent after round 0; robot 3 missed robot 1's packet."""
+def test_a_team_of_one_sends_one_done_packet():
+    c = FloodingConsensus(4, (4,), SPEC)
+    rng = np.random.default_rng(2)
+    c.start(3, *random_records(rng, (4,))[4], prior((4,), rng))
+    assert c.done and c.packet().done and c.finished and c.rounds_done == 1
+
+
+def test_a_record_missed_in_round_zero_arrives_with_a_done_packet():
+    """Complete graph of 3; robot 3 missed robot 1's round-0 packet (given up on in real time)."""
     roster = (1, 2, 3)
-    links = undirected(roster, [(1, 2), (1, 3), (2, 3)])
     rng = np.random.default_rng(12)
     records = random_records(rng, roster)
     c3 = FloodingConsensus(3, roster, SPEC)
-    c3.start(0, *records[3], links, prior(roster, rng))
-    assert c3.awaited == (1, 2)
+    c3.start(0, *records[3], prior(roster, rng))
     c3.packet()
     ids, F, a = records[2]
     from_2 = FloodPacket(2, 0, 0, (2,) * len(ids), tuple(ids), F, a, known_origins=(2,))
-    c3.absorb({2: from_2})  # robot 1's round-0 packet was lost (given up on in real time)
+    c3.absorb({2: from_2})
     assert not c3.done and c3.known_origins == (2, 3)
-    assert c3.awaited == ()  # 1 and 2 send nothing after round 0: nobody to wait for
-    c3.packet()
-    c3.absorb({})
-    assert c3.done and c3.packet() is None  # nobody waits for robot 3's done packet either
-    c3.absorb({})
-    assert c3.finished and c3.known_origins == (2, 3)
+    assert not c3.packet().done
+    ids, F, a = records[1]
+    done_2 = FloodPacket(2, 0, 1, (1,) * len(ids), tuple(ids), F, a, known_origins=(1, 2, 3), done=True)
+    c3.absorb({2: done_2})  # robot 2 was done after round 0 and relays robot 1's record
+    assert c3.done and c3.known_origins == (1, 2, 3)
+    assert c3.packet().done and c3.finished
 
 
-def test_a_done_neighbour_is_no_longer_awaited():
+def test_packets_of_other_steps_rounds_or_outside_the_roster_are_ignored():
     c1 = _end_of_a_line(9)
-    assert c1.awaited == (2,)
-    c1.absorb({2: _no_news(2, (1, 2, 3), done=True)})
-    assert c1.awaited == ()  # robot 2 said done: robot 1 waits for nobody
+    c1.packet()
+    other_step = FloodPacket(2, 1, 0, (), (), np.zeros((0, 2, 2)), np.zeros((0, 2)), known_origins=(2,))
+    c1.absorb({2: other_step, 9: _no_news(9, (9,), done=False), 1: _no_news(1, (1,), done=False)})
+    assert c1.heard == () and c1.done  # nothing accepted: as a round that brought nothing
 
 
 def test_asymmetric_links_terminate_and_fuse_what_can_reach_each_robot():

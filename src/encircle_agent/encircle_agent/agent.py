@@ -9,7 +9,10 @@ drives them from its subscriptions):
 2. ``consensus_packet`` / ``consensus_absorb`` — once per round, until ``consensus_finished``;
 3. ``finish_step`` — safe cell, planner and controller; returns the command and a report.
 
-The agent sees only its own command, GPS fix, detections and what its radio delivered.
+The agent sees only its own command, GPS fix, detections and what its radio delivered: each
+round it is handed the packets delivered to it, never a link table nor whom its own packets
+reached (docs/radio.md). It learns that a teammate is gone only by no longer hearing or seeing
+it (``planner.teammate_timeout_steps``).
 """
 
 from __future__ import annotations
@@ -29,7 +32,6 @@ from encircle_msgs_py.records import (
     Estimate,
     FloodPacket,
     GpsFix,
-    LinkTable,
     TargetEstimate,
 )
 from encircle_msgs_py.scenario import Scenario, entity_rng, robot_noise
@@ -147,7 +149,11 @@ class Agent:
         self._seen: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # robots and target: z, C relative to x̂
         self._obstacle_generators: list[Generator] = []
         self._obstacle_shapes: list[ObstacleShape] = []
-        self._links: LinkTable | None = None
+        # Per roster robot (ascending): the last step its packet was heard (by this robot or,
+        # relayed, by the team) and the last step this robot's camera saw it; −1: never.
+        self._heard_steps = np.full(len(self.roster), -1.0)
+        self._seen_steps = np.full(len(self.roster), -1.0)
+        self._first_step: int | None = None  # every teammate counts as alive for a timeout from here
         self._fault = ""  # why this step's estimate cannot be trusted ("" when it can)
         self._last_heading = self.estimator.heading  # the last finite heading, for a restart
         self._started = False
@@ -172,7 +178,7 @@ class Agent:
     # -- 1. sensing and local information ----------------------------------------------------
 
     def begin_step(self, step: int, stamp_s: float, gps: GpsFix | None,
-                   detections: Detections | None, links: LinkTable) -> None:
+                   detections: Detections | None) -> None:
         """Run the EKF, project the detections and start this step's consensus."""
         if self._started and step <= self.step:
             raise ValueError(f"robot {self.robot_id}: step {step} does not follow step {self.step}")
@@ -190,7 +196,8 @@ class Agent:
             self.estimator.update_gps(gps)
         self._fault = self._check_estimator(gps)
         self.step, self.stamp_s = step, stamp_s
-        self._links = links
+        if self._first_step is None:
+            self._first_step = step
         position = self.estimator.position
         heading = self.estimator.heading
         cov = self.estimator.covariance
@@ -231,6 +238,7 @@ class Agent:
                 continue
             self._obstacle_shapes.append(ObstacleShape(points, _camera_in_map(outline.covariance_m2, outline.frame, heading)))
         self._outlines.keep_only(o.entity_id for o in outlines)
+        self._saw_teammates(step)
         t1 = self.clock()
         self.stage_s["ekf"] = t1 - t0
         own_position, own_cov = position, self.estimator.position_covariance
@@ -238,7 +246,7 @@ class Agent:
             own_position, own_cov = np.zeros(2), self.scenario.consensus.saturation_m2 * np.eye(2)
         if self.flooding:
             idx, F, a = self.belief.measured(self.robot_id, own_position, own_cov, self._measured)
-            self._consensus.start(step, [self.belief.entity_ids[k] for k in idx.tolist()], F, a, links,
+            self._consensus.start(step, [self.belief.entity_ids[k] for k in idx.tolist()], F, a,
                                   self.belief.stale())
             self._started = True
             self.stage_s["consensus"] += self.clock() - t1
@@ -249,7 +257,7 @@ class Agent:
             # REFERENCE §3: a warm-up of consensus before the first motion; here as extra
             # rounds of the first step's consensus.
             rounds += self.scenario.consensus.warmup_rounds
-        self._consensus.start(step, F, a, links.senders_to(self.robot_id), rounds)
+        self._consensus.start(step, F, a, rounds, heard_steps=self._heard_steps)
         self._started = True
         self.stage_s["consensus"] += self.clock() - t1
 
@@ -284,27 +292,50 @@ class Agent:
         """This step's consensus (the harness may run a whole team's rounds on it at once)."""
         return self._consensus
 
-    @property
-    def consensus_awaited(self) -> tuple[int, ...]:
-        """Return the linked senders whose packet of this round the consensus still needs."""
-        return self._consensus.awaited
-
     def consensus_packet(self) -> ConsensusPacket | FloodPacket | None:
-        """Return this round's outgoing packet (None: nothing to send this round, flooding only)."""
+        """Return this round's outgoing packet (None once finished; a flooding done packet finishes)."""
         t0 = self.clock()
         packet = self._consensus.packet()
         self.stage_s["consensus"] += self.clock() - t0
         return packet
 
     def consensus_absorb(self, packets: Mapping[int, ConsensusPacket | FloodPacket]) -> None:
-        """Advance the consensus by one round with the neighbours' packets."""
+        """Advance the consensus by one round with the packets the radio delivered."""
         t0 = self.clock()
         self._consensus.absorb(packets)
         self.stage_s["consensus"] += self.clock() - t0
 
     @property
     def neighbours(self) -> tuple[int, ...]:
-        return self._links.senders_to(self.robot_id) if self._links is not None else ()
+        """The robots whose packets the radio delivered this step, ascending."""
+        return self._consensus.heard
+
+    def _saw_teammates(self, step: int) -> None:
+        """Note the teammates the camera saw this step (liveness: seen counts as heard)."""
+        for j in self._measured:
+            if j != TARGET_ID:
+                self._seen_steps[self.roster.index(j)] = step
+
+    def _heard_this_step(self) -> None:
+        """Keep this step's evidence of who is on the air from the finished consensus.
+
+        Averaging: the last-heard steps the packets carried, merged by max. Flooding: every
+        origin whose record of this step reached this robot was on the air this step.
+        """
+        if self.flooding:
+            for o in self._consensus.known_origins:
+                self._heard_steps[self.roster.index(o)] = self.step
+        else:
+            self._heard_steps = np.maximum(self._heard_steps, self._consensus.heard_steps)
+
+    @property
+    def teammates_alive(self) -> tuple[int, ...]:
+        """The teammates heard or seen within ``planner.teammate_timeout_steps`` (self excluded)."""
+        timeout = self.scenario.planner.teammate_timeout_steps
+        since = float(self._first_step if self._first_step is not None else self.step)
+        last = np.maximum(np.maximum(self._heard_steps, self._seen_steps), since)
+        return tuple(j for j, t in zip(self.roster, last, strict=True)
+                     if j != self.robot_id and self.step - t <= timeout)
 
     # -- 3. cell, plan, command -------------------------------------------------------------
 
@@ -313,6 +344,7 @@ class Agent:
         t0 = self.clock()
         fused = self._consensus.result()
         self.belief.store(fused)
+        self._heard_this_step()
         t1 = self.clock()
         self.stage_s["consensus"] += t1 - t0
         position = self.estimator.position
@@ -321,7 +353,7 @@ class Agent:
         index = {eid: k for k, eid in enumerate(fused.entity_ids)}
         target_pos = fused.positions[index[TARGET_ID]]
         target_cov = fused.covariances[index[TARGET_ID]]
-        live = set(self._links.robot_ids) if self._links is not None else set(self.roster)
+        live = set(self.teammates_alive)
         fault = self._fault
         if not fault and not (self.estimator.is_finite() and np.all(np.isfinite(target_pos))
                               and np.all(np.isfinite(target_cov))):
@@ -567,14 +599,15 @@ def _camera_in_map(camera_cov: np.ndarray, frame: str, heading: float | None) ->
     return cam
 
 
-def run_team_consensus(agents: Sequence[Agent]) -> int:
+def run_team_consensus(agents: Sequence[Agent], senders: Mapping[int, Sequence[int]]) -> int:
     """Run the averaging rounds of a whole team at once (``run_team_rounds``); return the packets.
 
-    Every linked packet must be delivered (the in-process harness); each agent's consensus
-    stage is charged an equal share of the time.
+    For a radio that delivers every packet along its links (the in-process harness), which
+    passes ``senders[i]``, whom robot i hears; the agents never see them. Each agent's
+    consensus stage is charged an equal share of the time.
     """
     t0 = time.perf_counter()
-    packets = run_team_rounds([a.consensus for a in agents])
+    packets = run_team_rounds([a.consensus for a in agents], senders)
     share = (time.perf_counter() - t0) / max(len(agents), 1)
     for a in agents:
         a.stage_s["consensus"] += share

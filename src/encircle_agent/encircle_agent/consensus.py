@@ -28,14 +28,15 @@ class Radio(Protocol):
     """How a robot exchanges consensus packets with its linked neighbours.
 
     The in-process harness provides one over an in-memory channel, the ROS robot node one over
-    the ``/radio/consensus`` topic; the consensus core only sees this interface.
+    the ``/radio/consensus`` topic through its radio layer (``radio_layer.py``); the consensus
+    core only sees this interface, never a link table.
     """
 
     def send(self, packet: ConsensusPacket) -> None:
         """Broadcast this robot's packet of one round."""
 
     def receive(self, step: int, round: int) -> Mapping[int, ConsensusPacket]:
-        """Return this round's packets from linked neighbours, keyed by sender.
+        """Return this round's packets the radio delivered, keyed by sender.
 
         May be incomplete when packets are lost or late.
         """
@@ -194,17 +195,23 @@ def _as_list(value: Measurement | Sequence[Measurement]) -> list[Measurement]:
 
 
 class WlsConsensus:
-    """One robot's side of the distributed WLS: synchronous rounds with its linked neighbours.
+    """One robot's side of the distributed WLS: synchronous rounds with the robots it hears.
+
+    The core is handed, each round, the packets its radio delivered; it never sees a link
+    table. Its neighbours are the senders of those packets (``heard``).
 
     Weights (doubly stochastic on symmetric links, eq. 5):
 
     * ``mdw``: maximum-degree weights with the bound every robot knows, w = 1/N with N the
       team size from the roster: Δ ≤ N − 1 so 1/(1 + Δ) ≥ 1/N, and no global degree is needed
       (REFERENCE §11.3);
-    * ``metropolis``: w_ij = 1/(1 + max(d_i, d_j)), with d_j from the neighbour's packet.
+    * ``metropolis``: w_ij = 1/(1 + max(d_i, d_j)), with d_j from the neighbour's packet. A
+      robot learns its degree d_i from whom it hears, so round 0 is a hello round (it only
+      counts the senders) and the ``rounds`` averaging rounds follow: rounds + 1 in all.
 
     In parallel runs the indicator consensus e_own → 1/|G| on the component, whose inverse ĝ
-    is the distributed estimate of the component size used by the ``corrected`` covariance.
+    is the distributed estimate of the component size used by the ``corrected`` covariance,
+    and the last-heard steps (``heard_steps``) spread by max: who is still on the air.
     """
 
     def __init__(self, own_id: int, roster: Sequence[int], spec: ConsensusSpec) -> None:
@@ -216,30 +223,41 @@ class WlsConsensus:
             raise ValueError(f"robot {own_id} is not in the roster {self.robot_ids}")
         self.team_size = len(self.robot_ids)
         self._own_index = self.robot_ids.index(self.own_id)
+        self._hello = spec.method == "metropolis"
         k = len(self.entity_ids)
         self.step = -1
-        self.neighbours: tuple[int, ...] = ()
+        self._heard: set[int] = set()
+        self._degree = 0
         self._F = np.broadcast_to(np.eye(2) / spec.saturation_m2, (k, 2, 2)).copy()
         self._a = np.zeros((k, 2))
         self._indicator = np.zeros(self.team_size)
         self._indicator[self._own_index] = 1.0
+        self._heard_steps = np.full(self.team_size, -1.0)
         self._rounds_total = 0
         self._rounds_done = 0
 
-    def start(self, step: int, F: np.ndarray, a: np.ndarray, neighbours: Sequence[int],
-              rounds: int | None = None) -> None:
-        """Begin a step's consensus from the local information F (K, 2, 2), a (K, 2)."""
+    def start(self, step: int, F: np.ndarray, a: np.ndarray, rounds: int | None = None,
+              heard_steps: np.ndarray | None = None) -> None:
+        """Begin a step's consensus from the local information F (K, 2, 2), a (K, 2).
+
+        ``heard_steps`` (N,): the robot's own last-heard steps per teammate (−1: never),
+        spread through the team by max; its own entry becomes ``step``.
+        """
         k = len(self.entity_ids)
         F = np.array(F, dtype=float)
         a = np.array(a, dtype=float)
         if F.shape != (k, 2, 2) or a.shape != (k, 2):
             raise ValueError(f"local information must be ({k}, 2, 2) and ({k}, 2), got {F.shape}, {a.shape}")
         self.step = int(step)
-        self.neighbours = tuple(sorted({int(j) for j in neighbours} - {self.own_id}))
+        self._heard = set()
+        self._degree = 0
         self._F, self._a = F, a
         self._indicator = np.zeros(self.team_size)
         self._indicator[self._own_index] = 1.0
-        self._rounds_total = int(self.spec.rounds if rounds is None else rounds)
+        self._heard_steps = (np.full(self.team_size, -1.0) if heard_steps is None
+                             else np.array(heard_steps, dtype=float).reshape(self.team_size))
+        self._heard_steps[self._own_index] = float(step)
+        self._rounds_total = int(self.spec.rounds if rounds is None else rounds) + (1 if self._hello else 0)
         self._rounds_done = 0
 
     @property
@@ -256,12 +274,18 @@ class WlsConsensus:
 
     @property
     def degree(self) -> int:
-        return len(self.neighbours)
+        """How many robots this one heard this step (known after round 0)."""
+        return self._degree
 
     @property
-    def awaited(self) -> tuple[int, ...]:
-        """Return the linked senders whose packet of this round is needed: every neighbour."""
-        return () if self.finished else self.neighbours
+    def heard(self) -> tuple[int, ...]:
+        """The robots whose packets the radio delivered this step, ascending."""
+        return tuple(sorted(self._heard))
+
+    @property
+    def heard_steps(self) -> np.ndarray:
+        """Per roster robot (ascending ids): the latest step it was heard by anyone reached (−1: never)."""
+        return self._heard_steps.copy()
 
     def packet(self) -> ConsensusPacket:
         """Return the current iterate as this round's packet."""
@@ -276,6 +300,7 @@ class WlsConsensus:
             degree=self.degree,
             component_indicator=self._indicator,
             done=self.finished,
+            heard_steps=self._heard_steps,
         )
 
     def _weight(self, packet: ConsensusPacket) -> float:
@@ -284,30 +309,38 @@ class WlsConsensus:
         return 1.0 / (1.0 + max(self.degree, int(packet.degree)))
 
     def _accepts(self, packet: ConsensusPacket) -> bool:
-        return (packet.sender_id in self.neighbours and packet.step == self.step
+        return (packet.sender_id != self.own_id and packet.sender_id in self.robot_ids and packet.step == self.step
                 and packet.round == self._rounds_done and tuple(packet.entity_ids) == self.entity_ids)
 
     def absorb(self, packets: Mapping[int, ConsensusPacket]) -> None:
-        """Advance one round with the neighbours' packets of this step and round.
+        """Advance one round with the packets the radio delivered for this step and round.
 
-        Packets from non-neighbours, of another step or round, or for another layout are
-        ignored; a missing neighbour contributes nothing this round. Senders are processed in
+        Packets from outside the roster, of another step or round, or for another layout are
+        ignored; a robot not heard this round contributes nothing. Senders are processed in
         ascending id order, never in arrival order. After the last round this does nothing.
         """
         if self.finished:
             return
         accepted = {p.sender_id: p for p in packets.values() if self._accepts(p)}
-        if accepted:
+        self._heard.update(accepted)
+        senders = [accepted[j] for j in sorted(accepted)]
+        heard = [p.heard_steps for p in senders if p.heard_steps is not None]
+        if heard:
+            self._heard_steps = np.maximum(self._heard_steps, np.max(heard, axis=0))
+        if self._hello and self._rounds_done == 0:
+            self._degree = len(accepted)  # the hello round: only learn the degree
+        elif accepted:
             # x_i ← x_i + Σ_j w_ij (x_j − x_i) = (1 − Σ_j w_ij) x_i + Σ_j w_ij x_j, stacked over
             # the senders in ascending id order: one vector operation per round, not per sender,
             # because the per-round cost is what limits a 50-round step. ``run_team_rounds``
             # (all robots at once) evaluates exactly this expression, so it gives the same bits.
-            senders = [accepted[j] for j in sorted(accepted)]
             w = np.array([self._weight(p) for p in senders])
             X = np.array([np.concatenate((p.information.reshape(-1), p.information_vector.reshape(-1),
                                           p.component_indicator if p.component_indicator is not None
                                           else self._indicator)) for p in senders], dtype=float)
             self._set_state((1.0 - w.sum()) * self.state + w @ X)
+        if not self._hello:
+            self._degree = len(self._heard)
         self._rounds_done += 1
 
     @property
@@ -344,32 +377,42 @@ class WlsConsensus:
         return Fused(self.entity_ids, positions, covariances, g)
 
 
-def run_team_rounds(team: Sequence[WlsConsensus]) -> int:
+def run_team_rounds(team: Sequence[WlsConsensus], senders: Mapping[int, Sequence[int]]) -> int:
     """Run the remaining rounds of a whole team at once, every packet delivered; return the packets.
 
-    The in-process fast path of the lockstep: no packet objects, one stacked state (N, 6K + N)
-    and per robot per round the very expression of ``WlsConsensus.absorb`` on the rows of its
-    neighbours (same bits). It requires every robot to be at the same round of the same step
-    with the same round count, and every neighbour to be in the team (a radio that delivers
-    every linked packet, as the harness's does).
+    The in-process fast path of the lockstep, for a radio that delivers every packet along
+    its links (the harness's): ``senders[i]`` are the robots robot i hears this step (the
+    radio's link table, never the cores'). No packet objects, one stacked state (N, 6K + N)
+    and per robot per round the very expression of ``WlsConsensus.absorb`` on the rows of
+    the robots it hears (same bits), the last-heard steps merged by max likewise. It
+    requires every robot to be at round 0 of the same step with the same round count.
     """
     if not team:
         return 0
     first = team[0]
     members = {c.own_id: k for k, c in enumerate(team)}
-    if any(c.step != first.step or c.rounds_done != first.rounds_done or c.rounds_total != first.rounds_total
+    if any(c.step != first.step or c.rounds_done != 0 or c.rounds_total != first.rounds_total
            or c.entity_ids != first.entity_ids or c.spec.method != first.spec.method for c in team):
-        raise ValueError("run_team_rounds needs every robot at the same round of the same step")
-    if any(j not in members for c in team for j in c.neighbours):
-        raise ValueError("run_team_rounds needs every neighbour in the team")
-    rounds = first.rounds_total - first.rounds_done
-    plan = []  # per robot with neighbours: its row, its neighbours' rows, their weights, 1 − Σw
+        raise ValueError("run_team_rounds needs every robot at round 0 of the same step")
+    heard = {c.own_id: tuple(sorted(j for j in senders.get(c.own_id, ()) if j in members and j != c.own_id))
+             for c in team}
+    for c in team:
+        c._heard = set(heard[c.own_id])
+        c._degree = len(heard[c.own_id])
+    rounds = first.rounds_total - (1 if first._hello else 0)
+    plan = []  # per robot that hears someone: its row, the rows it hears, their weights, 1 − Σw
     for i, c in enumerate(team):
-        if c.neighbours:
+        if heard[c.own_id]:
             w = np.array([1.0 / c.team_size if c.spec.method == "mdw"
-                          else 1.0 / (1.0 + max(c.degree, len(team[members[j]].neighbours))) for j in c.neighbours])
-            plan.append((i, np.array([members[j] for j in c.neighbours]), w, 1.0 - w.sum()))
+                          else 1.0 / (1.0 + max(c.degree, team[members[j]].degree)) for j in heard[c.own_id]])
+            plan.append((i, np.array([members[j] for j in heard[c.own_id]]), w, 1.0 - w.sum()))
     X = np.stack([c.state for c in team])
+    H = np.stack([c._heard_steps for c in team])
+    for _ in range(first.rounds_total):
+        newH = H.copy()
+        for i, rows, _, _ in plan:
+            newH[i] = np.maximum(H[i], H[rows].max(axis=0))
+        H = newH
     for _ in range(rounds):
         new = X.copy()
         for i, rows, w, keep in plan:
@@ -377,9 +420,10 @@ def run_team_rounds(team: Sequence[WlsConsensus]) -> int:
         X = new
     for i, _, _, _ in plan:
         team[i]._set_state(X[i].copy())
+        team[i]._heard_steps = H[i].copy()
     for c in team:
         c._rounds_done = c.rounds_total
-    return len(team) * rounds
+    return len(team) * first.rounds_total
 
 
 def run_consensus(consensus: WlsConsensus, radio: Radio) -> Fused:
@@ -389,20 +433,23 @@ def run_consensus(consensus: WlsConsensus, radio: Radio) -> Fused:
     uses ``run_lockstep``.
     """
     while not consensus.finished:
-        packet = consensus.packet()
-        if packet is not None:  # a flooding robot's unneeded done packet
-            radio.send(packet)
-        consensus.absorb(radio.receive(consensus.step, consensus.rounds_done))
+        radio.send(consensus.packet())
+        if not consensus.finished:  # a flooding robot's done packet ends its step
+            consensus.absorb(radio.receive(consensus.step, consensus.rounds_done))
     return consensus.result()
 
 
 def run_lockstep(team: Sequence[WlsConsensus], radios: Mapping[int, Radio]) -> dict[int, Fused]:
-    """Run a whole team's rounds in lockstep (every robot sends, then every robot absorbs)."""
+    """Run a whole team's rounds in lockstep (every robot sends, then every robot absorbs).
+
+    A flooding robot is finished once its done packet is out: it absorbs no more.
+    """
     while not all(c.finished for c in team):
-        for c in team:
-            if not c.finished and (packet := c.packet()) is not None:
+        running = [c for c in team if not c.finished]
+        for c in running:
+            if (packet := c.packet()) is not None:
                 radios[c.own_id].send(packet)
-        for c in team:
+        for c in running:
             if not c.finished:
                 c.absorb(radios[c.own_id].receive(c.step, c.rounds_done))
     return {c.own_id: c.result() for c in team}

@@ -1,33 +1,29 @@
-"""Exact fusion in a few rounds: flood the step's measurements, then solve the WLS locally.
+"""Exact fusion by flooding: every robot relays measurement records instead of averages.
 
-Beyond the paper (which averages for m = 50 rounds, §III-B): every robot relays the records
-it learned (one per origin robot: the 2×2 information blocks F_j = C_j⁻¹ and vectors
-a_j = C_j⁻¹ z_j of the entities that robot measured this step, its own EKF block included),
-each origin once, until it holds the record of every robot of its connected component. Then
-Σ_origins F and Σ_origins a are exactly the centralised WLS sums (eq. 4 in information form,
-REFERENCE §5.2), and Z = (ΣF)⁻¹Σa is computed locally, exactly, in every robot alike.
+Each robot starts a step with its own record (the 2×2 information blocks F_j = C_j⁻¹ and
+vectors a_j = C_j⁻¹ z_j of the entities that robot measured this step, its own EKF block
+included) and relays every record it learns (each origin once) until it holds the record of
+every robot that can reach it over this step's links (its component). Then Σ_origins F and
+Σ_origins a are exactly the centralised WLS sums (eq. 4 in information form), and
+Z = (ΣF)⁻¹Σa is computed locally, exactly, in every robot of a component alike.
 
-Rounds (synchronous, like the averaging rounds): after absorbing round r a robot holds every
-origin within r + 1 hops. The step's link table, which every robot receives, says which
-robots can reach it at all (its component, over directed links): a robot that holds all of
-them is done at once, after absorbing round ecc(i) − 1 (its eccentricity; a lone robot before
-round 0). Without that knowledge (a sender lost in real time) the first round that brings no
-new origin still makes it done. Its next packet carries what it learned last (its neighbours
-may still lack it) and says ``done``; then it stops, and neighbours stop waiting for a sender
-once its packet said done. So a robot sends ecc(i) + 1 packets, the last one marked done, and
-waits for ecc(i) rounds: at most diameter + 1 packets per step.
+The core is handed, each round, the packets its radio delivered, and nothing else: no link
+table, not whom its own packets reached. It stops from what it holds (docs/radio.md):
 
-That last packet is only needed by a receiver still waiting in round ecc(i), i.e. one of
-larger eccentricity. When no receiver has one (the link table tells every robot everybody's
-eccentricity), the robot stays silent instead, and its neighbours know from the same table
-not to wait for it from that round on: on a complete graph every robot sends one packet per
-step (its own record) and is done after one exchange round.
+* Rounds are synchronous and the links fixed within a step, so after absorbing round r a
+  robot holds every origin within r + 1 hops of it. Distances to a robot form a contiguous
+  range (the robot before the last on a shortest path is one hop nearer), so the first
+  round that brings no new origin means every origin that can reach the robot has: it is
+  done. Holding a record of every roster member makes it done at once.
+* Every robot not done sends a packet every round, empty when it learned nothing new: the
+  empty packet is the "nothing new" signal, so silence never has to be read.
+* A robot that is done sends one last packet marked done (its last relays, which robots
+  farther away may still need) and stays silent for the rest of the step; receivers stop
+  waiting for a sender that said done (the radio layer's part, ``radio_layer.py``).
 
-Relaying is suppressed where it is surely useless: an origin is left out of a packet when
-every receiver already holds it, because the receiver is the origin, is done, listed it among
-its known origins, or is linked (link table of the step) to a sender whose packet of the
-previous round carried it. The first-learned path is never suppressed, so the hop count
-above holds; on a complete graph only round 0 carries records.
+A robot of eccentricity e (the longest shortest path to it) holds its component after round
+e − 1, finds round e empty, and sends its done packet in round e + 1: e + 2 packets, or e + 1
+when its component is the whole roster. Each record is relayed once by each robot.
 
 Entities no robot of the component measured this step keep the robot's own stale belief
 (inflated, saturated; REFERENCE §5.1), so a lost target still grows uncertain.
@@ -35,71 +31,20 @@ Entities no robot of the component measured this step keep the robot's own stale
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-from encircle_msgs_py.records import FloodPacket, LinkTable
+from encircle_msgs_py.records import FloodPacket
 from encircle_msgs_py.scenario.model import ConsensusSpec
 
 from .consensus import Fused, entity_order
 
 
-class Schedule:
-    """What a step's directed links imply for every robot when nothing is lost.
-
-    ``reach[i]``: the robots with a directed path to i (i included), the origins it can hold;
-    ``ecc[i]``: the longest such path, in hops (i holds ``reach[i]`` after absorbing round
-    ecc[i] − 1; its done packet is round ecc[i]); ``silent[i]``: no receiver of i has a larger
-    eccentricity, so nobody waits for i's done packet and i does not send it. A robot absent
-    from the links has reach {i}, eccentricity 0, and is silent.
-    """
-
-    def __init__(self, links: frozenset[tuple[int, int]]) -> None:
-        senders: dict[int, list[int]] = {}
-        receivers: dict[int, list[int]] = {}
-        for s, r in links:
-            senders.setdefault(r, []).append(s)
-            receivers.setdefault(s, []).append(r)
-        self.reach: dict[int, frozenset[int]] = {}
-        self.ecc: dict[int, int] = {}
-        for robot in senders.keys() | receivers.keys():
-            hops = {robot: 0}
-            frontier = [robot]
-            while frontier:
-                nxt = []
-                for r in frontier:
-                    for s in senders.get(r, ()):
-                        if s not in hops:
-                            hops[s] = hops[r] + 1
-                            nxt.append(s)
-                frontier = nxt
-            self.reach[robot] = frozenset(hops)
-            self.ecc[robot] = max(hops.values())
-        self.silent = {i: all(self.ecc[j] <= self.ecc[i] for j in receivers.get(i, ())) for i in self.ecc}
-
-    def reach_of(self, robot_id: int) -> frozenset[int]:
-        return self.reach.get(robot_id, frozenset((robot_id,)))
-
-    def ecc_of(self, robot_id: int) -> int:
-        return self.ecc.get(robot_id, 0)
-
-    def silent_from(self, robot_id: int) -> int | None:
-        """Return the round from which ``robot_id`` sends nothing more (None: it says done)."""
-        return self.ecc.get(robot_id, 0) if self.silent.get(robot_id, True) else None
-
-
-@functools.lru_cache(maxsize=16)
-def schedule(links: frozenset[tuple[int, int]]) -> Schedule:
-    """Return the step's ``Schedule`` (cached: the radio graph rarely changes between steps)."""
-    return Schedule(links)
-
-
 class FloodingConsensus:
     """One robot's side of the flooding fusion (module docstring); same protocol as ``WlsConsensus``.
 
-    ``start`` / ``packet`` / ``absorb`` / ``finished`` / ``result``, plus ``awaited``: the
-    linked senders whose packet of the current round is still needed (not those already done).
+    ``start`` / ``packet`` / ``absorb`` / ``finished`` / ``result``. ``packet`` of a done robot
+    is its last: the step's fusion is finished once it is taken.
     """
 
     def __init__(self, own_id: int, roster: Sequence[int], spec: ConsensusSpec) -> None:
@@ -110,20 +55,15 @@ class FloodingConsensus:
         if self.own_id not in self.robot_ids:
             raise ValueError(f"robot {own_id} is not in the roster {self.robot_ids}")
         self.team_size = len(self.robot_ids)
+        self._roster = frozenset(self.robot_ids)
         self._index = {e: k for k, e in enumerate(self.entity_ids)}
-        self.max_rounds = self.team_size + 1  # diameter ≤ N − 1, plus the done packet: never binding
+        # The done packet goes out by round N − 1 at the latest (eccentricity ≤ N − 1, and a
+        # component smaller than the roster has eccentricity ≤ N − 2): this never binds.
+        self.max_rounds = self.team_size + 1
         self.step = -1
-        self.neighbours: tuple[int, ...] = ()
-        self.receivers: tuple[int, ...] = ()
-        self._links: frozenset[tuple[int, int]] = frozenset()
-        self._reach: frozenset[int] = frozenset()  # every origin with a path to this robot
-        self._silent_from: dict[int, int] = {}  # neighbour → the round from which it sends nothing
-        self._own_silent_from: int | None = None
         self._known: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # origin → (idx, F, a)
         self._pending: list[int] = []
-        self._carried: dict[int, set[int]] = {}  # origin → senders whose last packet carried it
-        self._peer_known: dict[int, frozenset[int]] = {}
-        self._peer_done: set[int] = set()
+        self._heard: set[int] = set()
         self._prior: tuple[np.ndarray, np.ndarray] | None = None
         self._done = False
         self._rounds_done = 0
@@ -134,7 +74,7 @@ class FloodingConsensus:
         self.packets_sent = 0
         self.known_sent = 0
 
-    def start(self, step: int, entity_ids: Sequence[int], F: np.ndarray, a: np.ndarray, links: LinkTable,
+    def start(self, step: int, entity_ids: Sequence[int], F: np.ndarray, a: np.ndarray,
               prior: tuple[np.ndarray, np.ndarray]) -> None:
         """Begin a step from this robot's record: the entities it measured, F (m, 2, 2), a (m, 2).
 
@@ -146,20 +86,11 @@ class FloodingConsensus:
         if len(set(idx.tolist())) != len(idx):
             raise ValueError(f"record entities must be unique: {tuple(entity_ids)}")
         self.step = int(step)
-        self.neighbours = tuple(s for s in links.senders_to(self.own_id) if s != self.own_id)
-        self.receivers = tuple(r for r in links.receivers_of(self.own_id) if r != self.own_id)
-        self._links = links.links
-        plan = schedule(links.links)
-        self._reach = plan.reach_of(self.own_id)
-        self._own_silent_from = plan.silent_from(self.own_id)
-        self._silent_from = {s: r for s in self.neighbours if (r := plan.silent_from(s)) is not None}
         self._known = {self.own_id: (idx, F, a)}
         self._pending = [self.own_id]
-        self._carried = {}
-        self._peer_known = {}
-        self._peer_done = set()
+        self._heard = set()
         self._prior = (np.asarray(prior[0], dtype=float), np.asarray(prior[1], dtype=float))
-        self._done = self._complete()  # a lone robot: its first packet is its last
+        self._done = self._complete()  # a team of one: its first packet is its last
         self._rounds_done = 0
         self._finished = False
         self._packet = None
@@ -167,6 +98,7 @@ class FloodingConsensus:
 
     @property
     def rounds_done(self) -> int:
+        """The rounds this robot took part in this step (its done packet's round included)."""
         return self._rounds_done
 
     @property
@@ -175,7 +107,7 @@ class FloodingConsensus:
 
     @property
     def done(self) -> bool:
-        """Whether this robot holds its whole component (its next packet says so)."""
+        """Whether this robot holds every origin that can reach it (its next packet says so)."""
         return self._done
 
     @property
@@ -183,35 +115,23 @@ class FloodingConsensus:
         return tuple(sorted(self._known))
 
     @property
-    def awaited(self) -> tuple[int, ...]:
-        """Return the linked senders whose packet of this round is needed: none once done.
-
-        Not those done, nor those that stay silent from this round on (``Schedule``).
-        """
-        if self._finished or self._done:
-            return ()
-        r = self._rounds_done
-        return tuple(s for s in self.neighbours
-                     if s not in self._peer_done and r < self._silent_from.get(s, r + 1))
+    def heard(self) -> tuple[int, ...]:
+        """The robots whose packets the radio delivered this step, ascending."""
+        return tuple(sorted(self._heard))
 
     def _complete(self) -> bool:
-        return self._known.keys() >= self._reach
-
-    def _covered(self, receiver: int, origin: int) -> bool:
-        if receiver == origin or receiver in self._peer_done or origin in self._peer_known.get(receiver, ()):
-            return True
-        return any((s, receiver) in self._links for s in self._carried.get(origin, ()))
+        return self._known.keys() >= self._roster
 
     def packet(self) -> FloodPacket | None:
-        """Return this round's packet: the pending records some receiver may lack, the known origins.
+        """Return this round's packet: the records learned last round and the known origins.
 
-        None for the done packet nobody waits for (``Schedule.silent``): send nothing.
+        Empty of records when nothing new came (the "nothing new" signal). A done robot's
+        packet is marked done and is its last: taking it finishes the step. None once finished.
         """
-        if self._done and self._own_silent_from is not None and self._rounds_done >= self._own_silent_from:
+        if self._finished:
             return None
         if self._packet is None:
-            relay = [o for o in sorted(self._pending)
-                     if not all(self._covered(j, o) for j in self.receivers)]
+            relay = sorted(self._pending)
             self.records_sent += len(relay)
             self.packets_sent += 1
             if relay:
@@ -228,36 +148,33 @@ class FloodingConsensus:
                 information_vector=vector, known_origins=self.known_origins, done=self._done)
             self.rows_sent += len(origins)
             self.known_sent += len(self._packet.known_origins)
-        return self._packet
-
-    def _accepts(self, packet: FloodPacket) -> bool:
-        return (isinstance(packet, FloodPacket) and packet.sender_id in self.neighbours
-                and packet.step == self.step and packet.round == self._rounds_done)
-
-    def absorb(self, packets: Mapping[int, FloodPacket]) -> None:
-        """Advance one round with the neighbours' packets of this step and round (sender order).
-
-        New origins are kept (each once: an origin's record is the same whoever relays it) and
-        queued for relaying; holding every origin that can reach this robot, or a round with no
-        new origin, makes it done. The round after, its done packet (with the last relays) is
-        out and the step's fusion is finished. After that this does nothing.
-        """
-        if self._finished:
-            return
-        if self._done or self._rounds_done + 1 >= self.max_rounds:
+        packet = self._packet
+        if self._done:  # the last packet: nothing more to absorb this step
             self._finished = True
             self._rounds_done += 1
             self._packet = None
+        return packet
+
+    def _accepts(self, packet: FloodPacket) -> bool:
+        return (isinstance(packet, FloodPacket) and packet.sender_id != self.own_id
+                and packet.sender_id in self._roster and packet.step == self.step
+                and packet.round == self._rounds_done)
+
+    def absorb(self, packets: Mapping[int, FloodPacket]) -> None:
+        """Advance one round with the packets the radio delivered for this step and round (sender order).
+
+        New origins are kept (each once: an origin's record is the same whoever relays it) and
+        queued for relaying; holding every roster member, or a round with no new origin, makes
+        the robot done: its next packet is its last. Once finished this does nothing.
+        """
+        if self._finished or self._done:
             return
         new: list[int] = []
-        carried: dict[int, set[int]] = {}
         for s in sorted(packets):
             p = packets[s]
             if not self._accepts(p):
                 continue
-            self._peer_known[s] = frozenset(p.known_origins)
-            if p.done:
-                self._peer_done.add(s)
+            self._heard.add(s)
             origins = np.asarray(p.origin_ids, dtype=np.int64)
             if not len(origins):
                 continue
@@ -265,17 +182,16 @@ class FloodingConsensus:
             ends = np.r_[starts[1:], len(origins)]
             for b, e in zip(starts.tolist(), ends.tolist(), strict=True):
                 o = int(origins[b])
-                carried.setdefault(o, set()).add(s)
-                if o in self._known:
+                if o in self._known or o not in self._roster:
                     continue
                 idx = np.array([self._index[int(x)] for x in p.entity_ids[b:e]], dtype=np.int64)
                 self._known[o] = (idx, np.asarray(p.information[b:e], dtype=float),
                                   np.asarray(p.information_vector[b:e], dtype=float))
                 new.append(o)
-        self._carried = carried
         self._pending = new
-        self._done = not new or self._complete()
         self._rounds_done += 1
+        # Nothing new: no origin at this distance, hence none farther (distances are contiguous).
+        self._done = not new or self._complete() or self._rounds_done + 1 >= self.max_rounds
         self._packet = None
 
     @property

@@ -85,6 +85,7 @@ from .records import (
     LinkTable,
     Mode,
     ObstacleOutline,
+    Reception,
     TargetEstimate,
 )
 
@@ -110,13 +111,15 @@ OUTLINE = "outline"
 LINKS_STATUS = "links"
 RADIO_HARDWARE_ID = "radio"
 LINK_TABLE_FRAME = ""
+RECEPTION_STATUS = "reception"
 
 # Float64MultiArray layout of a ConsensusPacket: the header as labelled dimensions, then K rows
-# of CONSENSUS_ROW_FIELDS, then the N indicator values.
-CONSENSUS_LABELS: tuple[str, ...] = ("sender", "step", "round", "degree", "done", "entities", "indicator")
+# of CONSENSUS_ROW_FIELDS, then the N indicator values, then the N last-heard steps.
+CONSENSUS_LABELS: tuple[str, ...] = ("sender", "step", "round", "degree", "done", "entities", "indicator",
+                                     "heard")
 CONSENSUS_ROW_FIELDS: tuple[str, ...] = ("entity_id", "F00", "F01", "F10", "F11", "a0", "a1")
 CONSENSUS_ROW = len(CONSENSUS_ROW_FIELDS)
-_CONSENSUS_STRIDES = (0, 0, 0, 0, 0, CONSENSUS_ROW, 1)
+_CONSENSUS_STRIDES = (0, 0, 0, 0, 0, CONSENSUS_ROW, 1, 1)
 # Float64MultiArray layout of a FloodPacket: the header as labelled dimensions, then R rows of
 # FLOOD_ROW_FIELDS (records grouped by origin), then the M known origin ids.
 FLOOD_LABELS: tuple[str, ...] = ("sender", "step", "round", "done", "records", "known")
@@ -679,6 +682,50 @@ def _parse_links(live_text: str, links_text: str,
     return live, links
 
 
+def encode_reception(reception: Reception) -> DiagnosticArray:
+    """Encode one robot's reception: one status ``reception`` (hardware id = the robot's frame)
+    with values senders = "2,5" and live = "1" | "0"."""
+    senders = ",".join(str(int(s)) for s in reception.senders)
+    status = DiagnosticStatus(level=DiagnosticStatus.OK, name=RECEPTION_STATUS, message="",
+                              hardware_id=topics.base_link(reception.robot_id),
+                              values=[KeyValue(key="senders", value=senders),
+                                      KeyValue(key="live", value="1" if reception.live else "0")])
+    return DiagnosticArray(header=_make_header(reception.stamp_s, topics.base_link(reception.robot_id)),
+                           status=[status])
+
+
+@_guard("Reception")
+def decode_reception(msg: DiagnosticArray, robot_id: int, dt_s: float,
+                     robot_ids: Collection[int] | None = None) -> Reception | Rejection:
+    """Decode one robot's reception; senders must be other robots of ``robot_ids``, ascending."""
+    _expect(msg, DiagnosticArray)
+    frame = topics.base_link(robot_id)
+    step, stamp_s = _header(msg.header, frame, dt_s)
+    statuses = list(msg.status)
+    if len(statuses) != 1 or not isinstance(statuses[0], DiagnosticStatus) or statuses[0].name != RECEPTION_STATUS:
+        raise _Invalid(f"expected exactly one status named {RECEPTION_STATUS!r}")
+    if statuses[0].hardware_id != frame:
+        raise _Invalid(f"hardware_id {statuses[0].hardware_id!r}; expected {frame!r}")
+    values = _values(statuses[0], RECEPTION_STATUS)
+    if set(values) != {"senders", "live"}:
+        raise _Invalid(f"keys {sorted(values)}; expected live, senders")
+    if values["live"] not in ("0", "1"):
+        raise _Invalid(f"live is {values['live']!r}; expected '0' or '1'")
+    if not _ID_LIST.match(values["senders"]):
+        raise _Invalid("senders must read like '2,5'")
+    senders = tuple(_int(int(t), "robot id", 1) for t in values["senders"].split(",") if t)
+    if any(b <= a for a, b in zip(senders, senders[1:], strict=False)):
+        raise _Invalid("senders must be ascending and unique")
+    if robot_id in senders:
+        raise _Invalid(f"robot {robot_id} is among its own senders")
+    if robot_ids is not None and not set(senders) <= set(robot_ids):
+        raise _Invalid(f"senders {sorted(set(senders) - set(robot_ids))} are not in the roster")
+    live = values["live"] == "1"
+    if senders and not live:
+        raise _Invalid("a robot the world counts failed hears nobody")
+    return Reception(robot_id, step, stamp_s, senders, live)
+
+
 # ---------------------------------------------------------------------------------------------
 # Consensus packet (Float64MultiArray, the hot path)
 
@@ -693,11 +740,13 @@ def _consensus_wire(packet: ConsensusPacket) -> tuple[list[int], np.ndarray]:
         raise ValueError(f"information must be ({k}, 2, 2) and ({k}, 2), got {information.shape}, {vector.shape}")
     indicator = (np.zeros(0) if packet.component_indicator is None
                  else np.asarray(packet.component_indicator, dtype=np.float64).ravel())
-    data = np.concatenate([np.hstack([ids, information.reshape(k, 4), vector]).ravel(), indicator])
+    heard = (np.zeros(0) if packet.heard_steps is None
+             else np.asarray(packet.heard_steps, dtype=np.float64).ravel())
+    data = np.concatenate([np.hstack([ids, information.reshape(k, 4), vector]).ravel(), indicator, heard])
     header = [int(packet.sender_id), int(packet.step), int(packet.round), int(packet.degree), int(bool(packet.done))]
     if min(header) < 0 or max(header) >= 2**32:
         raise ValueError(f"sender, step, round and degree must be in [0, 2³²), got {header[:4]}")
-    return [*header, k, len(indicator)], data
+    return [*header, k, len(indicator), len(heard)], data
 
 
 def _message(labels: tuple[str, ...], sizes: list[int], strides: tuple[int, ...], data: np.ndarray) -> Float64MultiArray:
@@ -713,10 +762,11 @@ def encode_consensus_packet(packet: ConsensusPacket) -> Float64MultiArray:
 
     ``layout.dim`` carries the header as labelled dimensions, in this order:
     sender (size = sender id), step (size = k), round (size = r), degree (size = d),
-    done (size = 0 | 1), entities (size = K, stride = 7), indicator (size = N or 0, stride = 1);
-    the scalar ones have stride 0. ``data`` holds K rows of
+    done (size = 0 | 1), entities (size = K, stride = 7), indicator (size = N or 0, stride = 1),
+    heard (size = N or 0, stride = 1); the scalar ones have stride 0. ``data`` holds K rows of
     [entity_id, F00, F01, F10, F11, a0, a1] (F_j = C_j⁻¹ row-major, a_j = C_j⁻¹ z_j, eq. 4),
-    then the N indicator values; ``data_offset`` is 0. No indicator (None) is size 0.
+    then the N indicator values, then the N last-heard steps (−1: never); ``data_offset`` is 0.
+    No indicator (None), no last-heard steps (None): size 0.
     """
     sizes, data = _consensus_wire(packet)
     return _message(CONSENSUS_LABELS, sizes, _CONSENSUS_STRIDES, data)
@@ -890,7 +940,7 @@ def decode_consensus_packet(msg: Float64MultiArray | bytes, robot_ids: Collectio
     ``check_blocks=False`` leaves the F blocks to the caller (``decode_packets`` checks a whole
     round's at once).
     """
-    (sender, step, rnd, degree, done, k, n), raw = _layout_sizes(msg, CONSENSUS_LABELS, _CONSENSUS_STRIDES)
+    (sender, step, rnd, degree, done, k, n, h), raw = _layout_sizes(msg, CONSENSUS_LABELS, _CONSENSUS_STRIDES)
     if sender < 1 or sender > MAX_ID or (robot_ids is not None and sender not in robot_ids):
         raise _Invalid(f"sender {sender} is not a robot of the roster")
     if done > 1:
@@ -902,16 +952,22 @@ def decode_consensus_packet(msg: Float64MultiArray | bytes, robot_ids: Collectio
             raise _Invalid(f"degree {degree} exceeds the roster's {len(robot_ids) - 1} other robots")
         if n not in (0, len(robot_ids)):
             raise _Invalid(f"indicator has {n} values; expected 0 or {len(robot_ids)}")
-    data = _floats(raw, "data", CONSENSUS_ROW * k + n, limit=MAX_ABS_INFORMATION)
+        if h not in (0, len(robot_ids)):
+            raise _Invalid(f"heard has {h} values; expected 0 or {len(robot_ids)}")
+    data = _floats(raw, "data", CONSENSUS_ROW * k + n + h, limit=MAX_ABS_INFORMATION)
     rows = data[: CONSENSUS_ROW * k].reshape(k, CONSENSUS_ROW)
     id_tuple = _entity_ids(rows[:, 0], entity_ids)
+    heard = data[CONSENSUS_ROW * k + n:]
+    if h and not (np.array_equal(heard, np.round(heard)) and heard.min() >= -1.0):
+        raise _Invalid("heard steps must be integers ≥ −1")
     if check_blocks:
         _check_information(rows[:, 1:5])
     # ``data`` is a fresh copy: the record's arrays may be views of it.
     return ConsensusPacket(
         sender_id=sender, step=step, round=rnd, entity_ids=id_tuple,
         information=rows[:, 1:5].reshape(k, 2, 2), information_vector=rows[:, 5:7],
-        degree=degree, component_indicator=data[CONSENSUS_ROW * k:] if n else None, done=bool(done),
+        degree=degree, component_indicator=data[CONSENSUS_ROW * k: CONSENSUS_ROW * k + n] if n else None,
+        done=bool(done), heard_steps=heard if h else None,
     )
 
 

@@ -2,7 +2,7 @@
 
 | profile | topics |
 |---|---|
-| ``SENSOR`` | ``/clock``, ``/robot_<i>/gps``, ``/robot_<i>/detections``, ``/radio/links`` |
+| ``SENSOR`` | ``/clock``, ``/robot_<i>/gps``, ``/robot_<i>/detections``, ``/robot_<i>/radio_reception``, ``/radio/links`` |
 | ``CONSENSUS(n_robots)`` | ``/radio/consensus`` |
 | ``COMMAND`` | ``/robot_<i>/cmd_vel`` |
 | ``STEP`` | ``/world/step`` |

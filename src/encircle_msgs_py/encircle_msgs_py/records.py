@@ -113,12 +113,38 @@ class LinkTable:
 
 
 @dataclass(frozen=True)
+class Reception:
+    """What one robot's radio can hear this step: the medium's side of the link table, for it only.
+
+    ``senders``: the robots whose packets reach ``robot_id`` this step (ascending); ``live``:
+    whether the world counts this robot itself live (False: it was declared failed and must
+    ask to rejoin). It tells the robot node's radio layer when a round's deliveries are
+    complete; it is never handed to the agent core (docs/radio.md).
+    """
+
+    robot_id: int
+    step: int
+    stamp_s: float
+    senders: tuple[int, ...] = ()
+    live: bool = True
+
+    @staticmethod
+    def of(table: LinkTable, robot_id: int) -> Reception:
+        """Return one robot's part of a link table."""
+        return Reception(robot_id, table.step, table.stamp_s, table.senders_to(robot_id),
+                         robot_id in table.robot_ids)
+
+
+@dataclass(frozen=True)
 class ConsensusPacket:
     """One robot's consensus message for one round: block-diagonal information only.
 
     Per entity j: the 2×2 information block F_j = C_j⁻¹ and the information vector
     a_j = C_j⁻¹ z_j (paper eq. 4 in information form). ``degree`` is the sender's number of
-    linked neighbours this step (for Metropolis–Hastings weights).
+    robots heard this step (for Metropolis–Hastings weights; 0 until it knows, in round 0).
+    ``heard_steps`` (N, roster order): per teammate the latest step at which the sender or,
+    relayed, anyone it heard from received that teammate's own packet (−1: never); merged by
+    max, it tells the team who is still on the air (docs/radio.md).
     """
 
     sender_id: int
@@ -130,6 +156,7 @@ class ConsensusPacket:
     degree: int = 0
     component_indicator: np.ndarray | None = None  # (N,) indicator consensus, for |G|
     done: bool = False
+    heard_steps: np.ndarray | None = None  # (N,) last step each robot was heard, −1: never
 
 
 @dataclass(frozen=True)

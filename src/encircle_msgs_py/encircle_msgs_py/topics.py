@@ -50,6 +50,11 @@ def detections(robot_id: int) -> str:
     return f"{robot_namespace(robot_id)}/detections"
 
 
+def reception(robot_id: int) -> str:
+    """Return the robot's radio reception topic: whom it hears this step (world → its radio layer)."""
+    return f"{robot_namespace(robot_id)}/radio_reception"
+
+
 def cmd_vel(robot_id: int) -> str:
     """Return the robot's velocity command topic (robot → world)."""
     return f"{robot_namespace(robot_id)}/cmd_vel"
@@ -107,7 +112,7 @@ def robot_topics(robot_id: int) -> dict[str, str]:
     return {
         name: fn(robot_id)
         for name, fn in (
-            ("gps", gps), ("detections", detections), ("cmd_vel", cmd_vel), ("estimate", estimate),
+            ("gps", gps), ("detections", detections), ("reception", reception), ("cmd_vel", cmd_vel), ("estimate", estimate),
             ("target_estimate", target_estimate), ("goal", goal), ("cell", cell), ("mode", mode),
         )
     }

@@ -80,8 +80,8 @@ def bench_scenario(robots: int, method: str, steps: int | None, name: str = SCEN
 
 
 def packet_doubles(robots: int) -> int:
-    """Return the data doubles of one averaging packet: K = N + 1 rows, then N indicator values."""
-    return CONSENSUS_ROW * (robots + 1) + robots
+    """Return the data doubles of one averaging packet: K = N + 1 rows, N indicator values, N heard steps."""
+    return CONSENSUS_ROW * (robots + 1) + 2 * robots
 
 
 def packet_bytes(labels: Sequence[str], doubles: int) -> int:

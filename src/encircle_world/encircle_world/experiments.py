@@ -217,7 +217,7 @@ def fig5_errors(n_robots: int, steps: int, sigma_m: float, rng: np.random.Genera
             det = Detection("target", TARGET_ID, target - x + noise[i - 1], cam, "map")
             z, C = project_detection(det, x, None, np.eye(2))
             F, a = beliefs[i].local(i, x, np.eye(2), {TARGET_ID: (z, C)})
-            c.start(k, F, a, tuple(j for j in roster if j != i))
+            c.start(k, F, a)
         fused = run_lockstep(team, endpoints)
         for i in roster:
             beliefs[i].store(fused[i])

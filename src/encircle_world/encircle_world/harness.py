@@ -20,7 +20,11 @@ from .world import World
 
 
 class InMemoryRadio:
-    """A shared mailbox: every packet sent is delivered to the robots linked to its sender."""
+    """A shared mailbox: every packet sent is delivered to the robots linked to its sender.
+
+    The radio medium of the harness: it alone holds the step's link table; each agent is
+    handed only the packets delivered to it (docs/radio.md).
+    """
 
     def __init__(self) -> None:
         self._links: LinkTable | None = None
@@ -42,6 +46,11 @@ class InMemoryRadio:
         assert self._links is not None
         box = self._mail.get((step, round_), {})
         return {s: box[s] for s in self._links.senders_to(receiver) if s in box}
+
+    def senders(self) -> dict[int, tuple[int, ...]]:
+        """Return, per robot, whom it hears this step (for ``run_team_consensus``, which delivers all)."""
+        assert self._links is not None
+        return {i: self._links.senders_to(i) for i in self._links.robot_ids}
 
 
 @dataclass
@@ -121,23 +130,22 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
         live = [i for i in ids if i in world.live_ids]
         radio.set_links(links)
         for i in live:
-            agents[i].begin_step(world.step, world.t_s, gps.get(i), detections.get(i), links)
+            agents[i].begin_step(world.step, world.t_s, gps.get(i), detections.get(i))
         observer.consensus_started(world, agents)
         if not any(agents[i].flooding for i in live):
             # Averaging: every linked packet is delivered, so all robots' rounds run as array
             # operations at once, with the per-robot arithmetic (same bits as the ROS nodes).
-            radio.packets_sent += run_team_consensus([agents[i] for i in live])
-        # Lockstep rounds: everyone sends round r, then everyone absorbs round r.
-        # A finished robot sends no more (flooding robots finish at different rounds).
+            radio.packets_sent += run_team_consensus([agents[i] for i in live], radio.senders())
+        # Lockstep rounds: everyone sends round r, then everyone absorbs round r. A flooding
+        # robot's done packet is its last (it absorbs no more); finished robots send nothing.
         while not all(agents[i].consensus_finished for i in live):
             running = [i for i in live if not agents[i].consensus_finished]
             for i in running:
-                packet = agents[i].consensus_packet()
-                if packet is not None:  # None: a flooding robot's done packet nobody waits for
-                    endpoints[i].send(packet)
+                endpoints[i].send(agents[i].consensus_packet())
             for i in running:
                 a = agents[i]
-                a.consensus_absorb(endpoints[i].receive(world.step, a.consensus_round))
+                if not a.consensus_finished:
+                    a.consensus_absorb(endpoints[i].receive(world.step, a.consensus_round))
         commands: dict[int, Command] = {}
         reports: dict[int, AgentReport] = {}
         for i in live:

@@ -258,6 +258,11 @@ class PlannerSpec(Strict):
     spacing_sigma_m: PositiveFloat = 1.0 / math.sqrt(2.0)
     neighbour_max_variance_m2: PositiveFloat = 4.0
     """A robot counts as a spacing neighbour only if its block's λmax is below this."""
+    teammate_timeout_steps: Annotated[int, Field(ge=1, le=100000)] = 20
+    """A teammate counts as a spacing neighbour only while it was heard (its own packet, or
+    news of it relayed by the team) or seen by the robot's camera within this many steps; a
+    robot learns that a teammate is gone only this way (docs/radio.md). At the start every
+    teammate counts for this long."""
     grid_resolution_m: PositiveFloat = 0.2
     evade_radius_m: NonNegativeFloat = 1.2
     """Beyond the paper: closer than this to the target estimate, head for the cell's point
