@@ -20,6 +20,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from encircle_agent.robot_node import ConsensusInbox, RobotNode, make_executor, spin_until  # noqa: E402
+from encircle_msgs_py.records import Reception  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
@@ -84,6 +85,7 @@ class Probe(Node):
         for i in robot_ids:
             specs += [(PoseWithCovarianceStamped, topics.gps(i), _probe_qos()),
                       (DiagnosticArray, topics.detections(i), _probe_qos()),
+                      (DiagnosticArray, topics.reception(i), _probe_qos()),
                       (TwistStamped, topics.cmd_vel(i), _probe_qos()),
                       (PoseWithCovarianceStamped, topics.estimate(i), _probe_qos()),
                       (PoseWithCovarianceStamped, topics.target_estimate(i), _probe_qos()),
@@ -95,6 +97,7 @@ class Probe(Node):
         self._junk_packet = self.create_publisher(Float64MultiArray, topics.RADIO_CONSENSUS, _probe_qos())
         self._junk_cmd = self.create_publisher(TwistStamped, topics.cmd_vel(first), qos.COMMAND)
         self._junk_links = self.create_publisher(DiagnosticArray, topics.RADIO_LINKS, qos.SENSOR)
+        self._junk_reception = self.create_publisher(DiagnosticArray, topics.reception(first), qos.SENSOR)
         self._junk_gps = self.create_publisher(PoseWithCovarianceStamped, topics.gps(first), qos.SENSOR)
         self.junk_sent = 0
 
@@ -118,6 +121,7 @@ class Probe(Node):
         links = DiagnosticArray(status=[status])
         links.header.stamp.nanosec = OFF_GRID_NS
         self._junk_links.publish(links)
+        self._junk_reception.publish(links)  # not a reception: dropped by the robot's radio layer
         fix = PoseWithCovarianceStamped()
         fix.header.frame_id = "map"
         fix.header.stamp.nanosec = OFF_GRID_NS
@@ -214,13 +218,17 @@ def test_every_topic_carries_one_message_per_step(system):
     ids = system.scenario.robot_ids
     per_step = [topics.CLOCK, topics.WORLD_STEP, topics.WORLD_TRUTH, topics.WORLD_METRICS]
     for i in ids:
-        per_step += [topics.gps(i), topics.detections(i), topics.cmd_vel(i), topics.estimate(i),
+        per_step += [topics.gps(i), topics.detections(i), topics.reception(i), topics.cmd_vel(i), topics.estimate(i),
                      topics.target_estimate(i), topics.goal(i), topics.cell(i), topics.mode(i)]
     for name in per_step:
         assert len(_on_grid(system, name)) == steps, name
     links = [m for m in system.probe.messages[topics.RADIO_LINKS]
              if not isinstance(codecs.decode_link_table(m, system.scenario.dt_s), codecs.Rejection)]
     assert len(links) == steps
+    for i in ids:  # each robot's reception is its part of the link table, nothing more
+        receptions = [r for m in system.probe.messages[topics.reception(i)]
+                      if not isinstance(r := codecs.decode_reception(m, i, system.scenario.dt_s), codecs.Rejection)]
+        assert receptions == [Reception.of(codecs.decode_link_table(m, system.scenario.dt_s), i) for m in links]
     rounds = system.scenario.consensus.rounds
     packets = [codecs.decode_consensus_packet(m) for m in system.probe.messages[topics.RADIO_CONSENSUS]]
     good = {(p.sender_id, p.step, p.round) for p in packets if not isinstance(p, codecs.Rejection)}
@@ -260,16 +268,18 @@ def test_every_command_answers_the_step_it_was_computed_for(system, harness):
     np.testing.assert_array_equal(system.world.trajectories()["commands"], harness.commands)
 
 
-def test_no_robot_node_subscribes_to_a_world_topic(system):
-    allowed = {topics.RADIO_LINKS, topics.RADIO_CONSENSUS, topics.ROBOTS_SHUTDOWN, topics.CLOCK,
-               "/parameter_events"}
+def test_no_robot_node_subscribes_to_a_world_topic_nor_to_other_robots_links(system):
+    # The radio layer learns whom its own robot hears (its reception topic); nothing a robot
+    # node reads carries other robots' links or the world's list of live robots.
+    allowed = {topics.RADIO_CONSENSUS, topics.ROBOTS_SHUTDOWN, topics.CLOCK, "/parameter_events"}
     for robot in system.robots:
         name = robot.get_name()
+        own = {topics.gps(robot.robot_id), topics.detections(robot.robot_id), topics.reception(robot.robot_id)}
         for subscribed in (system.subscriptions[name], system.own_subscriptions[name]):
             assert not any(t.startswith("/world/") for t in subscribed), (name, subscribed)
-            own = {topics.gps(robot.robot_id), topics.detections(robot.robot_id)}
+            assert topics.RADIO_LINKS not in subscribed, (name, subscribed)
             assert subscribed <= allowed | own, (name, subscribed - allowed - own)
-        assert system.subscriptions[name] >= own | {topics.RADIO_CONSENSUS, topics.RADIO_LINKS}
+        assert system.subscriptions[name] >= own | {topics.RADIO_CONSENSUS}
 
 
 def test_the_ros_run_reproduces_the_harness_trajectories(system, harness):

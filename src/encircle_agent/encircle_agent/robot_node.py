@@ -1,24 +1,24 @@
 """The robot node: one agent core behind its ROS 2 topics, in lockstep with the world.
 
 A thin adapter (ARCHITECTURE.md, "One time step k"): it buffers the world's inputs by step,
-drives ``Agent``'s consensus rounds from ``/radio/consensus`` and publishes the command and
-the watch topics. It is a state machine run by subscription callbacks and a 100 ms timer on
+drives ``Agent``'s consensus rounds from ``/radio/consensus`` through its radio layer
+(``radio_layer.py``, docs/radio.md) and publishes the command and the watch topics. It is a state machine run by subscription callbacks and a 100 ms timer on
 the steady clock; no callback ever blocks.
 
 1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the first step begins),
    stamped with the process's start time (its incarnation), once the consensus topic is
-   matched with every robot (publishers and subscriptions; with the live robots of the link
-   table once one arrived) and the world's topics are matched. A process whose first link
-   table shows a run in progress (a restarted robot) keeps announcing: the world takes it
-   back from its next step. Its EKF starts from the prior (the scenario pose, P0), so it
+   matched with every robot (publishers and subscriptions; once a run is in progress, with
+   the robot nodes DDS discovery shows) and the world's topics are matched. A process whose
+   first reception shows a run in progress (a restarted robot) keeps announcing: the world
+   takes it back from its next step. Its EKF starts from the prior (the scenario pose, P0), so it
    stands still for ``rejoin_hold_steps`` steps (default 10) while GPS pulls the estimate to
-   where it is, and its first consensus has no warm-up rounds. A live process that finds itself
-   missing from a link table (the world declared it failed: it stalled past the command
-   timeout) drops its step and its state and does the same.
-2. Step k: once gps(k), detections(k) and links(k) are held, ``begin_step``; per round r,
-   send the own packet first, then absorb when the packets (k, r) of every awaited linked
-   sender are held (``Agent.consensus_awaited``: all of ``links.senders_to(me)`` for the
-   averaging methods, those not yet done for flooding). Packets travel serialised (a raw
+   where it is, and its first consensus has no warm-up rounds. A live process whose reception
+   says it is not live (the world declared it failed: it stalled past the command timeout)
+   drops its step and its state and does the same.
+2. Step k: once gps(k), detections(k) and its reception(k) (whom it hears this step, never
+   anyone else's links) are held, ``begin_step``; per round r, send the own packet first,
+   then hand the agent the round's deliveries once the radio layer has them from every sender
+   it hears that is still on the air (``RadioLayer``). Packets travel serialised (a raw
    subscription, ``publish(bytes)``) and are checked a whole round at a time
    (``codecs.decode_packets``); early packets of later rounds or of step k+1 are
    buffered, packets of past steps dropped. Only a packet that decodes completes a round
@@ -26,8 +26,8 @@ the steady clock; no callback ever blocks.
    counted and warned about once per topic per 5 s (``RejectionLog``). A round still incomplete after ``round_timeout_s``
    re-sends the own packet once; after a second timeout it absorbs what it has and stops
    waiting for the missing senders for the rest of the step (as it does at once for a sender
-   already heard at a later step). A linked sender's re-send of an earlier round shows it is
-   alive but held up by its own neighbours, and restarts the timeout. Then ``finish_step`` and publish
+   already heard at a later step). A heard sender's re-send of an earlier round shows it is
+   alive but held up by its own senders, and restarts the timeout. Then ``finish_step`` and publish
    ``cmd_vel`` (stamped t_k), estimate, target_estimate, goal, cell and mode, and every
    ``cell_stage_steps`` steps (default 10, 0: never) the cell's construction stages (Fig. 6).
 3. End: exit on the world's ``/robots/shutdown``, or after ``world_timeout_s`` without any
@@ -54,7 +54,7 @@ from collections.abc import Callable
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from encircle_msgs_py.codecs import Rejection
-from encircle_msgs_py.records import TARGET_ID, Detections, GpsFix, LinkTable
+from encircle_msgs_py.records import TARGET_ID, Detections, GpsFix, Reception
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped
@@ -73,6 +73,7 @@ from visualization_msgs.msg import MarkerArray
 from encircle_msgs_py import codecs, qos, topics
 
 from .agent import Agent
+from .radio_layer import RadioLayer
 from .step_profile import StepProfile, profile_dir
 
 ROUND_TIMEOUT_S = 2.0
@@ -201,8 +202,6 @@ class RobotNode(Node):
         # They go out and come in serialised: no rclpy message objects on the hot path (cdr.py).
         self._encode_packet = (codecs.serialize_flood_packet if self.agent.flooding
                                else codecs.serialize_consensus_packet)
-        self._decode_packet = codecs.decode_flood_packet if self.agent.flooding else codecs.decode_consensus_packet
-        # Held per (step, round) and sender as received; decoded and checked a round at a time.
 
         me = robot_id
         self._consensus_pub = self.create_publisher(Float64MultiArray, topics.RADIO_CONSENSUS,
@@ -219,7 +218,8 @@ class RobotNode(Node):
                                                  qos.SENSOR)
         self._detections_sub = self.create_subscription(DiagnosticArray, topics.detections(me),
                                                         self._on_detections, qos.SENSOR)
-        self._links_sub = self.create_subscription(DiagnosticArray, topics.RADIO_LINKS, self._on_links, qos.SENSOR)
+        self._reception_sub = self.create_subscription(DiagnosticArray, topics.reception(me), self._on_reception,
+                                                       qos.SENSOR)
         self._consensus_sub: Subscription | None = None
         self._shared_inbox = not own_inbox
         if own_inbox:
@@ -233,12 +233,10 @@ class RobotNode(Node):
         self._max_mailboxes = MAX_PENDING_STEPS * (rounds + 2)  # (step, round) boxes held, like the inputs
         self._gps: dict[int, GpsFix] = {}
         self._detections: dict[int, Detections] = {}
-        self._links: dict[int, LinkTable] = {}
-        self._mail: dict[tuple[int, int], dict[int, bytes]] = {}
+        self._receptions: dict[int, Reception] = {}
+        self.radio = self._make_radio()
         self._step: int | None = None  # the step in progress; None while waiting for inputs
         self._last_step = -1  # the last step commanded
-        self._senders: tuple[int, ...] = ()
-        self._lost: set[int] = set()
         self._own_packet: bytes | None = None
         self._round_sent_s = 0.0
         self._resent = False
@@ -247,7 +245,6 @@ class RobotNode(Node):
         self._last_ready_s = -float("inf")
         self._announced = False
         self.incarnation_s = time.time()  # tells the world a restarted process from the one it knew
-        self._live_roster: tuple[int, ...] | None = None  # the live robots of the last link table
         self._joining = False  # a run is in progress and this process is not (yet) in it
         self.joined_at: int | None = None  # the first step this process took part in
         self.declared_failed = False
@@ -260,6 +257,7 @@ class RobotNode(Node):
         # Profiled, 15 processes share 2 cores: CPU time per stage, wall time only for the phases.
         self._clock = time.thread_time if self.profile is not None else time.perf_counter
         self.agent.clock = self._clock
+        self.radio.clock = self._clock
         self._timer = self.create_timer(TICK_S, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"robot {me} up: scenario {scenario.name!r}, seed {scenario.seed}, "
                                f"{len(self.roster)} robots; waiting for peers and the world")
@@ -306,39 +304,45 @@ class RobotNode(Node):
             self._hold(self._detections, dets.step, dets)
             self._advance()
 
-    def _on_links(self, msg: DiagnosticArray) -> None:
-        table = codecs.decode_link_table(msg, self.dt_s, self._roster_set)
-        if self._rejected(table, "link table"):
+    def _make_radio(self) -> RadioLayer:
+        flooding = self.agent.flooding
+        return RadioLayer(
+            self.robot_id, self.roster, lambda raw: codecs.peek_packet(raw, flooding),
+            lambda raws: codecs.decode_packets(raws, flooding, self._roster_set, self._entities),
+            self._max_mailboxes, lambda reason: self.rejections.drop("consensus", reason))
+
+    def _on_reception(self, msg: DiagnosticArray) -> None:
+        reception = codecs.decode_reception(msg, self.robot_id, self.dt_s, self._roster_set)
+        if self._rejected(reception, "reception"):
             return
         self._world_input()
-        if table.step <= self._last_step or table.step == self._step:
+        if reception.step <= self._last_step or reception.step == self._step:
             return
-        self._live_roster = table.robot_ids
-        if self.robot_id not in table.robot_ids:
+        if not reception.live:
             if self.joined_at is None:  # a new process (restarted) and the world counts this robot failed
                 if not self._joining:
                     self._joining = True
-                    self.get_logger().warning(f"robot {self.robot_id}: the run is at step {table.step} and the "
-                                              "world counts this robot failed; asking to rejoin")
+                    self.get_logger().warning(f"robot {self.robot_id}: the run is at step {reception.step} and "
+                                              "the world counts this robot failed; asking to rejoin")
                 return
             # Declared failed while this process lives on (it was too slow): start over from the
             # prior and ask to rejoin, as a restarted process would.
             self.declared_failed = True
             self.times_declared_failed += 1
-            self.get_logger().error(f"the world declared robot {self.robot_id} failed (absent from the link table "
-                                    f"of step {table.step}); starting over from the prior and asking to rejoin")
+            self.get_logger().error(f"the world declared robot {self.robot_id} failed (its reception of step "
+                                    f"{reception.step} says so); starting over from the prior and asking to rejoin")
             self._start_over()
             return
-        self._hold(self._links, table.step, table)
+        self._hold(self._receptions, reception.step, reception)
         self._advance()
 
     def _start_over(self) -> None:
         """Drop the step in progress and the agent's state; announce again (the world takes it back)."""
         self._step = None
-        self._mail.clear()
+        self.radio.clear()
         self._gps.clear()
         self._detections.clear()
-        self._links.clear()
+        self._receptions.clear()
         self.agent = Agent(self.scenario, self.robot_id)
         self.agent.clock = self._clock
         self.joined_at = None
@@ -347,63 +351,13 @@ class RobotNode(Node):
         self._idle_since_s = time.monotonic()
 
     def _on_packet(self, msg: bytes) -> None:
-        if codecs.packet_sender(msg) == self.robot_id:
-            return  # our own packet, echoed by the shared topic
-        t0 = self._clock()
-        head = codecs.peek_packet(msg, self.agent.flooding)  # a round's packets are checked at once, in _absorb
-        self._codec_s += self._clock() - t0
-        if head is None:
-            self._rejected(self._decode_packet(msg, self._roster_set, self._entities), "consensus")
-            return
-        sender, step, rnd = head
-        if sender not in self.roster:
-            self.rejections.drop("consensus", f"ConsensusPacket: sender {sender} is not a robot of the roster")
-            return
-        floor = self._step if self._step is not None else self._last_step + 1
-        if step < floor:
-            return  # a past step
-        # Only a packet that decodes may change what the robot waits for (the rare cases below);
-        # the others are held unchecked and decoded a round at a time, in _absorb.
-        if step == self._step and rnd < self.agent.consensus_round:
-            if sender in self._senders and self._valid(msg):  # a re-send: alive but held up, so wait anew
-                self._round_sent_s = time.monotonic()
-                self._resent = False
-            return
-        if not self._hold_packet(step, rnd, sender, msg):
-            return
-        if self._step is None:
-            return  # nothing to absorb until the step begins (its inputs start it)
-        if step > self._step and sender in self._senders:
-            if self._valid(msg):
-                self._lost.add(sender)  # it has moved on (real time: skipped our step)
-        elif step != self._step or rnd != self.agent.consensus_round:
-            return  # an early packet completes nothing yet
-        self._advance()
-
-    def _valid(self, msg: bytes) -> bool:
-        """Decode one packet now; False (and a throttled warning) if it is rejected."""
-        return not self._rejected(self._decode_packet(msg, self.roster, self._entities), "consensus")
-
-    def _hold_packet(self, step: int, rnd: int, sender: int, msg: bytes) -> bool:
-        """Keep a packet for its (step, round); return False if it was not kept.
-
-        One packet per sender and box: a different one for a sender already held (garbage
-        with a valid-looking head, or the real packet after such garbage) decides by decoding
-        the held one, which is kept if valid. Far-future boxes are dropped first.
-        """
-        box = self._mail.setdefault((step, rnd), {})
-        held = box.get(sender)
-        if held is not None and held != msg:
-            if self._valid(held):
-                self._valid(msg)  # warn about the newcomer if it is garbage; the valid one stays
-                return False
-        box[sender] = msg
-        if len(self._mail) > self._max_mailboxes:  # far-future packets: the farthest box goes first
-            farthest = max(self._mail)
-            del self._mail[farthest]
-            if farthest == (step, rnd):
-                return False
-        return True
+        """Hand a packet of the shared topic to the radio layer; go on if it may complete the round."""
+        event = self.radio.receive(msg, self.agent.consensus_round)
+        if event == "resent":  # a heard sender is alive but held up: wait anew
+            self._round_sent_s = time.monotonic()
+            self._resent = False
+        elif event == "complete?" and self._step is not None:
+            self._advance()
 
     def _on_shutdown(self, msg: Header) -> None:
         step = codecs.decode_step(msg, self.dt_s)
@@ -433,35 +387,28 @@ class RobotNode(Node):
                 self._begin(step)
             elif self.agent.consensus_finished:
                 self._finish()
-            else:
-                box = self._mail.get((self._step, self.agent.consensus_round), {})
-                if any(s not in box and s not in self._lost for s in self.agent.consensus_awaited):
-                    return
-                if not self._absorb(box):
-                    return
+            elif not self._absorb():
+                return
 
     def _complete_step(self) -> int | None:
-        """Return the newest step whose gps, detections and links are all held (a late robot skips)."""
-        complete = self._gps.keys() & self._detections.keys() & self._links.keys()
+        """Return the newest step whose gps, detections and reception are all held (a late robot skips)."""
+        complete = self._gps.keys() & self._detections.keys() & self._receptions.keys()
         return max(complete) if complete else None
 
     def _begin(self, step: int) -> None:
-        gps, dets, links = self._gps[step], self._detections[step], self._links[step]
-        for buffer in (self._gps, self._detections, self._links):
+        gps, dets, reception = self._gps[step], self._detections[step], self._receptions[step]
+        for buffer in (self._gps, self._detections, self._receptions):
             for k in [k for k in buffer if k <= step]:
                 del buffer[k]
-        for key in [key for key in self._mail if key[0] < step]:
-            del self._mail[key]
+        self.radio.begin(step, reception.senders)  # the radio's physics; the agent never sees it
         if self.joined_at is None:
             self.joined_at = step
             if step > 0:
                 self.agent.join_mid_run(self.rejoin_hold_steps)
                 self.get_logger().warning(f"robot {self.robot_id}: joined the run at step {step} from the prior; "
                                           f"standing still for {self.rejoin_hold_steps} steps to re-localise")
-        self.agent.begin_step(step, gps.stamp_s, gps, dets, links)
+        self.agent.begin_step(step, gps.stamp_s, gps, dets)
         self._step = step
-        self._senders = links.senders_to(self.robot_id)
-        self._lost = set()
         if self.profile is not None:
             self.profile.consensus_started()
         self._send_round()
@@ -472,7 +419,7 @@ class RobotNode(Node):
             return
         packet = self.agent.consensus_packet()
         if packet is None:
-            return  # a flooding done packet nobody waits for
+            return
         t0 = self._clock()
         self._own_packet = self._encode_packet(packet)
         self._codec_s += self._clock() - t0
@@ -482,26 +429,15 @@ class RobotNode(Node):
         self._round_sent_s = time.monotonic()
         self._resent = False
 
-    def _absorb(self, box: dict[int, bytes]) -> bool:
-        """Decode the round's packets and absorb them; False if an awaited one was garbage.
+    def _absorb(self) -> bool:
+        """Hand the agent the round's deliveries and send the next round; False while incomplete.
 
         A rejected packet of an awaited sender is dropped and the round waits on for the real
-        one (or the round timeout), so garbage never stands in for a neighbour.
+        one (or the round timeout), so garbage never stands in for a sender.
         """
-        senders = [s for s in self._senders if s in box]  # sender order
-        t0 = self._clock()
-        decoded = codecs.decode_packets([box[s] for s in senders], self.agent.flooding, self._roster_set,
-                                         self._entities)
-        self._codec_s += self._clock() - t0
-        packets = {}
-        for s, p in zip(senders, decoded, strict=True):
-            if self._rejected(p, "consensus"):
-                del box[s]
-            else:
-                packets[s] = p
-        if any(s not in box and s not in self._lost for s in self.agent.consensus_awaited):
+        packets = self.radio.deliver(self.agent.consensus_round)
+        if packets is None:
             return False
-        self._mail.pop((self._step, self.agent.consensus_round), None)
         self.agent.consensus_absorb(packets)
         self._send_round()
         return True
@@ -522,9 +458,10 @@ class RobotNode(Node):
         self._mode_pub.publish(watch.mode)
         self._publish_cell_stages()
         if self.profile is not None:
-            self.profile.add_codec(self._codec_s)
+            self.profile.add_codec(self._codec_s + self.radio.codec_s)
             self.profile.step_done(self._step, self.agent.stage_s, rounds, consensus_end_s)
-        self._codec_s = 0.0
+        self._codec_s = self.radio.codec_s = 0.0
+        self.radio.end()
         self._last_step, self._step = self._step, None
         self._idle_since_s = time.monotonic()
 
@@ -543,9 +480,16 @@ class RobotNode(Node):
 
     # -- deadlines ---------------------------------------------------------------------------------
 
+    def _robots_discovered(self) -> set[int]:
+        """Return the roster's robot nodes that DDS discovery shows (this one included)."""
+        names = {name for name, _ in self.get_node_names_and_namespaces()}
+        return {i for i in self.roster if f"{topics.ROBOT_PREFIX}{i}" in names} | {self.robot_id}
+
     def _matched(self) -> bool:
-        live = self.roster if self._live_roster is None else set(self._live_roster) | {self.robot_id}
-        n = len(live)
+        # Before a run: every robot of the roster. A process joining a run in progress matches
+        # the robot nodes it discovers (a failed robot's process may be gone); it is told no
+        # list of live robots.
+        n = len(self._robots_discovered()) if self._joining else len(self.roster)
         if self._consensus_sub is None:
             return False
         # One subscription per robot, or (shared inbox) per process: then every one in the graph.
@@ -554,7 +498,7 @@ class RobotNode(Node):
                 and publisher_count(self, self._consensus_sub) >= n
                 and self._cmd_pub.get_subscription_count() >= 1
                 and all(publisher_count(self, s) >= 1 for s in (self._gps_sub, self._detections_sub,
-                                                                 self._links_sub, self._shutdown_sub)))
+                                                                 self._reception_sub, self._shutdown_sub)))
 
     def _on_tick(self) -> None:
         if self.finished:
@@ -567,7 +511,7 @@ class RobotNode(Node):
             self._last_ready_s = now
             if not self._announced:
                 self._announced = True
-                n = len(self.roster) if self._live_roster is None else len(set(self._live_roster) | {self.robot_id})
+                n = len(self._robots_discovered()) if self._joining else len(self.roster)
                 self.get_logger().info(f"robot {self.robot_id}: matched {n} robots and the world; ready")
         if self._step is not None and not self.agent.consensus_finished:
             if now - self._round_sent_s > self.round_timeout_s:
@@ -587,12 +531,11 @@ class RobotNode(Node):
             self._resent = True
             self._round_sent_s = now
             return
-        box = self._mail.get((self._step, r), {})
-        missing = [s for s in self.agent.consensus_awaited if s not in box and s not in self._lost]
+        missing = list(self.radio.missing(r))
         self.get_logger().warning(f"step {self._step} round {r}: no packet from {missing} after "
                                   f"{2 * self.round_timeout_s:.1f} s; going on without them this step",
                                   throttle_duration_sec=WARN_PERIOD_S)
-        self._lost.update(missing)
+        self.radio.give_up(missing)
         self.gave_up.update(missing)
         self._advance()
 

@@ -5,8 +5,9 @@ callbacks and a 50 ms timer on the steady clock; no callback ever blocks.
 
 1. Start-up: wait (``start_timeout_s``) until every robot announced ready on
    ``/robots/ready`` and the world's own per-robot topics are matched.
-2. Step k: publish ``/clock`` = t_k, each live robot's gps and detections, the link table and
-   ``/world/step``, all stamped t_k; collect every live robot's ``cmd_vel`` stamped t_k. A
+2. Step k: publish ``/clock`` = t_k, each live robot's gps and detections, each robot's
+   reception (whom it hears; ``live`` false for a failed one), the link table (for watchers
+   and the recording: robots do not read it) and ``/world/step``, all stamped t_k; collect every live robot's ``cmd_vel`` stamped t_k. A
    robot silent for ``command_timeout_s`` (from the publication of step k) is declared failed:
    it stops and stays a body. Then ``World.apply``, publish ``/world/truth``,
    ``/world/markers`` and ``/world/metrics`` (stamped t_{k+1}) and go on with step k+1.
@@ -53,7 +54,7 @@ from encircle_agent.robot_node import (
 )
 from encircle_agent.step_profile import StepProfile, cpu_s, profile_dir
 from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
-from encircle_msgs_py.records import Command
+from encircle_msgs_py.records import Command, Reception
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseArray, PoseWithCovarianceStamped, TwistStamped
@@ -121,6 +122,8 @@ class WorldNode(Node):
         self._detections_pub = {i: self.create_publisher(DiagnosticArray, topics.detections(i), qos.SENSOR)
                                 for i in self.ids}
         self._links_pub = self.create_publisher(DiagnosticArray, topics.RADIO_LINKS, qos.SENSOR)
+        self._reception_pub = {i: self.create_publisher(DiagnosticArray, topics.reception(i), qos.SENSOR)
+                               for i in self.ids}
         self._step_pub = self.create_publisher(Header, topics.WORLD_STEP, qos.STEP)
         self._truth_pub = self.create_publisher(PoseArray, topics.WORLD_TRUTH, qos.WATCH)
         self._markers_pub = self.create_publisher(MarkerArray, topics.WORLD_MARKERS, qos.LATCHED)
@@ -150,7 +153,7 @@ class WorldNode(Node):
         self._rejoining: set[int] = set()  # asked to rejoin; live again from the next step
         self.rejoin_commands_ignored: Counter[int] = Counter()  # per robot: commands sent while rejoining
         self._admitted: dict[int, int] = {}  # rejoined robot → its first step, until its first command
-        self._step_inputs: dict[int, tuple] = {}  # robot → (gps, detections) messages of the current step
+        self._step_inputs: dict[int, tuple] = {}  # robot → (gps, detections, reception) messages of the step
         self._links_msg = None
         self._live_since_s: dict[int, float] = {}  # real time: when a rejoined robot became live
         self._commands: dict[int, Command] = {}
@@ -216,9 +219,9 @@ class WorldNode(Node):
             self._resend_inputs(robot_id)  # still announcing: it may have missed this step's inputs
 
     def _resend_inputs(self, robot_id: int) -> None:
-        gps, detections = self._step_inputs.get(robot_id, (None, None))
+        gps, detections, reception = self._step_inputs.get(robot_id, (None, None, None))
         for pub, msg in ((self._gps_pub[robot_id], gps), (self._detections_pub[robot_id], detections),
-                         (self._links_pub, self._links_msg)):
+                         (self._reception_pub[robot_id], reception), (self._links_pub, self._links_msg)):
             if msg is not None:
                 pub.publish(msg)
 
@@ -247,10 +250,10 @@ class WorldNode(Node):
                 missing.append(f"{topics.gps(i)} has no subscriber")
             if self._detections_pub[i].get_subscription_count() < 1:
                 missing.append(f"{topics.detections(i)} has no subscriber")
+            if self._reception_pub[i].get_subscription_count() < 1:
+                missing.append(f"{topics.reception(i)} has no subscriber")
             if publisher_count(self, self._cmd_sub[i]) < 1:
                 missing.append(f"{topics.cmd_vel(i)} has no publisher")
-        if self._links_pub.get_subscription_count() < len(self.ids):
-            missing.append(f"{topics.RADIO_LINKS} has fewer than {len(self.ids)} subscribers")
         return missing
 
     def _start(self) -> None:
@@ -273,10 +276,14 @@ class WorldNode(Node):
         self._clock_pub.publish(codecs.encode_clock(stamp_s))
         self._step_inputs = {}
         for i in self.ids:
+            # Each robot's radio is told whom it hears, and nothing of the others' links.
+            reception = codecs.encode_reception(Reception.of(links, i))
             if i in gps:
-                self._step_inputs[i] = (codecs.encode_gps_fix(gps[i]), codecs.encode_detections(detections[i]))
+                self._step_inputs[i] = (codecs.encode_gps_fix(gps[i]), codecs.encode_detections(detections[i]),
+                                        reception)
                 self._gps_pub[i].publish(self._step_inputs[i][0])
                 self._detections_pub[i].publish(self._step_inputs[i][1])
+            self._reception_pub[i].publish(reception)
         self._links_msg = codecs.encode_link_table(links)
         self._links_pub.publish(self._links_msg)
         self._step_pub.publish(codecs.encode_step(k, self.dt_s))
