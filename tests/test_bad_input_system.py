@@ -38,7 +38,7 @@ from encircle_msgs_py.records import (  # noqa: E402
     Detections,
     Estimate,
     GpsFix,
-    LinkTable,
+    Reception,
     TargetEstimate,
 )
 from encircle_msgs_py.rejections import WARN_PERIOD_S  # noqa: E402
@@ -65,7 +65,7 @@ RUN_TIMEOUT_S = 90.0
 GARBAGE_PERIOD_S = 0.02
 POOL = 24  # fuzzed messages per topic, sent in turn
 FAR_FUTURE = 1_000_000  # steps: never reached by a 10-step run
-ROBOT_KINDS = ("gps", "detections", "link table", "consensus")
+ROBOT_KINDS = ("gps", "detections", "reception", "consensus")
 WORLD_KINDS = ("cmd_vel", "estimate", "target estimate", "goal", "cell", "mode", "cell stages")
 
 
@@ -194,10 +194,11 @@ class Garbage(Node):
                                                        ("dancing", "Keep", "", " keep", "keep" + "!" * 2000, "stop")])
             stream(MarkerArray, topics.cell_stages(i), qos.WATCH,
                    fuzzed(stages, lambda m, i=i: codecs.decode_cell_stages(m, i, dt), rng))
-        links = codecs.encode_link_table(LinkTable(5, t, ids, frozenset({(ids[0], ids[1]), (ids[1], ids[0])})))
-        stream(DiagnosticArray, topics.RADIO_LINKS, qos.SENSOR,
-               fuzzed(links, lambda m: codecs.decode_link_table(m, dt, ids), rng)
-               + [self._future(links, 3 * k + 2) for k in range(4)])
+        for i in ids:
+            reception = codecs.encode_reception(Reception(i, 5, t, tuple(j for j in ids[:2] if j != i)))
+            stream(DiagnosticArray, topics.reception(i), qos.SENSOR,
+                   fuzzed(reception, lambda m, i=i: codecs.decode_reception(m, i, dt, ids), rng)
+                   + [self._future(reception, 3 * k + 2) for k in range(4)])
         packet = ConsensusPacket(ids[1], 5, 1, (*ids, TARGET_ID), np.stack([np.eye(2)] * (n + 1)),
                                  np.ones((n + 1, 2)), degree=1)
         typed = codecs.encode_consensus_packet(packet)
@@ -366,7 +367,7 @@ def test_a_flood_on_one_topic_leaves_the_others_warnings_alone():
     robot.rejections.period_s = 600.0  # the flood may outlast 5 s on a loaded machine
     pub = Node("flood", context=ctx)
     gps = pub.create_publisher(PoseWithCovarianceStamped, topics.gps(1), qos.SENSOR)
-    links = pub.create_publisher(DiagnosticArray, topics.RADIO_LINKS, qos.SENSOR)
+    links = pub.create_publisher(DiagnosticArray, topics.reception(1), qos.SENSOR)
     executor = make_executor(context=ctx)
     try:
         executor.add_node(robot)
@@ -380,10 +381,10 @@ def test_a_flood_on_one_topic_leaves_the_others_warnings_alone():
             gps.publish(bad)
             spin_until(executor, lambda: False, 0.002)
         links.publish(DiagnosticArray())
-        assert spin_until(executor, lambda: robot.rejections.total["link table"] >= 1, 10.0)
+        assert spin_until(executor, lambda: robot.rejections.total["reception"] >= 1, 10.0)
         assert robot.rejections.total["gps"] >= 100  # a keep-last history may drop some of a flood
         assert robot.rejections.warnings["gps"] == 1
-        assert [line.split(":")[0] for line in lines] == ["dropped a message (gps)", "dropped a message (link table)"]
+        assert [line.split(":")[0] for line in lines] == ["dropped a message (gps)", "dropped a message (reception)"]
     finally:
         executor.shutdown()
         robot.destroy_node()
