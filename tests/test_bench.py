@@ -35,7 +35,7 @@ def test_the_floor_ratio_uses_the_barrier_rounds():
     bench.attach_floor(case, {"kind": "plain", "rounds_per_s": 100.0, "cpu_ms_per_round": 5.0})
     assert case["floor_ms_per_step"] == pytest.approx(20.0)  # 2 barrier rounds: the done round waits for nobody
     assert case["messaging_to_floor"] == pytest.approx(2.0)
-    assert bench.packet_doubles(15) == 7 * 16 + 15
+    assert bench.packet_doubles(15) == 7 * 16 + 2 * 15  # rows, indicator, last-heard steps
 
 
 @pytest.mark.ros

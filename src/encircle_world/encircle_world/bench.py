@@ -1,7 +1,7 @@
 """``encircle bench``: steps per second, time per stage, rounds, bytes and memory, against the raw floor.
 
 For each team size N (the first N robots of ``crowded``) and each consensus method (``mdw``, the
-paper's 50 averaging rounds, and ``flooding``, exact in diameter + 1 rounds) it runs
+paper's 50 averaging rounds, and ``flooding``, exact, stopping from local information) it runs
 
 * ``harness``: every core in this process (the in-process lockstep);
 * ``ros_one``: the world node and all robot nodes in one process (one executor);

@@ -194,8 +194,9 @@ class ConsensusSpec(Strict):
 
     method: Literal["mdw", "metropolis", "flooding"] = "mdw"
     """``flooding`` (beyond the paper): relay the step's measurements until every robot holds its
-    component's, then solve the centralised WLS locally; exact in diameter + 1 rounds, and
-    ``rounds``, ``warmup_rounds`` and ``covariance`` do not apply to it."""
+    component's, then solve the centralised WLS locally; exact, stopping from what each robot
+    holds (docs/radio.md), and ``rounds``, ``warmup_rounds`` and ``covariance`` do not apply to
+    it. ``metropolis`` learns each robot's degree in a hello round first (rounds + 1 rounds)."""
     rounds: Annotated[int, Field(ge=0, le=1000)] = 50
     covariance: Literal["corrected", "faithful"] = "corrected"
     """``faithful`` keeps the average-information covariance (|G|× too large, REFERENCE §11.3)."""
