@@ -352,6 +352,8 @@ class RobotNode(Node):
 
     def _on_packet(self, msg: bytes) -> None:
         """Hand a packet of the shared topic to the radio layer; go on if it may complete the round."""
+        if codecs.packet_sender(msg) == self.robot_id:
+            return  # our own packet, echoed by the shared topic
         event = self.radio.receive(msg, self.agent.consensus_round)
         if event == "resent":  # a heard sender is alive but held up: wait anew
             self._round_sent_s = time.monotonic()
