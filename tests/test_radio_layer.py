@@ -35,7 +35,7 @@ def flood(sender: int, step: int, rnd: int, done: bool = False) -> bytes:
 def test_only_the_senders_this_robot_hears_are_delivered_and_a_round_waits_for_all_of_them():
     radio, _ = layer()
     radio.begin(7, (2, 3))
-    assert radio.receive(averaging(4, 7, 0), 0) == "complete?"  # on the shared topic, but not heard
+    assert radio.receive(averaging(4, 7, 0), 0) == ""  # on the shared topic, but not heard: dropped
     assert radio.receive(averaging(2, 7, 0), 0) == "complete?"
     assert radio.deliver(0) is None and radio.missing(0) == (3,)
     assert radio.receive(averaging(1, 7, 0), 0) == ""  # its own packet, echoed

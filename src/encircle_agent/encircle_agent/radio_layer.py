@@ -104,8 +104,10 @@ class RadioLayer:
         floor = self.step if self.step is not None else self.last_step + 1
         if step < floor:
             return ""  # a past step
+        if step == self.step and sender not in self.senders:
+            return ""  # this robot does not hear it this step: the packet never reaches it
         if step == self.step and rnd < current_round:
-            return "resent" if sender in self.senders and self._valid(raw) else ""
+            return "resent" if self._valid(raw) else ""
         if not self._hold(step, rnd, sender, raw) or self.step is None:
             return ""
         if step > self.step and sender in self.senders:
