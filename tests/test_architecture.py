@@ -44,3 +44,12 @@ def test_no_robot_module_names_a_world_topic():
     for path in _modules("encircle_agent"):
         text = path.read_text()
         assert "/world/" not in text and "WORLD_TRUTH" not in text, path.name
+
+
+def test_no_robot_module_sees_the_link_table():
+    # The radio medium (world, harness, the node's reception) decides what is delivered; the
+    # robot's code is handed packets only (docs/radio.md).
+    for path in _modules("encircle_agent"):
+        text = path.read_text()
+        for name in ("LinkTable", "senders_to", "receivers_of", "RADIO_LINKS", "link_table"):
+            assert name not in text, (path.name, name)
