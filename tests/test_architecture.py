@@ -80,3 +80,12 @@ def test_the_check_sees_a_scenario_reference(tmp_path):
     bad = tmp_path / "bad.py"
     bad.write_text("from encircle_msgs_py import scenario\n\ndef f(p):\n    return scenario.load_scenario(p).target\n")
     assert "load_scenario" in _names(bad)
+
+
+def test_no_robot_module_sees_the_link_table():
+    # The radio medium (world, harness, the node's reception) decides what is delivered; the
+    # robot's code is handed packets only (docs/radio.md).
+    for path in _modules("encircle_agent"):
+        text = path.read_text()
+        for name in ("LinkTable", "senders_to", "receivers_of", "RADIO_LINKS", "link_table"):
+            assert name not in text, (path.name, name)

@@ -1,7 +1,7 @@
 """``encircle bench``: steps per second, time per stage, rounds, bytes and memory, against the raw floor.
 
 For each team size N (the first N robots of ``crowded``) and each consensus method (``mdw``, the
-paper's 50 averaging rounds, and ``flooding``, exact in diameter + 1 rounds) it runs
+paper's 50 averaging rounds, and ``flooding``, exact, stopping from local information) it runs
 
 * ``harness``: every core in this process (the in-process lockstep);
 * ``ros_one``: the world node and all robot nodes in one process (one executor);
@@ -81,8 +81,8 @@ def bench_scenario(robots: int, method: str, steps: int | None, name: str = SCEN
 
 
 def packet_doubles(robots: int) -> int:
-    """Return the data doubles of one averaging packet: K = N + 1 rows, then N indicator values."""
-    return CONSENSUS_ROW * (robots + 1) + robots
+    """Return the data doubles of one averaging packet: K = N + 1 rows, N indicator values, N heard steps."""
+    return CONSENSUS_ROW * (robots + 1) + 2 * robots
 
 
 def packet_bytes(labels: Sequence[str], doubles: int) -> int:

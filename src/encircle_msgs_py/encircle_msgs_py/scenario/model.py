@@ -194,8 +194,9 @@ class ConsensusSpec(Strict):
 
     method: Literal["mdw", "metropolis", "flooding"] = "mdw"
     """``flooding`` (beyond the paper): relay the step's measurements until every robot holds its
-    component's, then solve the centralised WLS locally; exact in diameter + 1 rounds, and
-    ``rounds``, ``warmup_rounds`` and ``covariance`` do not apply to it."""
+    component's, then solve the centralised WLS locally; exact, stopping from what each robot
+    holds (docs/radio.md), and ``rounds``, ``warmup_rounds`` and ``covariance`` do not apply to
+    it. ``metropolis`` learns each robot's degree in a hello round first (rounds + 1 rounds)."""
     rounds: Annotated[int, Field(ge=0, le=1000)] = 50
     covariance: Literal["corrected", "faithful"] = "corrected"
     """``faithful`` keeps the average-information covariance (|G|× too large, docs/original_implementation.md §11.3)."""
@@ -259,6 +260,11 @@ class PlannerSpec(Strict):
     spacing_sigma_m: PositiveFloat = 1.0 / math.sqrt(2.0)
     neighbour_max_variance_m2: PositiveFloat = 4.0
     """A robot counts as a spacing neighbour only if its block's λmax is below this."""
+    teammate_timeout_steps: Annotated[int, Field(ge=1, le=100000)] = 20
+    """A teammate counts as a spacing neighbour only while it was heard (its own packet, or
+    news of it relayed by the team) or seen by the robot's camera within this many steps; a
+    robot learns that a teammate is gone only this way (docs/radio.md). At the start every
+    teammate counts for this long."""
     grid_resolution_m: PositiveFloat = 0.2
     evade_radius_m: NonNegativeFloat = 1.2
     """Beyond the paper: closer than this to the target estimate, head for the cell's point
