@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 from encircle_agent.agent import Agent
-from encircle_msgs_py.records import Detection, Detections, GpsFix, LinkTable
+from encircle_msgs_py.records import Detection, Detections, GpsFix
 from encircle_msgs_py.robot_config import (
     RobotConfig,
     RobotConfigError,
@@ -156,7 +156,7 @@ def _first_step_obstacle_steps(design: dict) -> list[float]:
     agent = Agent(robot_config(scenario, 1))
     x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
     seen = Detections(1, 0, 0.0, (Detection("obstacle", 7, np.array([3.0, 0.0]), 0.01 * np.eye(2), "map"),))
-    agent.begin_step(0, 0.0, GpsFix(1, 0, 0.0, x1, 0.04 * np.eye(2)), seen, LinkTable(0, 0.0, (1,)))
+    agent.begin_step(0, 0.0, GpsFix(1, 0, 0.0, x1, 0.04 * np.eye(2)), seen)
     return [g.max_step_m for g in agent._obstacle_generators]
 
 
