@@ -43,3 +43,19 @@ def test_run_refuses_a_respawn_delay_that_is_negative_or_without_respawn(capsys)
     assert "--respawn-delay: nan" in capsys.readouterr().err
     assert cli.main(["run", "--respawn-delay", "3", "--quiet"]) == 2
     assert "only means something with --respawn" in capsys.readouterr().err
+
+
+def test_a_non_positive_duration_blames_the_option_not_a_scenario_file(capsys):
+    for value in ("-5", "0", "nan"):
+        assert cli.main(["run", "--mode", "harness", "--duration", value, "--quiet"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.endswith(f"--duration: {float(value):g} is not a positive number of seconds"), err
+        assert "scenario" not in err and "yaml" not in err and len(err.splitlines()) == 1
+
+
+def test_ros_only_options_are_refused_in_harness_mode_in_one_line(capsys):
+    for option in (["--robots-in-one-process"], ["--realtime"], ["--respawn"], ["--only", "world"],
+                   ["--robot-ids", "1,2"], ["--command-timeout", "20"], ["--world-timeout", "5"]):
+        assert cli.main(["run", "--mode", "harness", "--quiet", *option]) == 2, option
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and option[0] in err and "--mode ros" in err, err

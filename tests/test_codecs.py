@@ -343,10 +343,23 @@ def test_estimate_covariance_uses_x_y_yaw_and_marks_a_missing_heading():
     full = np.asarray(u.pose.covariance).reshape(6, 6)
     assert np.count_nonzero(full[2:5, :]) == 0 and np.count_nonzero(full[:, 2:5]) == 0
     lin = codecs.encode_estimate(linear_estimate())
-    assert lin.pose.covariance[35] == codecs.UNKNOWN_VARIANCE
+    assert lin.pose.covariance[35] == codecs.UNKNOWN_VARIANCE == 1.0e9  # "unknown", not sensor_msgs' −1
     assert (lin.pose.pose.orientation.z, lin.pose.pose.orientation.w) == (0.0, 1.0)
     gps_msg = codecs.encode_gps_fix(gps())
     assert [i for i, v in enumerate(gps_msg.pose.covariance) if v != 0.0] == [0, 1, 6, 7]
+
+
+def test_a_linear_estimate_decodes_with_the_unknown_mark_and_with_older_recordings_minus_one():
+    lin = codecs.encode_estimate(linear_estimate())
+    assert codecs.decode_estimate(wire(lin), 3, DT, "linear").heading_rad is None
+    legacy = wire(lin)
+    cov = list(legacy.pose.covariance)
+    cov[35] = -1.0
+    legacy.pose.covariance = cov
+    assert codecs.decode_estimate(legacy, 3, DT, "linear").heading_rad is None
+    cov[35] = -2.0  # any other negative variance is still refused
+    legacy.pose.covariance = cov
+    assert isinstance(codecs.decode_estimate(legacy, 3, DT, "linear"), Rejection)
 
 
 @settings(derandomize=True, max_examples=200, deadline=None)

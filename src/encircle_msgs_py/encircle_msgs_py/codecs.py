@@ -33,8 +33,9 @@ except cells (float32 on the wire) and headings (a yaw quaternion, exact to one 
 Covariances in PoseWithCovariance use the row-major 6×6 layout over (x, y, z, roll, pitch,
 yaw): the x, y block sits at flat indices 0, 1, 6, 7, the yaw row and column at 5 and 30..35.
 Every other entry is 0 (z, roll and pitch are not estimated), except that an estimate without
-heading (a linear robot) marks its yaw variance (index 35) with -1, the "no estimate"
-convention of sensor_msgs.
+heading (a linear robot) marks its yaw variance (index 35) with ``UNKNOWN_VARIANCE`` (1e9 rad²,
+"unknown": PoseWithCovariance defines no "no data" mark, and a huge variance is what RViz and
+other consumers read as "no information"). Decoders also accept the -1 of older recordings.
 """
 
 from __future__ import annotations
@@ -100,7 +101,8 @@ MAX_VERTICES = 10_000  # vertices per outline or cell
 MAX_ID = 2**31 - 1
 MAX_TEXT = 1_000  # characters of a mode message
 SYMMETRY_TOLERANCE = 1.0e-9  # relative to the largest entry of the matrix
-UNKNOWN_VARIANCE = -1.0  # sensor_msgs' "no estimate" marker, used for a linear robot's yaw
+UNKNOWN_VARIANCE = 1.0e9  # rad²: a linear robot's yaw, "unknown" (far beyond (2π)², so no consumer trusts it)
+LEGACY_UNKNOWN_VARIANCE = -1.0  # the mark of recordings made before: sensor_msgs' "no data", not PoseWithCovariance's
 
 DynamicsKind = Literal["linear", "unicycle"]
 MODES: tuple[str, ...] = get_args(Mode)
@@ -443,10 +445,16 @@ def decode_gps_fix(msg: PoseWithCovarianceStamped, robot_id: int, dt_s: float) -
     return GpsFix(robot_id, step, stamp_s, position, cov)
 
 
+def yaw_variance_unknown(variance: float) -> bool:
+    """Return whether an estimate's yaw variance (flat index 35) marks "no heading"."""
+    return variance in (UNKNOWN_VARIANCE, LEGACY_UNKNOWN_VARIANCE)
+
+
 def encode_estimate(estimate: Estimate) -> PoseWithCovarianceStamped:
     """Encode a self-estimate: heading as a yaw quaternion, covariance of (x, y, yaw).
 
-    A linear robot (``heading_rad`` None) gets the identity orientation and yaw variance -1.
+    A linear robot (``heading_rad`` None) gets the identity orientation and yaw variance
+    ``UNKNOWN_VARIANCE``.
     """
     if estimate.heading_rad is None:
         flat = _pack_covariance(estimate.covariance, _XY)
@@ -464,7 +472,7 @@ def decode_estimate(msg: PoseWithCovarianceStamped, robot_id: int, dt_s: float,
     """Decode robot ``robot_id``'s self-estimate; with ``dynamics``, require its shape."""
     step, stamp_s, position, q = _pose_fields(msg, dt_s)
     flat = _floats(msg.pose.covariance, "covariance", 36, limit=MAX_ABS_COVARIANCE)
-    if flat[35] == UNKNOWN_VARIANCE:
+    if yaw_variance_unknown(flat[35]):
         _check_identity(q)
         cov = _unpack_covariance(flat, _XY, "covariance", markers=(5,))
         heading = None
@@ -473,7 +481,7 @@ def decode_estimate(msg: PoseWithCovarianceStamped, robot_id: int, dt_s: float,
         cov = _unpack_covariance(flat, _XY_YAW, "covariance")
         heading = yaw_from_quaternion(q)
     if dynamics == "linear" and heading is not None:
-        raise _Invalid("a linear robot's estimate must carry no heading (yaw variance -1)")
+        raise _Invalid(f"a linear robot's estimate must carry no heading (yaw variance {UNKNOWN_VARIANCE:g})")
     if dynamics == "unicycle" and heading is None:
         raise _Invalid("a unicycle's estimate must carry a heading")
     return Estimate(robot_id, step, stamp_s, position, heading, cov)

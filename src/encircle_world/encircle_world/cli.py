@@ -144,7 +144,27 @@ def _load(args: argparse.Namespace):
     return scenario
 
 
+ROS_ONLY_OPTIONS = ("robots_in_one_process", "realtime", "respawn", "respawn_delay", "command_timeout",
+                    "world_timeout", "round_timeout", "only", "robot_ids")
+
+
+def _option_problem(args: argparse.Namespace) -> str:
+    """Return what is wrong with ``run``'s options before any scenario is read ('' if nothing)."""
+    if args.duration is not None and not 0.0 < args.duration < float("inf"):
+        return f"--duration: {args.duration:g} is not a positive number of seconds"
+    if args.mode == "harness":
+        given = [f"--{name.replace('_', '-')}" for name in ROS_ONLY_OPTIONS
+                 if getattr(args, name) not in (None, False, 0.0)]
+        if given:
+            return f"{', '.join(given)}: only with --mode ros (the harness runs every core in this process)"
+    return ""
+
+
 def _run(args: argparse.Namespace) -> int:
+    problem = _option_problem(args)
+    if problem:
+        print(f"encircle run: {problem}", file=sys.stderr)
+        return 2
     try:
         scenario = _load(args)
     except ScenarioError as err:

@@ -15,8 +15,8 @@
 Everything comes from the recorded messages: the roster from the topic names, the time step
 from the first truth stamp, body radii and the formation radius from the markers, extended
 obstacles from the latched markers, dynamics from the estimates (a linear robot's yaw
-variance is −1). Only the formation tolerance ε is read from ``scenario.yaml`` when present
-(else R/2). Figures are drawn on Agg canvases (no pyplot, no display) at the fixed pixel sizes
+variance is ``codecs.UNKNOWN_VARIANCE``, −1 in older recordings). Only the formation tolerance
+ε is read from ``scenario.yaml`` when present (else R/2). Figures are drawn on Agg canvases (no pyplot, no display) at the fixed pixel sizes
 of ``IMAGE_SIZES``.
 """
 
@@ -36,6 +36,7 @@ from matplotlib.patches import Circle
 from matplotlib.patches import Polygon as PolygonPatch
 
 from encircle_msgs_py import topics
+from encircle_msgs_py.codecs import yaw_variance_unknown
 
 from .metrics import spacing_errors
 from .recording import RECORDING_DIR, read_recording
@@ -158,12 +159,12 @@ def load_run(run_dir: Path) -> RunData:
             p = msg.pose.pose
             cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
             est[k, c] = (p.position.x, p.position.y)
-            if cov[5, 5] >= 0.0:  # −1: a linear robot, no heading estimate
+            sigma[k, c] = np.sqrt(np.clip([cov[0, 0], cov[1, 1], cov[5, 5]], 0.0, None))
+            if yaw_variance_unknown(cov[5, 5]):  # a linear robot, no heading estimate
+                sigma[k, c, 2] = np.nan
+            else:
                 unicycle[i] = True
                 est_heading[k, c] = _yaw(p.orientation)
-            sigma[k, c] = np.sqrt(np.clip([cov[0, 0], cov[1, 1], cov[5, 5]], 0.0, None))
-            if cov[5, 5] < 0.0:
-                sigma[k, c, 2] = np.nan
         for stamp, msg in messages.get(topics.target_estimate(i), []):
             p = msg.pose.pose.position
             tgt[step(stamp), c] = (p.x, p.y)
