@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from encircle_msgs_py.codecs import yaw_variance_unknown
 from matplotlib import animation
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -36,7 +37,6 @@ from matplotlib.patches import Circle
 from matplotlib.patches import Polygon as PolygonPatch
 
 from encircle_msgs_py import topics
-from encircle_msgs_py.codecs import yaw_variance_unknown
 
 from .metrics import spacing_errors
 from .recording import RECORDING_DIR, read_recording
