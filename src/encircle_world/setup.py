@@ -10,6 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/rviz", ["rviz/encircle.rviz"]),
+        ("share/" + package_name + "/launch", ["launch/encircle.launch.py"]),
     ],
     install_requires=["setuptools", "numpy", "shapely>=2", "pyyaml", "encircle_msgs_py", "encircle_agent"],
     zip_safe=True,

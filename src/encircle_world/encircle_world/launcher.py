@@ -120,21 +120,106 @@ def _params(values: Mapping[str, object] | None) -> list[str]:
     return out
 
 
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node process of a run: what ``run_ros`` starts and ``launch/encircle.launch.py`` launches.
+
+    ``package``/``executable`` name the console script (``ros2 run``, launch_ros's ``Node``),
+    ``module`` the same entry point for ``python -m``; ``arguments`` go before ``--ros-args``.
+    """
+
+    name: str  # the process and log name: world, robot_<i>, robots
+    package: str
+    executable: str
+    module: str
+    arguments: tuple[str, ...]
+    parameters: tuple[tuple[str, str | int | float | bool], ...]
+
+    def ros_arguments(self) -> list[str]:
+        """Return the parameters as ROS arguments: ``-p name:=value ...``."""
+        return _params(dict(self.parameters))
+
+    def command(self) -> list[str]:
+        """Return the node's command line with this interpreter."""
+        return [sys.executable, "-m", self.module, *self.arguments, "--ros-args", *self.ros_arguments()]
+
+
+def _param_items(base: Mapping[str, object], more: Mapping[str, object] | None) -> tuple[tuple[str, object], ...]:
+    merged = {**base, **(more or {})}
+    return tuple((k, str(v) if isinstance(v, Path) else v) for k, v in merged.items())
+
+
+def world_spec(scenario_path: Path, run_dir: Path, realtime: bool = False,
+               params: Mapping[str, object] | None = None, progress: bool = True) -> NodeSpec:
+    """Return the world node (``params``: more node parameters, e.g. command_timeout_s)."""
+    base = {"scenario": scenario_path, "out": run_dir, "use_sim_time": True, "progress": progress,
+            "realtime": realtime}
+    return NodeSpec("world", "encircle_world", "world_node", "encircle_world.world_node", (),
+                    _param_items(base, params))
+
+
+def robot_spec(scenario_path: Path, robot_id: int | None, params: Mapping[str, object] | None = None,
+               ids: Sequence[int] | None = None) -> NodeSpec:
+    """Return one robot node, or (``robot_id`` None) every robot (or ``ids``) in one process."""
+    which = () if robot_id is not None else (("--ids", ",".join(str(i) for i in ids)) if ids else ("--all",))
+    base = ({} if robot_id is None else {"robot_id": int(robot_id)}) | {"scenario": scenario_path,
+                                                                          "use_sim_time": True}
+    return NodeSpec("robots" if robot_id is None else f"robot_{robot_id}", "encircle_agent", "robot_node",
+                    "encircle_agent.robot_node", which, _param_items(base, params))
+
+
+def node_specs(scenario_path: Path, run_dir: Path, ids: Sequence[int], *, with_world: bool = True,
+               with_robots: bool = True, robots_in_one_process: bool = False, realtime: bool = False,
+               progress: bool = True, world_params: Mapping[str, object] | None = None,
+               robot_params: Mapping[str, object] | None = None) -> list[NodeSpec]:
+    """Return a run's nodes in start order: the robots (one per robot, or one for all), then the world.
+
+    The one list behind ``run_ros`` and the ROS 2 launch file, so both start the same nodes.
+    """
+    specs: list[NodeSpec] = []
+    if with_robots and robots_in_one_process:
+        specs.append(robot_spec(scenario_path, None, robot_params, ids))
+    elif with_robots:
+        specs += [robot_spec(scenario_path, i, robot_params) for i in ids]
+    if with_world:
+        specs.append(world_spec(scenario_path, run_dir, realtime, world_params, progress))
+    return specs
+
+
+def launch_plan(scenario: str = "default", seed: int | None = None, robots: int | None = None,
+                out: Path | str | None = None) -> tuple[Path, list[NodeSpec]]:
+    """Resolve ``encircle run``'s ``--scenario/--seed/--robots/--out``, write the run's ``scenario.yaml``
+    and return (run folder, its nodes): what ``launch/encircle.launch.py`` starts.
+
+    The world prints no progress lines there (``ros2 launch`` would echo one per step).
+    Raises ``ScenarioError`` on bad input, naming the argument.
+    """
+    from encircle_msgs_py.scenario import ScenarioError, load_scenario
+    from encircle_msgs_py.scenario.loader import with_robot_count
+
+    from .run_folder import default_run_dir
+
+    resolved = load_scenario(scenario, seed=seed)
+    if robots is not None:
+        try:
+            resolved = with_robot_count(resolved, robots)
+        except ValueError as err:
+            raise ScenarioError([f"robots: {err}"]) from None
+    run_dir = (Path(out) if out else default_run_dir(resolved)).resolve()
+    write_scenario(run_dir, resolved)
+    return run_dir, node_specs(run_dir / "scenario.yaml", run_dir, resolved.robot_ids, progress=False)
+
+
 def world_command(scenario_path: Path, run_dir: Path, realtime: bool = False,
                   params: Mapping[str, object] | None = None) -> list[str]:
     """Return the world node's command line (``params``: more node parameters, e.g. command_timeout_s)."""
-    return [sys.executable, "-m", "encircle_world.world_node", "--ros-args",
-            "-p", f"scenario:={scenario_path}", "-p", f"out:={run_dir}", "-p", "use_sim_time:=true",
-            "-p", "progress:=true", "-p", f"realtime:={'true' if realtime else 'false'}", *_params(params)]
+    return world_spec(scenario_path, run_dir, realtime, params).command()
 
 
 def robot_command(scenario_path: Path, robot_id: int | None, params: Mapping[str, object] | None = None,
                   ids: Sequence[int] | None = None) -> list[str]:
     """Return one robot node's command line, or (``robot_id`` None) that of every robot (or ``ids``) in one process."""
-    which = [] if robot_id is not None else (["--ids", ",".join(str(i) for i in ids)] if ids else ["--all"])
-    robot = [] if robot_id is None else ["-p", f"robot_id:={robot_id}"]
-    return [sys.executable, "-m", "encircle_agent.robot_node", *which, "--ros-args", *robot,
-            "-p", f"scenario:={scenario_path}", "-p", "use_sim_time:=true", *_params(params)]
+    return robot_spec(scenario_path, robot_id, params, ids).command()
 
 
 @dataclass
@@ -292,18 +377,17 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     # the nodes then start with the default handlers too.
     previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        if with_robots and robots_in_one_process:
+        for spec in node_specs(scenario_path, run_dir, ids, with_world=with_world, with_robots=with_robots,
+                               robots_in_one_process=robots_in_one_process, realtime=realtime,
+                               world_params=world_params, robot_params=robot_params):
             with _held_signals():
-                children.append(_start("robots", robot_command(scenario_path, None, robot_params, ids), env, logs))
-        elif with_robots:
-            for i in ids:
-                with _held_signals():
-                    children.append(_start(f"robot_{i}", robot_command(scenario_path, i, robot_params), env, logs))
-        if with_world:
-            with _held_signals():
-                world = _start("world", world_command(scenario_path, run_dir, realtime, world_params), env, logs,
-                               pipe_stdout=True)
-                children.insert(0, world)
+                child = _start(spec.name, spec.command(), env, logs, pipe_stdout=spec.name == "world")
+                if spec.name == "world":
+                    world = child
+                    children.insert(0, world)
+                else:
+                    children.append(child)
+        if world is not None:
             reader = threading.Thread(target=_read_world, args=(world.process.stdout, world.log, bar),
                                       daemon=True)
             reader.start()
