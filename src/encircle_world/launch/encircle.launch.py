@@ -10,12 +10,11 @@ prints no metrics table: the run folder holds them.
 
 from __future__ import annotations
 
+from encircle_world.launcher import NodeSpec, launch_plan
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-
-from encircle_world.launcher import NodeSpec, launch_plan
 
 ARGUMENTS = {
     "scenario": ("default", "scenario name or path"),
