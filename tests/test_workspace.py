@@ -45,11 +45,16 @@ def test_colcon_builds_the_workspace_and_an_installed_entry_point_runs(tmp_path)
             / "default.yaml").exists()
     assert (tmp_path / "install" / "encircle_world" / "share" / "encircle_world" / "rviz"
             / "encircle.rviz").exists()
+    assert (tmp_path / "install" / "encircle_world" / "share" / "encircle_world" / "launch"
+            / "encircle.launch.py").exists()
     for package, script in (("encircle_agent", "robot_node"), ("encircle_world", "world_node")):
         assert (tmp_path / "install" / package / "lib" / package / script).exists(), script
     # Source the workspace and run an installed console script from a neutral directory, the
-    # way `ros2 run encircle_msgs_py check_scenario` would (scripts live in lib/<package>/).
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
+    # way `ros2 run encircle_msgs_py check_scenario` would (scripts live in lib/<package>/), as
+    # docs/architecture.md says, with a clean PATH: no venv on it, so nothing of the venv's own
+    # install can stand in for the workspace's.
+    env = {k: v for k, v in os.environ.items() if k.startswith("ROS_") or k in ("HOME", "LANG")}
+    env["PATH"] = "/usr/bin:/bin"
     script = (f"source {tmp_path / 'install' / 'setup.bash'} && "
               "$COLCON_PREFIX_PATH/encircle_msgs_py/lib/encircle_msgs_py/check_scenario default"
               " > /dev/null && "

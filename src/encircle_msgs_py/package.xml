@@ -17,6 +17,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-pydantic</exec_depend>
   <exec_depend>python3-shapely</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rosidl_runtime_py</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

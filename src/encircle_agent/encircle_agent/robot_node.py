@@ -57,6 +57,7 @@ from encircle_msgs_py.codecs import Rejection
 from encircle_msgs_py.records import TARGET_ID, Detections, GpsFix, LinkTable
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from encircle_msgs_py.transforms import tf_message_type, transform_from_estimate
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
@@ -214,6 +215,8 @@ class RobotNode(Node):
         self._cell_pub = self.create_publisher(PolygonStamped, topics.cell(me), qos.WATCH)
         self._mode_pub = self.create_publisher(String, topics.mode(me), qos.WATCH)
         self._stages_pub = self.create_publisher(MarkerArray, topics.cell_stages(me), qos.WATCH)
+        self._tf_type = tf_message_type()  # None without tf2_msgs (the PyPI wheels): no TF then
+        self._tf_pub = None if self._tf_type is None else self.create_publisher(self._tf_type, topics.TF, qos.TF)
         self._ready_pub = self.create_publisher(Header, topics.ROBOT_READY, qos.READY(len(self.roster)))
         self._gps_sub = self.create_subscription(PoseWithCovarianceStamped, topics.gps(me), self._on_gps,
                                                  qos.SENSOR)
@@ -520,6 +523,8 @@ class RobotNode(Node):
         self._goal_pub.publish(watch.goal)
         self._cell_pub.publish(watch.cell)
         self._mode_pub.publish(watch.mode)
+        if self._tf_pub is not None:
+            self._tf_pub.publish(self._tf_type(transforms=[transform_from_estimate(watch.estimate, self.robot_id)]))
         self._publish_cell_stages()
         if self.profile is not None:
             self.profile.add_codec(self._codec_s)

@@ -9,6 +9,7 @@
 | ``READY(n_robots)`` | ``/robots/ready`` |
 | ``WATCH`` | ``/robot_<i>/estimate``, ``target_estimate``, ``goal``, ``cell``, ``mode``, ``/world/truth``, ``/world/metrics`` (per step) |
 | ``LATCHED`` | ``/world/markers`` (static markers), the final metrics summary |
+| ``TF`` | ``/tf`` (map → ``robot_<i>/base_link``) |
 
 Every profile is reliable: the system runs in lockstep, so a lost sample is not "stale data
 replaced by the next one" but a robot waiting for an input until its timeout and being
@@ -47,6 +48,10 @@ STEP = _reliable(10)
 
 # What robots publish for anyone to watch (RViz, the recorder, ``encircle topic echo``).
 WATCH = _reliable(10)
+
+# /tf as tf2_ros's TransformBroadcaster offers it (reliable, volatile, depth 100), so RViz and
+# tf2 listeners match it as they match any robot's.
+TF = _reliable(100)
 
 # Static markers and the final summary: a late subscriber (RViz, the recorder) still gets them.
 LATCHED = _reliable(1, DurabilityPolicy.TRANSIENT_LOCAL)

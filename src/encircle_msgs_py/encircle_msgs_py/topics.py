@@ -20,6 +20,7 @@ WORLD_STEP = "/world/step"  # the world's announcement that step k's inputs are 
 ROBOT_READY = "/robots/ready"  # each robot announces it is up
 ROBOTS_SHUTDOWN = "/robots/shutdown"  # the world's end-of-run order to the robots (latched)
 WORLD_SUMMARY = "/world/summary"  # the final metrics.json text (latched)
+TF = "/tf"  # map → robot_<i>/base_link from each robot's own estimate, where tf2_msgs is installed
 
 MAP_FRAME = "map"
 

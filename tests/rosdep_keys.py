@@ -1,0 +1,45 @@
+"""Which rosdep key provides each Python import of the packages (read by test_package_xml.py).
+
+Checked by hand against ros/rosdistro at commit 8468e88 (2026-08-22), the keys ``rosdep install``
+resolves for Jazzy:
+
+* ``PYTHON_KEYS``: third-party Python modules, keys of ``rosdep/python.yaml``. filterpy and
+  rosbags have no distribution package, only the pip keys (``python3-filterpy-pip``,
+  ``python3-rosbags-pip``); ``python3-filterpy`` is not a key.
+* ``ROS_PACKAGES``: ROS packages are keys by their own names; each is released for Jazzy in
+  ``jazzy/distribution.yaml`` by the repository given.
+"""
+
+PYTHON_KEYS = {
+    "filterpy": "python3-filterpy-pip",
+    "matplotlib": "python3-matplotlib",
+    "numpy": "python3-numpy",
+    "pydantic": "python3-pydantic",
+    "rosbags": "python3-rosbags-pip",
+    "shapely": "python3-shapely",
+    "yaml": "python3-yaml",
+}
+
+ROS_PACKAGES = {  # import name (= package and key) → the Jazzy repository that releases it
+    "builtin_interfaces": "rcl_interfaces",
+    "diagnostic_msgs": "common_interfaces",
+    "geometry_msgs": "common_interfaces",
+    "launch": "launch",
+    "launch_ros": "launch_ros",
+    "rcl_interfaces": "rcl_interfaces",
+    "rclpy": "rclpy",
+    "rosgraph_msgs": "rcl_interfaces",
+    "rosidl_runtime_py": "rosidl_runtime_py",
+    "std_msgs": "common_interfaces",
+    "tf2_msgs": "geometry2",
+    "visualization_msgs": "common_interfaces",
+}
+
+TEST_KEYS = {"python3-pytest"}  # test_depend keys (rosdep/python.yaml)
+
+
+def rosdep_key(import_name: str) -> str | None:
+    """Return the rosdep key of a top-level import, or None if it is not known here."""
+    if import_name in ROS_PACKAGES:
+        return import_name
+    return PYTHON_KEYS.get(import_name)
