@@ -6,9 +6,9 @@ import io
 
 import pytest
 from encircle_msgs_py.scenario import load_scenario
+from encircle_world.target import TargetPath
 
 from encircle_world import progress
-from encircle_world.target import TargetPath
 
 
 class FakeClock:
