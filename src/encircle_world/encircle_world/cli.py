@@ -14,6 +14,7 @@ died), 130 interrupted (``launcher.EXIT_*``).
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 from collections import Counter
@@ -71,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("run_dir", type=Path, help="the run folder")
     report.add_argument("--robot", type=int, help="the robot of the localisation plot (default: first unicycle)")
     report.add_argument("--no-animation", action="store_true", help="plots only, no GIF/MP4")
+    report.add_argument("--format", dest="fmt", choices=("png", "pdf", "svg"), default="png",
+                        help="the plots' file format (default png; the animation stays GIF/MP4)")
+    report.add_argument("--dpi", type=_positive_number, default=200, help="the plots' resolution (default 200)")
+    report.add_argument("--quiet", action="store_true", help="no progress line")
 
     experiment = sub.add_parser("experiment", help="run one of the paper's experiments over many seeds")
     experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "safety", "all"))
@@ -96,6 +101,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _positive_number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number")
+    return value
+
+
 def _id_list(text: str) -> tuple[int, ...]:
     try:
         ids = tuple(int(t) for t in text.split(",") if t.strip())
@@ -119,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "run":
         return _run(args)
     if args.command == "report":
-        return _report(args.run_dir, args.robot, not args.no_animation)
+        return _report(args.run_dir, args.robot, not args.no_animation, args.fmt, args.dpi, args.quiet)
     if args.command == "experiment":
         return _experiment(args)
     if args.command == "bench":
@@ -257,14 +272,19 @@ class _StepInterrupt:
         self.requested = True
 
 
-def _report(run_dir: Path, robot: int | None, animation: bool) -> int:
+def _report(run_dir: Path, robot: int | None, animation: bool, fmt: str = "png", dpi: float = 200,
+            quiet: bool = False) -> int:
     from .report import make_report
 
+    task = None if quiet else progress_bar.TaskProgress()
     try:
-        files = make_report(run_dir, robot_id=robot, with_animation=animation)
+        files = make_report(run_dir, robot_id=robot, with_animation=animation, fmt=fmt, dpi=dpi, progress=task)
     except (FileNotFoundError, ValueError) as err:
         print(f"encircle report: {err}", file=sys.stderr)
         return 2
+    finally:
+        if task is not None:
+            task.close()
     for f in files:
         print(f"report: {f}")
     return 0

@@ -1,7 +1,7 @@
 """A run's report, made from its recording alone: the paper's figures as PNGs and an animation.
 
 ``make_report(run_dir)`` reads ``<run>/recording/`` (``recording.py``) and writes into
-``<run>/report/``:
+``<run>/report/`` (the plots as PNG, PDF or SVG, ``fmt``, at ``dpi``; ``.png`` below):
 
 | file | what | paper |
 |---|---|---|
@@ -16,15 +16,16 @@ Everything comes from the recorded messages: the roster from the topic names, th
 from the first truth stamp, body radii and the formation radius from the markers, extended
 obstacles from the latched markers, dynamics from the estimates (a linear robot's yaw
 variance is ``codecs.UNKNOWN_VARIANCE``, −1 in older recordings). Only the formation tolerance
-ε is read from ``scenario.yaml`` when present (else R/2). Figures are drawn on Agg canvases (no pyplot, no display) at the fixed pixel sizes
-of ``IMAGE_SIZES``.
+ε is read from ``scenario.yaml`` when present (else R/2). Figures are drawn on Agg canvases (no
+pyplot, no display) at the sizes of ``IMAGE_SIZES`` (pixels at ``BASE_DPI``; a PNG at ``dpi``
+has ``image_size(name, dpi)`` pixels). Legends list only what is drawn.
 """
 
 from __future__ import annotations
 
 import math
 import shutil
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,19 +33,26 @@ import numpy as np
 from encircle_msgs_py.codecs import yaw_variance_unknown
 from matplotlib import animation
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import Collection
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch
 from matplotlib.patches import Polygon as PolygonPatch
+from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
 
 from encircle_msgs_py import topics
 
 from .metrics import spacing_errors
 from .recording import RECORDING_DIR, read_recording
 
+Progress = Callable[[str, int, int], None]  # (what, done, total)
+
 REPORT_DIR = "report"
-DPI = 100
+BASE_DPI = 100  # IMAGE_SIZES are pixels at this resolution
+DEFAULT_DPI = 200
+FORMATS = ("png", "pdf", "svg")
 ANIMATION_DPI = 80
-IMAGE_SIZES = {  # file → (width, height) in pixels
+IMAGE_SIZES = {  # file → (width, height) in pixels at BASE_DPI (the animation: at ANIMATION_DPI)
     "scene.png": (1400, 700),
     "localisation.png": (900, 800),
     "target_error.png": (1000, 500),
@@ -223,16 +231,57 @@ def _scenario_extras(run_dir: Path, radius_m: float) -> tuple[float, str]:
 # -- drawing helpers ------------------------------------------------------------------------------
 
 
-def _figure(name: str, dpi: int = DPI, layout: str | None = "constrained") -> Figure:
+def image_size(name: str, dpi: float) -> tuple[int, int]:
+    """Return the pixel size of plot ``name`` (``localisation_R<i>.png`` as ``localisation.png``) at ``dpi``."""
+    key = "localisation.png" if name.startswith("localisation_") else Path(name).stem + ".png"
+    w, h = IMAGE_SIZES[key]
+    return round(w * dpi / BASE_DPI), round(h * dpi / BASE_DPI)
+
+
+def _figure(name: str, dpi: int = BASE_DPI, layout: str | None = "constrained") -> Figure:
     w, h = IMAGE_SIZES[name]
     fig = Figure(figsize=(w / dpi, h / dpi), dpi=dpi, layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=fig.dpi)
+def _save(fig: Figure, path: Path, dpi: float = DEFAULT_DPI) -> Path:
+    fig.savefig(path, dpi=dpi, format=path.suffix.lstrip("."))
     return path
+
+
+def _shown(artist) -> bool:
+    """Whether an artist draws anything: a line with a finite point, a non-empty collection."""
+    if not artist.get_visible():
+        return False
+    if isinstance(artist, Line2D) and artist.axes is not None:  # proxies (no axes) always show
+        x, y = (np.asarray(a, dtype=float) for a in artist.get_data())
+        return bool(np.any(np.isfinite(x) & np.isfinite(y)))
+    if isinstance(artist, Collection):
+        return any(len(p.vertices) for p in artist.get_paths())
+    return True
+
+
+def _legend(ax, extra: Iterable = (), **kwargs) -> None:
+    """Draw a legend of what the axes show (and ``extra`` proxies), none for invisible lines."""
+    handles, labels = ax.get_legend_handles_labels()
+    kept = [(h, lab) for h, lab in zip(handles, labels, strict=True) if _shown(h)]
+    kept += [(h, h.get_label()) for h in extra]
+    if kept:
+        ax.legend([h for h, _ in kept], [lab for _, lab in kept], **kwargs)
+
+
+def _obstacle_proxies(run: RunData) -> list:
+    """Return legend proxies for the obstacles the scene draws (only the kinds it has)."""
+    out = []
+    if run.obstacles_m.shape[1] and not run.moving_obstacles.all():
+        out.append(Line2D([], [], ls="", marker="s", ms=6, color="black", label="point obstacle (static)"))
+    if run.moving_obstacles.any():
+        out.append(Line2D([], [], ls="-", lw=0.8, marker="s", ms=6, color="tab:blue",
+                          label="point obstacle (random walk) and path"))
+    if run.extended_m:
+        out.append(Patch(facecolor="black", alpha=0.5, label="extended obstacle"))
+    return out
 
 
 def _colour(c: int):
@@ -284,8 +333,13 @@ def _last_truth(run: RunData) -> int:
 # -- the figures ----------------------------------------------------------------------------------
 
 
-def plot_scene(run: RunData, path: Path) -> Path:
+def plot_scene(run: RunData, path: Path, dpi: float = DEFAULT_DPI) -> Path:
     """Draw Fig. 1: the whole run's trajectories, and a zoom on the final formation."""
+    return _save(scene_figure(run), path, dpi)
+
+
+def scene_figure(run: RunData) -> Figure:
+    """Return Fig. 1's figure (``plot_scene``)."""
     fig = _figure("scene.png")
     overview, zoom = fig.subplots(1, 2)
     last = _last_truth(run)
@@ -302,7 +356,10 @@ def plot_scene(run: RunData, path: Path) -> Path:
     _draw_obstacles(overview, run, last)
     overview.add_patch(Circle(run.target_m[last], run.formation_radius_m, fill=False, ls="--", color="tab:blue"))
     overview.set_title(f"trajectories — {run.title}")
-    overview.legend(loc="best", fontsize=8)
+    proxies = [Line2D([], [], ls="", marker="o", mfc="none", color="grey", label="start"),
+               Line2D([], [], ls="--", color="tab:blue", label=f"formation circle (R = {run.formation_radius_m:g} m)"),
+               *_obstacle_proxies(run)]
+    _legend(overview, proxies, loc="best", fontsize=8)
     _draw_formation(zoom, run, min(last, max(k for k, _ in run.cells) if run.cells else last))
     _draw_obstacles(zoom, run, last)
     _zoom(zoom, run.target_m[last], run.formation_radius_m + ZOOM_MARGIN_M)
@@ -313,7 +370,7 @@ def plot_scene(run: RunData, path: Path) -> Path:
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.grid(True, alpha=0.3)
-    return _save(fig, path)
+    return fig
 
 
 def _zoom(ax, centre: np.ndarray, half_m: float) -> None:
@@ -321,8 +378,28 @@ def _zoom(ax, centre: np.ndarray, half_m: float) -> None:
     ax.set_ylim(centre[1] - half_m, centre[1] + half_m)
 
 
-def plot_localisation(run: RunData, robot_id: int, path: Path) -> Path:
+def plot_localisation(run: RunData, robot_id: int, path: Path, dpi: float = DEFAULT_DPI) -> Path:
     """Draw Fig. 4: robot ``robot_id``'s self-localisation error with its ±3σ band."""
+    return _save(localisation_figure(run, robot_id), path, dpi)
+
+
+def steady_limit(error: np.ndarray, band: np.ndarray) -> float | None:
+    """Return a ± axis limit that shows the steady state: the second half of the samples, error and band.
+
+    A heading starts unknown (errors up to π) and the EKF settles within seconds; an axis
+    scaled to that transient flattens the rest of the run to a line. None with too few samples.
+    """
+    finite = np.flatnonzero(np.isfinite(error))
+    if len(finite) < 4:
+        return None
+    tail = finite[len(finite) // 2:]
+    values = np.concatenate([np.abs(error[tail]), band[tail][np.isfinite(band[tail])]])
+    top = float(np.max(values)) * 1.5
+    return top if top > 0 else None
+
+
+def localisation_figure(run: RunData, robot_id: int) -> Figure:
+    """Return Fig. 4's figure (``plot_localisation``)."""
     c = run.column(robot_id)
     axes_names = ["x [m]", "y [m]"] + (["θ [rad]"] if run.unicycle[robot_id] else [])
     fig = _figure("localisation.png")
@@ -339,15 +416,25 @@ def plot_localisation(run: RunData, robot_id: int, path: Path) -> Path:
         ax.axhline(0.0, color="black", lw=0.5)
         ax.set_ylabel(f"error in {label}")
         ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
+        if n == 2 and (limit := steady_limit(e, band)) is not None:
+            ax.set_ylim(-limit, limit)
+            if np.nanmax(np.abs(e)) > limit:
+                ax.text(0.01, 0.95, "axis scaled to the steady state: the start-up transient is clipped",
+                        transform=ax.transAxes, fontsize=7, va="top", color="grey")
+    _legend(axes[0], loc="upper right", fontsize=8)
     axes[0].set_title(f"R{robot_id} self-localisation ({'unicycle' if run.unicycle[robot_id] else 'linear'}) "
                       f"— {run.title}")
     axes[-1].set_xlabel("t [s]")
-    return _save(fig, path)
+    return fig
 
 
-def plot_target_error(run: RunData, path: Path) -> Path:
+def plot_target_error(run: RunData, path: Path, dpi: float = DEFAULT_DPI) -> Path:
     """Draw Fig. 5 (top): every robot's target-estimation error over time."""
+    return _save(target_error_figure(run), path, dpi)
+
+
+def target_error_figure(run: RunData) -> Figure:
+    """Return Fig. 5's (top) figure (``plot_target_error``)."""
     fig = _figure("target_error.png")
     ax = fig.subplots()
     err = np.linalg.norm(run.target_estimates_m - run.target_m[:, None, :], axis=2)  # (T+1, N)
@@ -361,8 +448,8 @@ def plot_target_error(run: RunData, path: Path) -> Path:
     ax.set_ylabel("‖T̂ − T‖ [m]")
     ax.set_title(f"target-estimation error — {run.title}")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncols=2)
-    return _save(fig, path)
+    _legend(ax, loc="upper right", fontsize=8, ncols=2)
+    return fig
 
 
 def _area(xy: np.ndarray) -> float:
@@ -387,7 +474,7 @@ def pick_stage(run: RunData, robot_id: int) -> tuple[int, int, dict[str, np.ndar
     return max(own, key=shrink)
 
 
-def plot_cell_construction(run: RunData, robot_id: int, path: Path) -> Path:
+def plot_cell_construction(run: RunData, robot_id: int, path: Path, dpi: float = DEFAULT_DPI) -> Path:
     """Draw Fig. 6: one robot's raw cell, the cell after encumbrance, the final cell."""
     fig = _figure("cell_construction.png")
     axes = fig.subplots(1, 3)
@@ -395,7 +482,7 @@ def plot_cell_construction(run: RunData, robot_id: int, path: Path) -> Path:
     if picked is None:
         for ax in axes:
             ax.text(0.5, 0.5, "no cell stages recorded", ha="center", va="center", transform=ax.transAxes)
-        return _save(fig, path)
+        return _save(fig, path, dpi)
     k, i, stages = picked
     c = run.column(i)
     truth_k = k if not np.isnan(run.target_m[k, 0]) else min(k + 1, run.steps)
@@ -426,9 +513,11 @@ def plot_cell_construction(run: RunData, robot_id: int, path: Path) -> Path:
         ax.grid(True, alpha=0.3)
         ax.set_xlabel("x [m]")
     axes[0].set_ylabel("y [m]")
-    axes[0].legend(loc="lower left", fontsize=8)
+    _legend(axes[0], [Patch(facecolor=_colour(c), alpha=0.35, label=f"R{i}'s cell"),
+                      Patch(fill=False, ls="--", edgecolor="grey", label="the earlier stages"),
+                      *_obstacle_proxies(run)], loc="lower left", fontsize=8)
     fig.suptitle(f"R{i}'s cell construction at t = {k * run.dt_s:.1f} s — {run.title}")
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
 def formation_errors(run: RunData) -> tuple[np.ndarray, np.ndarray]:
@@ -440,8 +529,29 @@ def formation_errors(run: RunData) -> tuple[np.ndarray, np.ndarray]:
     return dist, spacing
 
 
-def plot_formation_errors(run: RunData, path: Path) -> Path:
+def plot_formation_errors(run: RunData, path: Path, dpi: float = DEFAULT_DPI) -> Path:
     """Draw each robot's distance to the circle and spacing error over time."""
+    return _save(formation_errors_figure(run), path, dpi)
+
+
+def symlog_ticks(linthresh: float, extent: float, tolerance: float | None = None) -> list[float]:
+    """Return readable ticks of a symlog axis: 0, ±ε, ±linthresh, then ±10, ±100, ... up to ``extent``."""
+    ticks = {0.0, linthresh, -linthresh}
+    if tolerance is not None and 0.2 * linthresh < tolerance < 0.8 * linthresh:
+        ticks |= {tolerance, -tolerance}
+    decade = 10.0 ** math.ceil(math.log10(linthresh * 1.5)) if linthresh > 0 else 10.0
+    while decade <= max(extent, linthresh) * 1.0001:
+        ticks |= {decade, -decade}
+        decade *= 10.0
+    return sorted(ticks)
+
+
+def _plain_number(value: float, _position=None) -> str:
+    return f"{value:g}".replace("-", "−")
+
+
+def formation_errors_figure(run: RunData) -> Figure:
+    """Return the formation errors' figure (``plot_formation_errors``)."""
     dist, spacing = formation_errors(run)
     fig = _figure("formation_errors.png")
     top, bottom = fig.subplots(2, 1, sharex=True)
@@ -451,6 +561,10 @@ def plot_formation_errors(run: RunData, path: Path) -> Path:
     top.axhspan(-run.tolerance_m, run.tolerance_m, color="tab:green", alpha=0.1, label="±ε")
     top.axhline(0.0, color="black", lw=0.5)
     top.set_yscale("symlog", linthresh=run.formation_radius_m)  # linear within ±R, the approach compressed
+    extent = float(np.nanmax(np.abs(dist))) if np.isfinite(dist).any() else run.formation_radius_m
+    top.yaxis.set_major_locator(FixedLocator(symlog_ticks(run.formation_radius_m, extent, run.tolerance_m)))
+    top.yaxis.set_major_formatter(FuncFormatter(_plain_number))  # 30, not 3×10¹
+    top.yaxis.set_minor_locator(NullLocator())
     top.set_ylabel("‖x − T‖ − R [m]")
     top.set_title(f"distance to the circle and spacing error (eq. 23) — {run.title}")
     bottom.axhline(0.0, color="black", lw=0.5)
@@ -458,14 +572,31 @@ def plot_formation_errors(run: RunData, path: Path) -> Path:
     bottom.set_xlabel("t [s]")
     for ax in (top, bottom):
         ax.grid(True, alpha=0.3)
-    top.legend(loc="upper right", fontsize=8, ncols=3)
-    return _save(fig, path)
+    _legend(top, loc="upper right", fontsize=8, ncols=3)
+    return fig
 
 
-def make_animation(run: RunData, gif_path: Path, mp4_path: Path | None = None) -> list[Path]:
+def make_animation(run: RunData, gif_path: Path, mp4_path: Path | None = None,
+                   progress: Progress | None = None) -> list[Path]:
     """Animate the run: an overview with trails and a zoom following the target; GIF, and MP4 if asked."""
+    fig, draw, frames = animation_figure(run)
+    writers = [(animation.PillowWriter(fps=ANIMATION_FPS), gif_path)]
+    if mp4_path is not None and shutil.which("ffmpeg"):
+        writers.append((animation.FFMpegWriter(fps=ANIMATION_FPS), mp4_path))
+    for writer, path in writers:  # the writer loop of FuncAnimation.save, without its extra draws
+        with writer.saving(fig, path, ANIMATION_DPI):
+            for n, k in enumerate(frames, start=1):
+                draw(k)
+                writer.grab_frame()
+                if progress is not None:
+                    progress(f"encoding {path.name}", n, len(frames))
+    return [path for _, path in writers]
+
+
+def animation_figure(run: RunData):
+    """Return (figure, draw(k), frame steps) of the animation (``make_animation``)."""
     fig = _figure("animation.gif", ANIMATION_DPI, layout=None)  # a fixed layout: one draw per frame
-    fig.subplots_adjust(left=0.06, right=0.98, bottom=0.08, top=0.92, wspace=0.15)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.1, top=0.9, wspace=0.2)
     overview, zoom = fig.subplots(1, 2)
     first, last = _first_truth(run), _last_truth(run)
     stride = max(1, math.ceil((last - first + 1) / MAX_FRAMES))
@@ -477,6 +608,8 @@ def make_animation(run: RunData, gif_path: Path, mp4_path: Path | None = None) -
             ax.add_patch(PolygonPatch(xy, closed=True, facecolor="black", alpha=0.5))
         ax.set_aspect("equal", adjustable="box")
         ax.grid(True, alpha=0.3)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
     n = len(run.robot_ids)
     trails = [overview.plot([], [], color=_colour(c), lw=1.0)[0] for c in range(n)]
     dots = overview.scatter(np.zeros(n), np.zeros(n), c=[_colour(c) for c in range(n)], s=12, zorder=3)
@@ -521,15 +654,7 @@ def make_animation(run: RunData, gif_path: Path, mp4_path: Path | None = None) -
         _zoom(zoom, centre, half)
         clock.set_text(f"t = {run.times_s[k]:5.1f} s — {run.title}")
 
-    writers = [(animation.PillowWriter(fps=ANIMATION_FPS), gif_path)]
-    if mp4_path is not None and shutil.which("ffmpeg"):
-        writers.append((animation.FFMpegWriter(fps=ANIMATION_FPS), mp4_path))
-    for writer, path in writers:  # the writer loop of FuncAnimation.save, without its extra draws
-        with writer.saving(fig, path, ANIMATION_DPI):
-            for k in frames:
-                draw(k)
-                writer.grab_frame()
-    return [path for _, path in writers]
+    return fig, draw, frames
 
 
 def _square_bounds(run: RunData) -> tuple[np.ndarray, float]:
@@ -556,22 +681,38 @@ def default_robot(run: RunData) -> int:
     return next((i for i in run.robot_ids if run.unicycle[i]), run.robot_ids[0])
 
 
-def make_report(run_dir: Path, robot_id: int | None = None, with_animation: bool = True) -> list[Path]:
-    """Write every report file of a run into ``<run>/report/`` and return their paths."""
+def make_report(run_dir: Path, robot_id: int | None = None, with_animation: bool = True, fmt: str = "png",
+                dpi: float = DEFAULT_DPI, progress: Progress | None = None) -> list[Path]:
+    """Write every report file of a run into ``<run>/report/`` and return their paths.
+
+    ``fmt``: the plots' format (``FORMATS``); ``dpi``: their resolution; ``progress(what, done,
+    total)`` hears what is being read, drawn and encoded.
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"format {fmt!r} is not one of {', '.join(FORMATS)}")
+    if not 0 < dpi < math.inf:
+        raise ValueError(f"dpi {dpi!r} is not a positive number")
     run_dir = Path(run_dir)
+    if progress is not None:
+        progress("reading the recording", 0, 1)
     run = load_run(run_dir)
     robot = default_robot(run) if robot_id is None else int(robot_id)
     if robot not in run.robot_ids:
         raise ValueError(f"robot {robot} is not in the recording (robots: {list(run.robot_ids)})")
     out = run_dir / REPORT_DIR
     out.mkdir(parents=True, exist_ok=True)
-    written = [
-        plot_scene(run, out / "scene.png"),
-        plot_localisation(run, robot, out / f"localisation_R{robot}.png"),
-        plot_target_error(run, out / "target_error.png"),
-        plot_cell_construction(run, robot, out / "cell_construction.png"),
-        plot_formation_errors(run, out / "formation_errors.png"),
+    plots = [
+        (f"scene.{fmt}", lambda path: plot_scene(run, path, dpi)),
+        (f"localisation_R{robot}.{fmt}", lambda path: plot_localisation(run, robot, path, dpi)),
+        (f"target_error.{fmt}", lambda path: plot_target_error(run, path, dpi)),
+        (f"cell_construction.{fmt}", lambda path: plot_cell_construction(run, robot, path, dpi)),
+        (f"formation_errors.{fmt}", lambda path: plot_formation_errors(run, path, dpi)),
     ]
+    written = []
+    for name, plot in plots:
+        if progress is not None:
+            progress(f"drawing {name}", 0, 1)
+        written.append(plot(out / name))
     if with_animation:
-        written += make_animation(run, out / "animation.gif", out / "animation.mp4")
+        written += make_animation(run, out / "animation.gif", out / "animation.mp4", progress)
     return written
