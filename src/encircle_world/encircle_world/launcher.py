@@ -8,6 +8,10 @@ progress lines the world prints on its stdout, writes every node's output to
 ``<run>/logs/<node>.log``, and on Ctrl-C (or SIGTERM) sends SIGINT to every node's group, then
 SIGTERM after a grace period, then SIGKILL; the world writes ``metrics.json`` in any case.
 
+The nodes come from ``node_specs`` (pure: the commands and parameters of a run's nodes), which
+``launch/encircle.launch.py`` uses too (through ``launch_plan``), so ``ros2 launch`` starts the
+same commands.
+
 Faults: a robot process that dies is reported at once and the run goes on (the world declares
 the robot failed after ``command_timeout_s`` and it stays an obstacle); with ``respawn`` the
 launcher starts it again (at most ``MAX_RESPAWNS`` times per robot, ``respawn_delay_s`` after it
