@@ -15,6 +15,7 @@ died), 130 interrupted (``launcher.EXIT_*``).
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 from collections import Counter
@@ -77,6 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("run_dir", type=Path, help="the run folder")
     report.add_argument("--robot", type=int, help="the robot of the localisation plot (default: first unicycle)")
     report.add_argument("--no-animation", action="store_true", help="plots only, no GIF/MP4")
+    report.add_argument("--format", dest="fmt", choices=("png", "pdf", "svg"), default="png",
+                        help="the plots' file format (default png; the animation stays GIF/MP4)")
+    report.add_argument("--dpi", type=_positive_number, default=200, help="the plots' resolution (default 200)")
+    report.add_argument("--quiet", action="store_true", help="no progress line")
 
     repair = sub.add_parser("repair", help="rewrite a recording cut short by a crash into a whole one, in place")
     repair.add_argument("run_dir", type=Path, help="the run folder")
@@ -115,6 +120,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _positive_number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number")
+    return value
+
+
 def _id_list(text: str) -> tuple[int, ...]:
     try:
         ids = tuple(int(t) for t in text.split(",") if t.strip())
@@ -139,7 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "run":
         return _run(args)
     if args.command == "report":
-        return _report(args.run_dir, args.robot, not args.no_animation)
+        return _report(args.run_dir, args.robot, not args.no_animation, args.fmt, args.dpi, args.quiet)
     if args.command == "soak":
         return _soak(args)
     if args.command == "repair":
@@ -168,7 +183,27 @@ def _load(args: argparse.Namespace):
     return scenario
 
 
+ROS_ONLY_OPTIONS = ("robots_in_one_process", "realtime", "respawn", "respawn_delay", "command_timeout",
+                    "world_timeout", "round_timeout", "only", "robot_ids")
+
+
+def _option_problem(args: argparse.Namespace) -> str:
+    """Return what is wrong with ``run``'s options before any scenario is read ('' if nothing)."""
+    if args.duration is not None and not 0.0 < args.duration < float("inf"):
+        return f"--duration: {args.duration:g} is not a positive number of seconds"
+    if args.mode == "harness":
+        given = [f"--{name.replace('_', '-')}" for name in ROS_ONLY_OPTIONS
+                 if getattr(args, name) not in (None, False, 0.0)]
+        if given:
+            return f"{', '.join(given)}: only with --mode ros (the harness runs every core in this process)"
+    return ""
+
+
 def _run(args: argparse.Namespace) -> int:
+    problem = _option_problem(args)
+    if problem:
+        print(f"encircle run: {problem}", file=sys.stderr)
+        return 2
     try:
         scenario = _load(args)
     except ScenarioError as err:
@@ -276,16 +311,21 @@ class _StepInterrupt:
         self.requested = True
 
 
-def _report(run_dir: Path, robot: int | None, animation: bool) -> int:
+def _report(run_dir: Path, robot: int | None, animation: bool, fmt: str = "png", dpi: float = 200,
+            quiet: bool = False) -> int:
     from .recording import cut_short_note
     from .report import make_report
 
+    task = None if quiet else progress_bar.TaskProgress()
     try:
-        files = make_report(run_dir, robot_id=robot, with_animation=animation)
+        files = make_report(run_dir, robot_id=robot, with_animation=animation, fmt=fmt, dpi=dpi, progress=task)
         note = cut_short_note(run_dir)
     except (FileNotFoundError, ValueError) as err:
         print(f"encircle report: {err}", file=sys.stderr)
         return 2
+    finally:
+        if task is not None:
+            task.close()
     if note:
         print(f"encircle report: {note}; the report shows every step up to there "
               f"(encircle repair {run_dir} makes the recording whole for other tools)", file=sys.stderr)
