@@ -35,6 +35,15 @@ ROS_PACKAGES = {  # import name (= package and key) → the Jazzy repository tha
     "visualization_msgs": "common_interfaces",
 }
 
+# Imports that rosdistro (at 8468e88) has no key for, neither a distribution package nor a pip
+# key: package.xml cannot declare them, so they come from requirements/python.txt (pip), as
+# docs/architecture.md says for a ROS 2 install.
+NO_ROSDEP_KEY = {
+    "mcap": "reads a recording whose writer died (recording_recovery.py); no python3-mcap key",
+    "dask": "experiments on a Dask cluster (task_pool.py); no python3-dask key",
+    "distributed": "the Dask cluster client (task_pool.py); no key",
+}
+
 TEST_KEYS = {"python3-pytest"}  # test_depend keys (rosdep/python.yaml)
 
 

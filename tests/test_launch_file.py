@@ -58,7 +58,8 @@ def test_run_ros_starts_exactly_the_node_specs(monkeypatch, tmp_path):
     assert world[3:] == ["--ros-args", "-p", f"scenario:={run / 'scenario.yaml'}", "-p", f"out:={run}",
                          "-p", "use_sim_time:=true", "-p", "progress:=true", "-p", "realtime:=false",
                          "-p", "command_timeout_s:=12.0"]
-    assert started[0][1][3:] == ["--ros-args", "-p", "robot_id:=1", "-p", f"scenario:={run / 'scenario.yaml'}",
+    # A robot node gets its own configuration file, never the scenario (docs/robot_config.md).
+    assert started[0][1][3:] == ["--ros-args", "-p", f"config:={run / 'robot_configs' / 'robot_1.yaml'}",
                                  "-p", "use_sim_time:=true"]
 
 
@@ -75,6 +76,7 @@ def test_the_launch_plan_is_the_launchers_node_list_for_the_same_arguments(monke
     same = launcher.node_specs(run_dir / "scenario.yaml", run_dir, scenario.robot_ids)
     assert [_without_progress(s.command()) for s in specs] == [_without_progress(s.command()) for s in same]
     assert [s.name for s in specs] == ["robot_1", "robot_2", "robot_3", "world"]
+    assert all((run_dir / "robot_configs" / f"robot_{i}.yaml").exists() for i in (1, 2, 3))
     assert ("progress", False) in specs[-1].parameters  # ros2 launch would echo one line per step
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from rosdep_keys import PYTHON_KEYS, ROS_PACKAGES, TEST_KEYS, rosdep_key  # noqa: E402
+from rosdep_keys import NO_ROSDEP_KEY, PYTHON_KEYS, ROS_PACKAGES, TEST_KEYS, rosdep_key  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("encircle_msgs_py", "encircle_agent", "encircle_world")
@@ -47,7 +47,7 @@ def test_every_import_is_declared_with_its_rosdep_key(package):
     runtime = deps["exec_depend"] | deps["depend"]
     missing, unknown = [], []
     for name, files in sorted(imports(package).items()):
-        if name == package:
+        if name == package or name in NO_ROSDEP_KEY:
             continue
         key = name if name in PACKAGES else rosdep_key(name)
         if key is None:

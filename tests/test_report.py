@@ -32,6 +32,7 @@ from matplotlib import image as mpimg  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from encircle_world import cli  # noqa: E402
+from encircle_world import recording as recording_module  # noqa: E402
 from encircle_world import report as report_module  # noqa: E402
 
 SHORT = {"end": {"kind": "duration", "duration_s": 3.0}, "consensus": {"rounds": 3}}
@@ -169,6 +170,7 @@ def test_report_passes_format_and_dpi_and_refuses_a_bad_dpi(monkeypatch, tmp_pat
         return []
 
     monkeypatch.setattr(report_module, "make_report", fake_make_report)
+    monkeypatch.setattr(recording_module, "cut_short_note", lambda run_dir: "")  # no recording here
     assert cli.main(["report", str(tmp_path), "--format", "svg", "--dpi", "72", "--quiet"]) == 0
     assert (seen["fmt"], seen["dpi"]) == ("svg", 72.0)
     assert cli.main(["report", str(tmp_path), "--quiet"]) == 0
