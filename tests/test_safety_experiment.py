@@ -27,8 +27,8 @@ def folder(tmp_path_factory):
 
 def test_every_scenario_convention_and_seed_has_its_run_files(folder):
     names = available_scenarios()
-    expected = {f"{n}_{c}_{s:02d}.json" for n in names for c in CONVENTIONS for s in range(2)}
-    assert {p.name for p in (folder / "runs").iterdir()} == expected
+    expected = {f"{n}-{c}-s{s:02d}" for n in names for c in CONVENTIONS for s in range(2)}
+    assert {p.name.rsplit("-", 1)[0] for p in (folder / "runs").iterdir()} == expected
     with (folder / "runs.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == len(expected)
@@ -41,7 +41,7 @@ def test_every_scenario_convention_and_seed_has_its_run_files(folder):
 
 def test_each_run_holds_ordered_clearance_statistics_that_agree_with_the_metrics(folder):
     for path in (folder / "runs").iterdir():
-        run = json.loads(path.read_text())
+        run = json.loads(path.read_text())["result"]
         assert run["steps"] == 10  # 1 s at dt 0.1 s
         values = []
         for cls in CLASSES:

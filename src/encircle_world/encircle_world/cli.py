@@ -2,7 +2,9 @@
 
 Sub-commands: ``run`` (the demo: a scenario through the ROS 2 system or the in-process
 harness; ``--report`` makes its report at the end), ``report`` (plots and animation of a run
-folder, from its recording), ``experiment`` (the paper's experiments over many seeds),
+folder, from its recording), ``experiment`` (the paper's experiments over many seeds, locally or
+on a Dask cluster), ``results`` (``tables``: the docs' result tables from the results files;
+``check``: results older than their code),
 ``check-scenario`` (validate and print a resolved scenario), ``bench`` (steps/s, stage times,
 rounds, bytes and memory of the harness and the ROS layouts, against the raw round floor) and ``topic``
 (``list|echo|hz`` on live topics, see ``encircle_msgs_py.topic_tool``). Exit codes: 0
@@ -78,13 +80,31 @@ def build_parser() -> argparse.ArgumentParser:
                             help="how many seeds (default: 20 for fig5/table1/safety, 10 for tables, "
                                  "10 per level for loss)")
     experiment.add_argument("--jobs", type=int, help="parallel processes (default: every core)")
+    experiment.add_argument("--cluster", metavar="ADDRESS",
+                            help="run the runs on the Dask cluster whose scheduler listens at ADDRESS "
+                                 "(tcp://host:8786; see docs/studies.md) instead of local processes")
+    experiment.add_argument("--cluster-timeout", type=float, default=10.0, metavar="S",
+                            help="with --cluster: give up connecting to the scheduler after S s (default 10)")
     experiment.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
     experiment.add_argument("--tiny", "--quick", action="store_true", help="a few steps and two seeds (for tests)")
     experiment.add_argument("--quiet", action="store_true", help="no progress line")
     experiment.add_argument("--no-detection-bound", dest="detection_bound", action="store_false",
                             help="safety: run with cell.detection_bound off (the paper's cell; see README)")
-    experiment.add_argument("--resume", action="store_true",
-                            help="safety: keep the run records already written and run only the missing ones")
+    again = experiment.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="take the runs already recorded under the results folder with the same scenario, "
+                            "seed and code version, make only the missing ones (the default)")
+    again.add_argument("--fresh", action="store_true", help="ignore the recorded runs: make every run again")
+
+    results = sub.add_parser("results", help="the docs' result tables and the results' provenance")
+    results_sub = results.add_subparsers(dest="results_command", required=True)
+    tables = results_sub.add_parser("tables", help="rewrite the <!-- results:NAME --> blocks of README.md and "
+                                                   "docs/*.md from the results files")
+    tables.add_argument("--check", action="store_true", help="change nothing; exit 1 if a block is out of date")
+    for each in (tables, results_sub.add_parser("check", help="list the results older than the code they "
+                                                              "depend on (exit 1 if any)")):
+        each.add_argument("--results", type=Path, help="results folder (default: results/ of the repository)")
+        each.add_argument("--root", type=Path, help="the repository (default: the one holding this source)")
 
     bench = sub.add_parser("bench", help="benchmark the harness and the ROS layouts against the raw round floor")
     from .bench import add_arguments as add_bench_arguments
@@ -121,7 +141,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "report":
         return _report(args.run_dir, args.robot, not args.no_animation)
     if args.command == "experiment":
-        return _experiment(args)
+        return _experiment(args, argv)
+    if args.command == "results":
+        from .results_docs import main_from_args as results_main
+
+        return results_main(args)
     if args.command == "bench":
         from .bench import main_from_args
 
@@ -250,16 +274,30 @@ def _report(run_dir: Path, robot: int | None, animation: bool) -> int:
     return 0
 
 
-def _experiment(args: argparse.Namespace) -> int:
+def _experiment(args: argparse.Namespace, argv: list[str]) -> int:
     from .experiments import run_experiment
+    from .provenance import command_line
+    from .study import RunsFailed
+    from .task_pool import ClusterError
 
+    if args.cluster is not None and not args.cluster_timeout > 0:
+        print(f"encircle experiment: --cluster-timeout: {args.cluster_timeout} is not a positive number of seconds",
+              file=sys.stderr)
+        return 2
     try:
         folder = run_experiment(args.name, seeds=args.seeds, jobs=args.jobs, out=args.out, tiny=args.tiny,
-                                progress=not args.quiet, resume=args.resume,
-                                detection_bound=args.detection_bound)
+                                progress=not args.quiet, fresh=args.fresh, detection_bound=args.detection_bound,
+                                cluster=args.cluster, connect_timeout_s=args.cluster_timeout,
+                                command=command_line(argv))
     except KeyboardInterrupt:
-        print("\nencircle: interrupted", file=sys.stderr)
+        print("\nencircle: interrupted (the finished runs are recorded; run again to go on)", file=sys.stderr)
         return 130
+    except ClusterError as err:
+        print(f"encircle experiment: {err}", file=sys.stderr)
+        return 2
+    except RunsFailed as err:
+        print(f"encircle experiment: {err}", file=sys.stderr)
+        return 1
     except ValueError as err:
         print(f"encircle experiment: {err}", file=sys.stderr)
         return 2

@@ -10,10 +10,13 @@
 | ``loss`` | how the metrics degrade with radio packet loss 0, 10, 30, 50 % (beyond the paper) | harness, ``default`` per seed and loss |
 | ``safety`` | collisions and minimum clearance, every shipped scenario × both noise conventions (``safety.py``) | harness, per scenario, convention and seed |
 
-Seeds run in parallel on the machine's cores (``ProcessPoolExecutor``) with a progress line.
-Each experiment writes ``<out>/<name>/<name>.png`` (the figure), ``<name>.md`` (paper value
+Seeds run in parallel on the machine's cores (``ProcessPoolExecutor``) or on a Dask cluster
+(``cluster=ADDRESS``), with a progress line (``study.py``); every run is a record under
+``<out>/<name>/runs/`` keyed by its resolved scenario, seed and code version, so a re-run takes
+the runs it already has (``fresh`` makes them again). Each experiment writes ``<out>/<name>/<name>.png`` (the figure), ``<name>.md`` (paper value
 against ours as mean ± std over seeds, and the noise convention used) and ``<name>.json``
-(configuration, per-seed raw numbers and the summary). ``tiny`` shrinks every experiment to a
+(configuration, per-seed raw numbers, the summary and the provenance: commit, command,
+machine, library versions, date, wall time). ``tiny`` shrinks every experiment to a
 few steps and two seeds, for the test suite. ``safety`` writes its own files (``safety.py``) and
 is not part of ``all``.
 """
@@ -23,12 +26,8 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import multiprocessing
 import os
-import sys
-import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -38,7 +37,7 @@ from encircle_agent.control import linear_velocity, unicycle_velocity
 from encircle_agent.relative import project_detection
 from encircle_msgs_py.records import TARGET_ID, Detection, LinkTable
 from encircle_msgs_py.scenario import load_scenario
-from encircle_msgs_py.scenario.loader import with_robot_count
+from encircle_msgs_py.scenario.loader import load_scenario_text, resolved_yaml, with_robot_count
 from encircle_msgs_py.scenario.model import ConsensusSpec
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -46,9 +45,25 @@ from matplotlib.figure import Figure
 from .dynamics import step_linear, step_unicycle
 from .harness import HarnessObserver, InMemoryRadio, run_harness
 from .metrics import json_ready
+from .provenance import command_line, provenance_lines
+from .run_records import RunSpec
+from .study import Study
+from .task_pool import TaskProgress, run_tasks  # noqa: F401 - the experiments' runner, imported from here
 
 EXPERIMENTS = ("fig5", "table1", "table2", "table3", "fig7", "loss")
 DEFAULT_SEEDS = {"fig5": 20, "table1": 20, "table2": 10, "table3": 10, "fig7": 1, "loss": 10}
+_HARNESS = ("encircle_world.harness",)
+SOURCES = {  # name: (modules its runs call, the module defining it, whether it loads packaged scenarios)
+    "fig5": (("encircle_agent.consensus", "encircle_agent.relative", "encircle_world.harness"),
+             "encircle_world.experiments", False),
+    "table1": (_HARNESS, "encircle_world.experiments", True),
+    "table2": (_HARNESS, "encircle_world.experiments", True),
+    "table3": (_HARNESS, "encircle_world.experiments", True),
+    "fig7": (("encircle_agent.control", "encircle_world.dynamics"), "encircle_world.experiments", False),
+    "loss": (_HARNESS, "encircle_world.experiments", True),
+    "safety": (_HARNESS + ("encircle_world.collisions",), "encircle_world.safety", True),
+}
+"""What each experiment's results depend on, for ``encircle results check`` (``results_docs.py``)."""
 LOSS_LEVELS = (0.0, 0.1, 0.3, 0.5)
 LOSS_SCENARIO = "default"
 DPI = 100
@@ -109,52 +124,11 @@ FIG7_MAX_STEPS = 50
 # -- running tasks over seeds ------------------------------------------------------------------------
 
 
-class TaskProgress:
-    """``label [####....] done/total  elapsed  ~left`` on stderr: redrawn on a terminal, one line per task otherwise."""
-
-    def __init__(self, label: str, total: int, stream=sys.stderr, enabled: bool = True) -> None:
-        self.label, self.total, self.stream, self.enabled = label, total, stream, enabled
-        self.done = 0
-        self.started = time.monotonic()
-        self.tty = stream.isatty()
-        self._draw()
-
-    def advance(self) -> None:
-        self.done += 1
-        self._draw()
-
-    def _draw(self) -> None:
-        if not self.enabled:
-            return
-        elapsed = time.monotonic() - self.started
-        filled = int(24 * self.done / max(self.total, 1))
-        left = f"  ~{elapsed / self.done * (self.total - self.done):4.0f} s left" if self.done else ""
-        line = (f"{self.label} [{'#' * filled}{'.' * (24 - filled)}] {self.done}/{self.total}  "
-                f"{elapsed:5.0f} s{left}")
-        if self.tty:
-            self.stream.write("\r" + line.ljust(90) + ("\n" if self.done == self.total else ""))
-            self.stream.flush()
-        elif self.done:
-            self.stream.write(line + "\n")
-
-
-def run_tasks(fn: Callable, tasks: Sequence, jobs: int, label: str, progress: bool = True) -> list:
-    """Return ``[fn(t) for t in tasks]``, computed on ``jobs`` processes (1: in this one), with a progress line."""
-    bar = TaskProgress(label, len(tasks), enabled=progress)
-    if jobs <= 1 or len(tasks) <= 1:
-        out = []
-        for t in tasks:
-            out.append(fn(t))
-            bar.advance()
-        return out
-    results: list = [None] * len(tasks)
-    context = multiprocessing.get_context("forkserver")  # no fork of a process that may hold ROS threads
-    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context) as pool:
-        futures = {pool.submit(fn, t): n for n, t in enumerate(tasks)}
-        for future in as_completed(futures):
-            results[futures[future]] = future.result()
-            bar.advance()
-    return results
+def scenario_run(fn, scenario, variant: str = "", params: dict | None = None) -> RunSpec:
+    """Return the run of ``fn`` on a resolved scenario: it gets the YAML text (and ``params``), keyed by both."""
+    text = resolved_yaml(scenario)
+    spec = text if not params else text + "\n# task parameters: " + json.dumps(params, sort_keys=True) + "\n"
+    return RunSpec(fn, (text, params) if params else text, scenario.name, scenario.seed, spec, variant)
 
 
 def _stats(values: Sequence[float]) -> tuple[float, float]:
@@ -175,10 +149,11 @@ def _figure(width_px: int, height_px: int) -> Figure:
     return fig
 
 
-def _write(folder: Path, name: str, fig: Figure, table: str, data: dict) -> Path:
+def _write(folder: Path, name: str, fig: Figure, table: str, data: dict, provenance: dict) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     fig.savefig(folder / f"{name}.png", dpi=DPI)
-    (folder / f"{name}.md").write_text(table.rstrip() + "\n")
+    (folder / f"{name}.md").write_text("\n".join([table.rstrip(), *provenance_lines(provenance)]) + "\n")
+    data = {**data, "provenance": provenance}
     (folder / f"{name}.json").write_text(json.dumps(json_ready(data), indent=2, sort_keys=True) + "\n")
     return folder
 
@@ -239,10 +214,12 @@ def _fig5_task(task: tuple[int, int, int]) -> dict:
     return out
 
 
-def experiment_fig5(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[Figure, str, dict]:
+def experiment_fig5(seeds: int, tiny: bool, study: Study) -> tuple[Figure, str, dict]:
     steps = 20 if tiny else FIG5_PATH_STEPS
     n_max = 15
-    runs = run_tasks(_fig5_task, [(s, steps, n_max) for s in range(seeds)], jobs, "fig5", progress)
+    params = json.dumps({"steps": steps, "n_max": n_max, "sigma_m": FIG5_SIGMA_M}, sort_keys=True)
+    runs = study.run("fig5", [RunSpec(_fig5_task, (s, steps, n_max), "fig5-static-team", s, params)
+                              for s in range(seeds)])
     ns = np.arange(1, n_max + 1)
     summary = {}
     for convention, sigma in FIG5_SIGMA_M.items():
@@ -333,11 +310,10 @@ def _entity_label(entity_id: int, own_id: int) -> str:
     return "T" if entity_id == TARGET_ID else f"R{entity_id}" + (" (self)" if entity_id == own_id else "")
 
 
-def _table1_task(task: tuple[int, float, int, str, int]) -> dict:
-    seed, duration_s, rounds, covariance, skip = task
-    overrides = {"end": {"kind": "duration", "duration_s": duration_s},
-                 "consensus": {"covariance": covariance, "rounds": rounds}}
-    scenario = with_robot_count(load_scenario("table2_linear", seed=seed, overrides=overrides), 4)
+def _table1_task(task: tuple[str, dict]) -> dict:
+    text, params = task
+    scenario = load_scenario_text(text)
+    seed, covariance, skip = scenario.seed, scenario.consensus.covariance, params["skip_steps"]
     probe = _Table1Probe(scenario.robot_ids[0])
     run_harness(scenario, observer=probe)
     before, after = np.array(probe.before[skip:]), np.array(probe.after[skip:])  # (T, K, 2)
@@ -348,10 +324,17 @@ def _table1_task(task: tuple[int, float, int, str, int]) -> dict:
             "noise_convention": scenario.noise.convention}
 
 
-def experiment_table1(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[Figure, str, dict]:
+def _table1_scenario(seed: int, duration_s: float, rounds: int, covariance: str):
+    overrides = {"end": {"kind": "duration", "duration_s": duration_s},
+                 "consensus": {"covariance": covariance, "rounds": rounds}}
+    return with_robot_count(load_scenario("table2_linear", seed=seed, overrides=overrides), 4)
+
+
+def experiment_table1(seeds: int, tiny: bool, study: Study) -> tuple[Figure, str, dict]:
     duration, rounds, skip = (1.0, 5, 2) if tiny else (20.0, 50, 10)
-    tasks = [(s, duration, rounds, cov, skip) for cov in ("faithful", "corrected") for s in range(seeds)]
-    runs = run_tasks(_table1_task, tasks, jobs, "table1", progress)
+    specs = [scenario_run(_table1_task, _table1_scenario(s, duration, rounds, cov), cov, {"skip_steps": skip})
+             for cov in ("faithful", "corrected") for s in range(seeds)]
+    runs = study.run("table1", specs)
     labels = runs[0]["labels"]
     summary: dict = {}
     for cov in ("faithful", "corrected"):
@@ -410,17 +393,18 @@ def experiment_table1(seeds: int, jobs: int, tiny: bool, progress: bool) -> tupl
 # -- table2, table3 ---------------------------------------------------------------------------------------
 
 
-def _table_task(task: tuple[str, int, dict | None]) -> dict:
-    name, seed, overrides = task
-    result = run_harness(load_scenario(name, seed=seed, overrides=overrides))
-    return {"seed": seed, "metrics": result.metrics}
+def _table_task(text: str) -> dict:
+    scenario = load_scenario_text(text)
+    result = run_harness(scenario)
+    return {"seed": scenario.seed, "metrics": result.metrics}
 
 
-def experiment_table(name: str, seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[Figure, str, dict]:
+def experiment_table(name: str, seeds: int, tiny: bool, study: Study) -> tuple[Figure, str, dict]:
     scenario_name = TABLE_SCENARIOS[name]
     overrides = ({"end": {"kind": "duration", "duration_s": 1.0}, "consensus": {"rounds": 3, "warmup_rounds": 0}}
                  if tiny else None)
-    runs = run_tasks(_table_task, [(scenario_name, s, overrides) for s in range(seeds)], jobs, name, progress)
+    runs = study.run(name, [scenario_run(_table_task, load_scenario(scenario_name, seed=s, overrides=overrides))
+                            for s in range(seeds)])
     first = runs[0]["metrics"]
     ids = sorted(first["robots"], key=int)
     summary = {key: {i: _stats([r["metrics"]["robots"][i][key] for r in runs]) for i in ids} for key in METRIC_KEYS}
@@ -498,18 +482,20 @@ def fig7_path(case: Fig7Case) -> np.ndarray:
     return np.array(path).reshape(-1, 2)
 
 
-def experiment_fig7(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[Figure, str, dict]:
-    bar = TaskProgress("fig7", len(FIG7_CASES), enabled=progress)
-    results = []
-    for case in FIG7_CASES:
-        path = fig7_path(case)
-        full = np.vstack([np.zeros(2), path])
-        length = float(np.linalg.norm(np.diff(full, axis=0), axis=1).sum())
-        first = path[: len(case.ref_first_m)]
-        results.append({"case": asdict(case), "path_m": path.tolist(), "steps": len(path), "length_m": length,
-                        "min_y_m": float(path[:, 1].min()),
-                        "first_error_m": float(np.max(np.abs(first - np.array(case.ref_first_m))))})
-        bar.advance()
+def _fig7_task(case: Fig7Case) -> dict:
+    path = fig7_path(case)
+    full = np.vstack([np.zeros(2), path])
+    length = float(np.linalg.norm(np.diff(full, axis=0), axis=1).sum())
+    first = path[: len(case.ref_first_m)]
+    return {"case": asdict(case), "path_m": path.tolist(), "steps": len(path), "length_m": length,
+            "min_y_m": float(path[:, 1].min()),
+            "first_error_m": float(np.max(np.abs(first - np.array(case.ref_first_m))))}
+
+
+def experiment_fig7(seeds: int, tiny: bool, study: Study) -> tuple[Figure, str, dict]:
+    specs = [RunSpec(_fig7_task, case, "fig7-" + case.name.split(" (")[0].replace(" ", "-"), None,
+                     json.dumps(asdict(case), sort_keys=True)) for case in FIG7_CASES]
+    results = study.run("fig7", specs, default_jobs=1)  # microseconds each: no pool
     rows = ["| case | v_max [m/s] | θ₀ [rad] | steps: paper / ours | path length [m]: paper / ours | "
             "first positions: max deviation from the paper's [m] |", "|---|---|---|---|---|---|"]
     for r in results:
@@ -556,9 +542,9 @@ def experiment_fig7(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[
 # -- loss -------------------------------------------------------------------------------------------------
 
 
-def _loss_task(task: tuple[str, int, float, dict | None]) -> dict:
-    name, seed, loss, overrides = task
-    scenario = load_scenario(name, seed=seed, overrides={**(overrides or {}), "radio": {"packet_loss": loss}})
+def _loss_task(text: str) -> dict:
+    scenario = load_scenario_text(text)
+    seed, loss = scenario.seed, scenario.radio.packet_loss
     result = run_harness(scenario)
     m = result.metrics
     robots = m["robots"].values()
@@ -590,11 +576,13 @@ LOSS_COLUMNS = (  # key, label, format
 )
 
 
-def experiment_loss(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[Figure, str, dict]:
+def experiment_loss(seeds: int, tiny: bool, study: Study) -> tuple[Figure, str, dict]:
     overrides = ({"end": {"kind": "duration", "duration_s": 1.0}, "consensus": {"rounds": 3, "warmup_rounds": 0}}
                  if tiny else None)
-    tasks = [(LOSS_SCENARIO, s, loss, overrides) for loss in LOSS_LEVELS for s in range(seeds)]
-    runs = run_tasks(_loss_task, tasks, jobs, "loss", progress)
+    specs = [scenario_run(_loss_task, load_scenario(LOSS_SCENARIO, seed=s,
+                                                    overrides={**(overrides or {}), "radio": {"packet_loss": loss}}),
+                          f"loss{loss:g}") for loss in LOSS_LEVELS for s in range(seeds)]
+    runs = study.run("loss", specs)
     summary: dict = {}
     for loss in LOSS_LEVELS:
         mine = [r for r in runs if r["packet_loss"] == loss]
@@ -645,27 +633,40 @@ def experiment_loss(seeds: int, jobs: int, tiny: bool, progress: bool) -> tuple[
 
 
 def run_experiment(name: str, seeds: int | None = None, jobs: int | None = None, out: Path = Path("results"),
-                   tiny: bool = False, progress: bool = True, resume: bool = False,
-                   detection_bound: bool = True) -> Path:
-    """Run one experiment (or ``all``) and write its figure, table and data; return the (last) folder."""
+                   tiny: bool = False, progress: bool = True, resume: bool = True,
+                   detection_bound: bool = True, cluster: str | None = None, fresh: bool = False,
+                   command: str | None = None, study: Study | None = None,
+                   connect_timeout_s: float = 10.0) -> Path:
+    """Run one experiment (or ``all``) and write its figure, table and data; return the (last) folder.
+
+    Runs already recorded under ``out`` with the same key are read back unless ``fresh`` (or
+    ``resume`` is False); ``cluster``: a Dask scheduler's address to run the runs on instead of
+    ``jobs`` local processes; ``command``: the command line the provenance names.
+    """
+    if name != "all" and name != "safety" and name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)}, safety or all")
+    if study is None:
+        with Study(out, jobs, cluster, fresh=fresh or not resume, progress=progress,
+                   connect_timeout_s=connect_timeout_s, command=command_line(None) if command is None else command
+                   ) as own:
+            return run_experiment(name, seeds, jobs, out, tiny, progress, resume, detection_bound, study=own)
     if name == "all":
         folder = Path(out)
         for each in EXPERIMENTS:
-            folder = run_experiment(each, seeds, jobs, out, tiny, progress)
+            folder = run_experiment(each, seeds, jobs, out, tiny, progress, study=study)
         return folder
+    study.begin()
     if name == "safety":
         from .safety import experiment_safety
 
-        return experiment_safety(seeds, jobs, out, tiny, progress, resume=resume, detection_bound=detection_bound)
-    if name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)}, safety or all")
+        return experiment_safety(seeds, jobs, out, tiny, progress, detection_bound=detection_bound, study=study)
     n_seeds = seeds if seeds is not None else (2 if tiny else DEFAULT_SEEDS[name])
     if n_seeds < 1:
         raise ValueError(f"seeds must be ≥ 1, got {n_seeds}")
-    n_jobs = jobs if jobs is not None else (os.cpu_count() or 1)
     if name in TABLE_SCENARIOS:
-        fig, table, data = experiment_table(name, n_seeds, n_jobs, tiny, progress)
+        fig, table, data = experiment_table(name, n_seeds, tiny, study)
     else:
         fig, table, data = {"fig5": experiment_fig5, "table1": experiment_table1, "fig7": experiment_fig7,
-                            "loss": experiment_loss}[name](n_seeds, n_jobs, tiny, progress)
-    return _write(Path(out) / name, name, fig, table, data)
+                            "loss": experiment_loss}[name](n_seeds, tiny, study)
+    folder = Path(out) / name
+    return _write(folder, name, fig, table, data, study.provenance(Path(out), jobs=os.cpu_count() or 1))

@@ -11,9 +11,9 @@ clearances of the truth at t_{k+1} (``collisions.py``) and keeps the team's mini
 A class with nothing to measure (no obstacles in the table scenarios) has no value (null). A
 clearance below 0 is a contact; ``collisions`` counts contact onsets as ``metrics.json`` does.
 
-Written to ``<out>/safety/``: ``runs/<scenario>_<convention>_<seed>.json`` (one run: its
-collisions and events, minimum and percentiles of the per-step minima per class, a histogram
-of them on ``HIST_EDGES_M``), ``runs.csv`` (one row per run), ``safety.json`` (configuration,
+Written to ``<out>/safety/``: ``runs/<scenario>-<convention>-s<seed>-<key>.json`` (one run's
+record, ``run_records.py``: its collisions and events, minimum and percentiles of the per-step
+minima per class, a histogram of them on ``HIST_EDGES_M``), ``runs.csv`` (one row per run), ``safety.json`` (configuration,
 every run, the summary), ``summary.md`` and ``safety.png`` (histograms and per-run minima).
 """
 
@@ -28,10 +28,13 @@ from pathlib import Path
 
 import numpy as np
 from encircle_msgs_py.scenario import load_scenario
-from encircle_msgs_py.scenario.loader import available_scenarios
+from encircle_msgs_py.scenario.loader import available_scenarios, load_scenario_text, resolved_yaml
 
 from .harness import HarnessObserver, run_harness
 from .metrics import json_ready
+from .provenance import provenance_lines
+from .run_records import RunSpec
+from .study import Study
 
 NAME = "safety"
 CONVENTIONS = ("reference", "paper")
@@ -68,45 +71,40 @@ def class_summary(values: np.ndarray) -> dict:
             **{f"p{p}_m": float(np.percentile(v, p)) for p in PERCENTILES}, "hist": counts.tolist()}
 
 
-def run_file(folder: Path, name: str, convention: str, seed: int) -> Path:
-    """Return the path of one run's record under ``folder`` (``<out>/safety``)."""
-    return Path(folder) / "runs" / f"{name}_{convention}_{seed:02d}.json"
-
-
-def run_one(task: tuple[str, str, int, dict | None, str | None]) -> dict:
-    """Run one scenario, convention and seed in the harness; write its record (if a folder is given) and return it."""
-    name, convention, seed, overrides, folder, detection_bound = task
-    merged = {**(overrides or {}), "noise": {"convention": convention}}
-    merged["cell"] = {"detection_bound": bool(detection_bound)}
-    scenario = load_scenario(name, seed=seed, overrides=merged)
+def run_one(task: tuple[str, str, int, str, bool]) -> dict:
+    """Run one resolved scenario (its YAML text) in the harness and return its record."""
+    name, convention, seed, text, tiny = task
+    scenario = load_scenario_text(text, source=name)
     probe = ClearanceProbe()
     t0 = time.perf_counter()
     result = run_harness(scenario, observer=probe)
     wall = time.perf_counter() - t0
     m = result.metrics
-    record = {
+    return {
         "scenario": name, "convention": convention, "seed": seed, "robots": len(scenario.robot_ids),
         "steps": int(m["steps"]), "wall_s": wall,
         "collisions": int(m["collisions"]), "collision_events": m["collision_events"],
         "min_clearance_m": m["min_clearance_m"],  # metrics.json's: robot to anything
         "classes": {c: class_summary(np.array(probe.series[c])) for c in CLASSES},
-        "tiny": overrides is not None, "detection_bound": scenario.cell.detection_bound,
+        "tiny": tiny, "detection_bound": scenario.cell.detection_bound,
         "process_noise_on": scenario.noise.process_noise_on,
         "coverage_convention": scenario.cell.coverage_convention,
     }
-    if folder is not None:  # written as it finishes, so an interrupted experiment can resume
-        path = run_file(Path(folder), name, convention, seed)
-        path.write_text(json.dumps(json_ready(record), sort_keys=True) + "\n")
-    return record
 
 
-def _tasks(scenarios, seeds: int, tiny: bool, folder: Path,
-           detection_bound: bool = True) -> list[tuple[str, str, int, dict | None, str, bool]]:
+def safety_runs(scenarios, seeds: int, tiny: bool, detection_bound: bool = True) -> list:
     """Return the runs seed by seed (the longest scenario first), so that a partial run covers whole seeds."""
     overrides = TINY_OVERRIDES if tiny else None
     order = sorted(scenarios, key=lambda n: n != "crowded")
-    return [(name, conv, s, overrides, str(folder), detection_bound)
-            for s in range(seeds) for name in order for conv in CONVENTIONS]
+    specs = []
+    for s in range(seeds):
+        for name in order:
+            for conv in CONVENTIONS:
+                merged = {**(overrides or {}), "noise": {"convention": conv},
+                          "cell": {"detection_bound": bool(detection_bound)}}
+                text = resolved_yaml(load_scenario(name, seed=s, overrides=merged))
+                specs.append(RunSpec(run_one, (name, conv, s, text, tiny), name, s, text, conv))
+    return specs
 
 
 def _pooled(runs: list[dict], cls: str) -> dict:
@@ -193,8 +191,7 @@ def summary_table(data: dict) -> str:
         lines += [f"- {n} / {c} / seed {sd}: step {e['step']} {e['kind']} robot {e['robot_id']} – "
                   f"{e['other_id']}, clearance {e['clearance_m']:+.3f} m" for n, c, sd, e in events]
     lines += ["", f"Wall time {cfg['wall_s']:.0f} s on {cfg['jobs']} worker process(es)"
-              + (f" (runs resumed from earlier records counted as their run time / {cfg['jobs']})"
-                 if cfg.get("resumed") else "") + "."]
+              + (f" ({cfg['resumed']} runs read back from earlier records)" if cfg.get("resumed") else "") + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -255,50 +252,43 @@ def _write_runs_csv(path: Path, runs: list[dict]) -> None:
 
 
 def experiment_safety(seeds: int | None = None, jobs: int | None = None, out: Path = Path("results"),
-                      tiny: bool = False, progress: bool = True, scenarios=None, resume: bool = False,
-                      detection_bound: bool = True) -> Path:
+                      tiny: bool = False, progress: bool = True, scenarios=None, resume: bool = True,
+                      detection_bound: bool = True, study: Study | None = None) -> Path:
     """Run the safety experiment and write ``<out>/safety/``; return that folder.
 
-    ``resume``: keep the run records already in ``<out>/safety/runs`` (of the same tiny-ness
-    and cell option) and run only the missing ones; otherwise the folder's old records are
-    removed first. ``detection_bound``: ``cell.detection_bound`` (on, the default; off: the paper's cell).
+    Runs recorded earlier under ``<out>/safety/runs`` with the same key (resolved scenario, seed,
+    code version) are read back; ``resume=False`` makes every run again. ``detection_bound``:
+    ``cell.detection_bound`` (on, the default; off: the paper's cell). ``study``: the pool and
+    records to use (default: a local one of ``jobs`` processes, 2 at most by default).
     """
-    from .experiments import DPI, run_tasks
+    from .experiments import DPI
 
     n_seeds = seeds if seeds is not None else (2 if tiny else DEFAULT_SEEDS)
     if n_seeds < 1:
         raise ValueError(f"seeds must be ≥ 1, got {n_seeds}")
+    if study is None:
+        from .provenance import command_line
+
+        with Study(out, jobs, fresh=not resume, progress=progress, command=command_line(None)) as own:
+            return experiment_safety(n_seeds, jobs, out, tiny, progress, scenarios, resume, detection_bound, own)
     n_jobs = jobs if jobs is not None else min(2, os.cpu_count() or 1)
     names = list(scenarios) if scenarios is not None else available_scenarios()
     folder = Path(out) / NAME
-    (folder / "runs").mkdir(parents=True, exist_ok=True)
-    kept: list[dict] = []
-    tasks = []
-    for task in _tasks(names, n_seeds, tiny, folder, detection_bound):
-        path = run_file(folder, *task[:3])
-        if resume and path.is_file():
-            record = json.loads(path.read_text())
-            if record.get("tiny") == tiny and record.get("detection_bound") == detection_bound:
-                kept.append(record)
-                continue
-        tasks.append(task)
-    if not resume:
-        for old in (folder / "runs").glob("*.json"):
-            old.unlink()
-    t0 = time.perf_counter()
-    runs = kept + run_tasks(run_one, tasks, n_jobs, NAME, progress)
+    folder.mkdir(parents=True, exist_ok=True)
+    runs = study.run(NAME, safety_runs(names, n_seeds, tiny, detection_bound), default_jobs=n_jobs)
     runs.sort(key=lambda r: (names.index(r["scenario"]), CONVENTIONS.index(r["convention"]), r["seed"]))
-    wall = time.perf_counter() - t0 + sum(r["wall_s"] for r in kept) / max(n_jobs, 1)
+    provenance = study.provenance(Path(out), jobs=n_jobs)
+    workers = n_jobs if provenance["executor"]["kind"] == "local" else len(provenance["executor"]["workers"])
     data = {"config": {"scenarios": names, "conventions": list(CONVENTIONS), "seeds": n_seeds, "tiny": tiny,
                        "detection_bound": detection_bound,
-                       "jobs": n_jobs, "wall_s": wall, "overrides": TINY_OVERRIDES if tiny else None,
+                       "jobs": workers, "wall_s": provenance["wall_s"], "overrides": TINY_OVERRIDES if tiny else None,
                        "hist_edges_m": HIST_EDGES_M.tolist(), "classes": list(CLASSES),
-                       "resumed": len(kept)},
-            "summary": summarise(runs), "runs": runs}
+                       "resumed": provenance["runs"]["cached"]},
+            "summary": summarise(runs), "runs": runs, "provenance": provenance}
     _write_runs_csv(folder / "runs.csv", runs)
     lean = {**data, "runs": [{**r, "classes": {c: {k: v for k, v in r["classes"][c].items() if k != "hist"}
                                                for c in CLASSES}} for r in runs]}  # histograms: runs/*.json
     (folder / "safety.json").write_text(json.dumps(json_ready(lean), indent=1, sort_keys=True) + "\n")
-    (folder / "summary.md").write_text(summary_table(data))
+    (folder / "summary.md").write_text(summary_table(data) + "\n".join(provenance_lines(provenance)) + "\n")
     safety_figure(data).savefig(folder / "safety.png", dpi=DPI)
     return folder
