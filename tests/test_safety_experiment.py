@@ -82,6 +82,8 @@ def test_a_resumed_experiment_reuses_the_written_runs(folder):
     experiment_safety(seeds=2, jobs=1, out=folder.parent, tiny=True, progress=False, resume=True)
     after = json.loads((folder / "safety.json").read_text())
     assert after["config"]["resumed"] == len(after["runs"]) == len(before["runs"])
+    assert after["provenance"]["runs"]["cached"] == len(after["runs"]) and before["provenance"]["runs"]["cached"] == 0
+    assert "## Provenance" in (folder / "summary.md").read_text()
     assert after["summary"]["collisions_total"] == before["summary"]["collisions_total"]
 
 

@@ -168,7 +168,7 @@ class DaskPool:
             key = f"{keys[n] if keys else 'task'}-{n}-{time.time_ns()}"  # unique: never a stale result
             futures[self.client.submit(run_remote, fn, t, key=key, pure=False, retries=self.retries)] = n
         try:
-            for future in dask_as_completed(list(futures)):
+            for future in dask_as_completed(list(futures), loop=self.client.loop):
                 n = futures[future]
                 if future.status == "error":
                     exc = future.exception()
