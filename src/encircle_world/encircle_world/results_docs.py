@@ -172,8 +172,8 @@ def block_fig7(results: Path) -> str:
         rows.append(f"| {c['name']} | {c['ref_steps']} / {r['steps']} | {num(c['ref_length_m'], '{:.2f}')} / "
                     f"{num(r['length_m'], '{:.2f}')} | {num(r['first_error_m'], '{:.4f}')} | "
                     f"{num(r['min_y_m'], '{:.2f}')} |")
-    return ("**Fig. 7** — our paths against the paper's re-simulated ones (7b's unweighted swing: the paper's "
-            "−5.14 m):\n![](../results/fig7/fig7.png)\n\n" + "\n".join(rows))
+    return ("**Fig. 7** — our paths against the paper's, as re-simulated from the original rule:\n"
+            "![](../results/fig7/fig7.png)\n\n" + "\n".join(rows))
 
 
 def block_loss(results: Path) -> str:
@@ -188,7 +188,8 @@ def block_loss(results: Path) -> str:
                     + " | ".join(pm(row[key], fmt) for key, _, fmt in LOSS_COLUMNS)
                     + f" | {100 * row['encircled_share']:.0f} % |")
     return (f"`./scripts/encircle experiment loss --seeds {d['config']['seeds']}` (`results/loss/`): harness runs\n"
-            f"of `{d['config']['scenario']}`, {d['config']['seeds']} seeds per level, mean ± std over seeds:\n"
+            f"of `{d['config']['scenario']}` ({d['runs'][0]['steps']} steps), {d['config']['seeds']} seeds per level, "
+            "mean ± std over seeds:\n"
             "![](../results/loss/loss.png)\n\n" + "\n".join(rows))
 
 
@@ -203,8 +204,8 @@ def _safety_groups(d: dict) -> dict:
 def block_safety_intro(results: Path) -> str:
     d = load(results, "safety")
     c, s = d["config"], d["summary"]
-    return (f"({s['runs']} runs, {s['robot_steps']:,} robot-steps; {c['wall_s'] / 60:.0f} min wall with "
-            f"{c['jobs']} worker process(es))").replace(",", " ")
+    steps = f"{s['robot_steps']:,}".replace(",", " ")
+    return f"({s['runs']} runs, {steps} robot-steps; {c['wall_s'] / 60:.0f} min wall with {c['jobs']} worker processes)"
 
 
 def block_safety(results: Path) -> str:
@@ -227,7 +228,8 @@ def block_safety(results: Path) -> str:
                    "{:.2f}")
 
     medians = {c: " / ".join(num(pc[c]["classes"][cls]["median_run_min_m"], "{:.2f}")
-                             for cls in ("robot_robot", "robot_obstacle", "robot_target")) for c in pc}
+                             for cls in ("robot_robot", "robot_obstacle", "robot_target"))
+               for c in d["config"]["conventions"]}
     text = (f"{headline}, under both noise conventions (per scenario in\n[`summary.md`](../results/safety/summary.md)). "
             f"The smallest clearance of any robot-step is {smallest('robot_robot')} m\nbetween robots, "
             f"{smallest('robot_obstacle')} m to an obstacle and {smallest('robot_target')} m to the target; the "
