@@ -27,7 +27,7 @@ from pathlib import Path
 
 from .provenance import PACKAGES, package_dir, repo_root
 
-BLOCK = re.compile(r"(<!-- results:(?P<name>[\w-]+) -->)(?P<body>.*?)(<!-- /results -->)", re.S)
+BLOCK = re.compile(r"(<!-- results:(?P<name>[a-z0-9-]+) -->)(?P<body>.*?)(<!-- /results -->)", re.S)
 RESULT_FILES = {"fig5": "fig5/fig5.json", "table1": "table1/table1.json", "table2": "table2/table2.json",
                 "table3": "table3/table3.json", "fig7": "fig7/fig7.json", "loss": "loss/loss.json",
                 "safety": "safety/safety.json"}
@@ -345,6 +345,7 @@ def stale_results(root: Path, results: Path) -> list[str]:
         deps = dependency_paths(name, root)
         last = _git(root, "log", "-1", "--format=%H %cs %s", "--", *deps).stdout.strip()
         last_commit, _, last_what = last.partition(" ")
+        last_what = last_what if len(last_what) <= 72 else last_what[:71] + "…"
         commit = p.get("commit")
         if not commit:
             lines.append(f"{shown}: records no commit (made before results recorded their provenance); its code "
