@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import socket
+import sys
 from pathlib import Path
 
 import pytest
@@ -141,3 +142,25 @@ def test_every_results_file_says_where_it_came_from(tmp_path):
     md = (tmp_path / "fig7" / "fig7.md").read_text()
     assert "## Provenance" in md and p["versions"]["numpy"] in md and p["command"] in md
     assert library_version("no_such_distribution_here") == "absent"
+
+
+def _die_once(marker: str) -> str:
+    """Kill this worker process the first time (as a machine lost mid-run would), answer the second."""
+    import os
+
+    if not os.path.exists(marker):
+        Path(marker).write_text("died")
+        os._exit(1)
+    return "answered"
+
+
+def test_a_run_whose_worker_dies_is_given_to_another_worker(cluster, tmp_path):
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test file
+    try:
+        with Study(tmp_path, cluster=cluster, progress=False) as study:
+            assert study.run("lost", [RunSpec(_die_once, str(tmp_path / "died"), "none", 0, "x")]) == ["answered"]
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert (tmp_path / "died").read_text() == "died"
