@@ -85,6 +85,9 @@ def test_a_cluster_address_nobody_listens_on_fails_fast_naming_the_option(tmp_pa
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--cluster" in err[0] and "no Dask scheduler answered" in err[0]
     assert not (tmp_path / "fig7").exists()
+    assert cli.main(["experiment", "fig7", "--quiet", "--out", str(tmp_path), "--cluster", "host:port"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--cluster host:port: not a scheduler address" in err[0]
 
 
 def test_runs_are_recorded_taken_back_on_a_second_call_and_made_again_with_fresh(tmp_path):

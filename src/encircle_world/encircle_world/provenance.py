@@ -60,7 +60,17 @@ def library_version(dist: str) -> str:
         found = importlib.util.find_spec(dist) is not None
     except (ImportError, ValueError):
         found = False
-    return "present (version unknown)" if found else "absent"
+    if not found:
+        return "absent"
+    try:  # a sourced ROS 2 install: the version is in the package's package.xml
+        import re
+
+        from ament_index_python.packages import get_package_share_directory
+
+        xml = (Path(get_package_share_directory(dist)) / "package.xml").read_text()
+        return re.search(r"<version>([^<]+)</version>", xml).group(1)
+    except Exception:  # noqa: BLE001 - no ament index, no package.xml: still present
+        return "present (version unknown)"
 
 
 def library_versions(names=REPORTED) -> dict[str, str]:

@@ -126,6 +126,20 @@ class ClusterError(RuntimeError):
     """The Dask cluster cannot be used (no scheduler at the address, no worker, another code version)."""
 
 
+def _check_address(address: str) -> None:
+    """Raise ClusterError unless ``address`` reads as a scheduler address (``tcp://HOST:PORT``, ``HOST:PORT``)."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+
+    try:
+        scheme, location = parse_address(address)
+        get_backend(scheme)
+        if scheme in ("tcp", "tls"):
+            parse_host_port(location, default_port=8786)
+    except (ValueError, TypeError) as err:
+        raise ClusterError(f"--cluster {address}: not a scheduler address ({err}); expected tcp://HOST:PORT") from None
+
+
 class DaskPool:
     """Run tasks on the Dask cluster whose scheduler listens at ``address`` (``tcp://host:8786``)."""
 
@@ -138,6 +152,7 @@ class DaskPool:
         except ImportError as err:
             raise ClusterError(f"--cluster needs dask[distributed] installed ({err})") from None
         self.address, self.retries = address, retries
+        _check_address(address)  # before a Client exists: a bad one would fail again when collected
         try:
             self.client = Client(address, timeout=f"{connect_timeout_s}s", set_as_default=False)
         except (OSError, TimeoutError, ValueError, TypeError) as err:
