@@ -194,3 +194,22 @@ def test_a_ros_run_records_the_same_topics_and_estimates_as_the_harness(tmp_path
     for n, i in enumerate(scenario.robot_ids):
         ros = [m.pose.pose.position for _, _, m in read_recording(out, {topics.estimate(i)})]
         np.testing.assert_allclose([(p.x, p.y) for p in ros], result.estimates_m[:, n], rtol=0, atol=1e-9)
+
+
+def test_latched_topics_are_recorded_latched_and_every_marker_array_carries_the_walls(tmp_path):
+    """``ros2 bag play`` offers what metadata.yaml says: the markers and summary stay latched,
+    and a late RViz gets the walls from whichever marker array it receives first."""
+    from rosbags.interfaces import QosDurability
+    from rosbags.rosbag2 import Reader
+
+    scenario = load_scenario("crowded", overrides={"end": {"kind": "duration", "duration_s": 0.4}})
+    run_recorded(scenario, tmp_path / "run")
+    with Reader(tmp_path / "run" / RECORDING_DIR) as reader:
+        offered = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    for topic, profiles in offered.items():
+        assert len(profiles) == 1, topic
+        latched = topic in (topics.WORLD_MARKERS, topics.WORLD_SUMMARY)
+        assert (profiles[0].durability == QosDurability.TRANSIENT_LOCAL) == latched, topic
+    walls = [sum(m.ns == "extended" for m in msg.markers)
+             for topic, _, msg in read_recording(tmp_path / "run") if topic == topics.WORLD_MARKERS]
+    assert len(walls) == 4 and all(n == len(scenario.extended_obstacles) > 0 for n in walls), walls

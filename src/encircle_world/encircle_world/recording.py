@@ -35,11 +35,13 @@ from encircle_agent.agent import Agent
 from encircle_msgs_py.codecs import CELL_STAGE_STEPS, encode_cell_stages, encode_command, encode_report
 from encircle_msgs_py.records import AgentReport, Command
 from encircle_msgs_py.scenario import Scenario
+from rclpy.qos import DurabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 
-from encircle_msgs_py import codecs, topics
+from encircle_msgs_py import codecs, qos, topics
 
 from . import markers
 from . import recording_recovery as recovery
@@ -49,10 +51,26 @@ from .run_folder import RunFolderWriteError, claim_run_dir, write_metrics, write
 from .world import World
 
 RECORDING_DIR = "recording"
-STATIC_MARKER_STEPS = 50  # the static markers (extended obstacles) ride along every this many steps
 ROBOT_OUTPUTS = ("estimate", "target_estimate", "cell", "goal", "mode", "cmd_vel")
 WORLD_TOPICS = (topics.WORLD_TRUTH, topics.WORLD_MARKERS, topics.WORLD_METRICS)
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def offered_qos(topic: str) -> Qos:
+    """Return the QoS a recorded topic is published with, for ``metadata.yaml``.
+
+    ``ros2 bag play`` offers each topic as recorded: without this it would republish the
+    latched ``/world/markers`` and ``/world/summary`` as volatile, and RViz started after the
+    first message would never see them.
+    """
+    profile = qos.LATCHED if topic in (topics.WORLD_MARKERS, topics.WORLD_SUMMARY) else (
+        qos.COMMAND if topic.endswith("/cmd_vel") else qos.WATCH)
+    durability = (QosDurability.TRANSIENT_LOCAL if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                  else QosDurability.VOLATILE)
+    forever = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)  # rmw's "infinite" as rosbag2 writes it
+    return Qos(history=QosHistory.KEEP_LAST, depth=profile.depth, reliability=QosReliability.RELIABLE,
+               durability=durability, deadline=forever, lifespan=forever, liveliness=QosLiveliness.AUTOMATIC,
+               liveliness_lease_duration=forever, avoid_ros_namespace_conventions=False)
 
 
 def ros_type_name(msg: Any) -> str:
@@ -144,7 +162,8 @@ class Recorder:
             return
         conn = self._connections.get(topic)
         if conn is None:
-            conn = self._writer.add_connection(topic, ros_type_name(msg), typestore=_TYPESTORE)
+            conn = self._writer.add_connection(topic, ros_type_name(msg), typestore=_TYPESTORE,
+                                               offered_qos_profiles=(offered_qos(topic),))
             self._connections[topic] = conn
         self._guarded(lambda: self._writer.write(conn, int(stamp_ns), codecs.serialize(msg)))
         if not self.closed:
@@ -247,7 +266,8 @@ def repair(run_dir: Path) -> recovery.Repair:
             conn = connections.get(channel.id)
             if conn is None:
                 msgtype = schema.name if schema is not None else ""
-                conn = writer.add_connection(channel.topic, msgtype, typestore=_TYPESTORE)
+                conn = writer.add_connection(channel.topic, msgtype, typestore=_TYPESTORE,
+                                             offered_qos_profiles=(offered_qos(channel.topic),))
                 connections[channel.id] = conn
             writer.write(conn, message.log_time, message.data)
         writer.close()
@@ -282,11 +302,11 @@ def world_watch(world: World, radii_m: Mapping[int, float], formation_radius_m: 
                 modes: Mapping[str, int], extended_m: Mapping[int, np.ndarray]) -> dict[str, Any]:
     """Return the world's watch messages after a step: truth, markers and metrics, stamped t_{k+1}.
 
-    The extended obstacles join the markers every ``STATIC_MARKER_STEPS`` steps from the first.
+    The extended obstacles ride in every marker array: ``/world/markers`` is latched with depth
+    1, so RViz (or ``ros2 bag play``) started at any step gets the walls with the newest array.
     """
     truth = world.truth()
     stamp = codecs.stamp_from_seconds(codecs.sim_time_s(world.step, world.dt_s))
-    static = extended_m if (world.step - 1) % STATIC_MARKER_STEPS == 0 else None
     clearance = world.last_clearance
     summary = world.metrics.summary()
     values: dict[str, object] = {
@@ -300,7 +320,7 @@ def world_watch(world: World, radii_m: Mapping[int, float], formation_radius_m: 
     return {
         topics.WORLD_TRUTH: markers.truth_poses(truth, stamp),
         topics.WORLD_MARKERS: markers.world_markers(truth, radii_m, formation_radius_m, cells_m, goals_m, stamp,
-                                                    static),
+                                                    extended_m),
         topics.WORLD_METRICS: markers.metrics_status(stamp, values, warn=bool(clearance.events)),
     }
 
