@@ -110,3 +110,23 @@ def test_the_launch_file_makes_the_same_node_commands(tmp_path):
         tail = [perform_substitutions(context, part) for part in node.cmd[1:]]
         # launch_ros appends one more --ros-args for its own remappings (none here)
         assert tail == s.command()[3:] + ["--ros-args"]
+
+
+def test_a_team_namespace_moves_the_world_and_the_robots_and_their_clock():
+    run = Path("/tmp/run")
+    specs = launcher.node_specs(run / "scenario.yaml", run, (1, 2), namespace="/team_a")
+    robot, world = specs[0], specs[-1]
+    assert robot.arguments == ("--team-namespace", "/team_a")
+    assert robot.ros_arguments()[-2:] == ["-r", "/clock:=/team_a/clock"]
+    assert world.ros_arguments()[-4:] == ["-r", "__ns:=/team_a", "-r", "/clock:=/team_a/clock"]
+    assert launcher.node_specs(run / "scenario.yaml", run, (1, 2)) == launcher.node_specs(
+        run / "scenario.yaml", run, (1, 2), namespace="/")  # the default team: no remapping at all
+    with pytest.raises(ValueError, match="namespace 'team_a'"):
+        launcher.node_specs(run / "scenario.yaml", run, (1,), namespace="team_a")
+
+
+def test_a_bad_namespace_is_refused_naming_the_option(tmp_path):
+    from encircle_world import cli
+
+    assert cli.main(["run", "--namespace", "/9lives", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert not (tmp_path / "x").exists()

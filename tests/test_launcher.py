@@ -90,7 +90,10 @@ def harness_positions():
     return run_harness(tiny_scenario(1.0)).positions_m
 
 
-@pytest.mark.parametrize("extra", [(), ("--robots-in-one-process",)], ids=["process_per_robot", "one_process"])
+# The one-process run also runs in a team namespace (the world in /team_a, robot i in
+# /team_a/robot_<i>): the same trajectories as the harness.
+@pytest.mark.parametrize("extra", [(), ("--robots-in-one-process", "--namespace", "/team_a")],
+                         ids=["process_per_robot", "one_process_in_a_namespace"])
 def test_the_launcher_runs_the_system_and_writes_the_run_folder(tmp_path, extra, harness_positions):
     command, out = launcher_command(tmp_path, 1.0, *extra)
     result = subprocess.run(command, env=launcher_env(), capture_output=True, text=True, timeout=RUN_TIMEOUT_S)

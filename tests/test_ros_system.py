@@ -146,6 +146,21 @@ class SystemRun:
     finished: bool = False
 
 
+def system_nodes(scenario, out, context, round_timeout_s: float = 2.0, command_timeout_s: float = 10.0,
+                 shared_inbox: bool = False, team: str = "/", remaps: tuple[tuple[str, str], ...] = ()):
+    """Return a run's world node and robot nodes, in team namespace ``team``, every node with ``remaps``."""
+    sim = Parameter("use_sim_time", value=True)
+    remaps = (*remaps, *((("/clock", topics.in_team(topics.CLOCK, team)),) if team != "/" else ()))
+    cli = ["--ros-args", *[a for old, new in remaps for a in ("-r", f"{old}:={new}")]] if remaps else None
+    world = WorldNode(scenario, context=context, namespace=team, cli_args=cli, parameter_overrides=[
+        sim, Parameter("out", value=str(out)), Parameter("command_timeout_s", value=command_timeout_s)])
+    robots = [RobotNode(shipped_config(scenario, i), own_inbox=not shared_inbox, context=context,
+                        namespace=topics.in_team(topics.robot_namespace(i), team), cli_args=cli,
+                        parameter_overrides=[sim, Parameter("round_timeout_s", value=round_timeout_s)])
+              for i in scenario.robot_ids]
+    return world, robots
+
+
 def run_system(scenario, out, context, with_probe: bool = True, round_timeout_s: float = 2.0,
                command_timeout_s: float = 10.0, stop_robot_at_step: int | None = None,
                shared_inbox: bool = False) -> SystemRun:
@@ -154,11 +169,8 @@ def run_system(scenario, out, context, with_probe: bool = True, round_timeout_s:
     ``shared_inbox``: the robots share one consensus subscription (``ConsensusInbox``), as in
     ``robot_node --all``.
     """
-    sim = Parameter("use_sim_time", value=True)
-    world = WorldNode(scenario, context=context, parameter_overrides=[
-        sim, Parameter("out", value=str(out)), Parameter("command_timeout_s", value=command_timeout_s)])
-    robots = [RobotNode(shipped_config(scenario, i), own_inbox=not shared_inbox, context=context, parameter_overrides=[
-        sim, Parameter("round_timeout_s", value=round_timeout_s)]) for i in scenario.robot_ids]
+    world, robots = system_nodes(scenario, out, context, round_timeout_s=round_timeout_s,
+                                 command_timeout_s=command_timeout_s, shared_inbox=shared_inbox)
     if shared_inbox:
         ConsensusInbox(robots)
     probe = Probe(scenario.robot_ids, context=context) if with_probe else None
@@ -181,7 +193,7 @@ def run_system(scenario, out, context, with_probe: bool = True, round_timeout_s:
             junk.cancel()
             for r in robots:
                 run.subscriptions[r.get_name()] = {
-                    name for name, _ in probe.get_subscriber_names_and_types_by_node(r.get_name(), "/")}
+                    name for name, _ in probe.get_subscriber_names_and_types_by_node(r.get_name(), r.get_namespace())}
                 run.own_subscriptions[r.get_name()] = {s.topic_name for s in r.subscriptions}
             spin_until(executor, lambda: False, 0.2)  # let the latched summary reach the probe
     finally:
@@ -411,5 +423,39 @@ def test_a_robot_declared_failed_rejoins_when_it_comes_back(other_domain, tmp_pa
         assert np.any(commands[rejoin["step"] + 3:] != 0.0)
     finally:
         executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+
+
+def test_two_teams_in_their_own_namespaces_share_a_domain_and_each_reproduces_the_harness(other_domain, tmp_path):
+    """A team in /team_a and one in /team_b (robots in <team>/robot_<i>, the second with its
+    consensus topic remapped) on one domain: had either heard the other's readies, commands or
+    packets (the same robot ids), its run would differ from the harness or stall."""
+    scenario = tiny_scenario(3, consensus={"method": "flooding"})
+    teams = {"/team_a": (), "/team_b": (("/team_b/radio/consensus", "/team_b/radio/packets"),)}
+    runs = {team: system_nodes(scenario, tmp_path / team.strip("/"), other_domain, team=team, remaps=remaps)
+            for team, remaps in teams.items()}
+    nodes = [n for world, robots in runs.values() for n in (world, *robots)]
+    executor = make_executor(context=other_domain)
+    try:
+        for node in nodes:
+            executor.add_node(node)
+        assert spin_until(executor, lambda: all(n.finished for n in nodes), RUN_TIMEOUT_S)
+    finally:
+        executor.shutdown()
+    try:
+        harness = run_harness(scenario)
+        for team, (world, robots) in runs.items():
+            assert world.get_namespace() == team
+            assert {r.get_namespace() for r in robots} == {f"{team}/robot_{i}" for i in scenario.robot_ids}
+            ros = world.trajectories()
+            np.testing.assert_array_equal(ros["commands"], harness.commands)
+            np.testing.assert_allclose(ros["positions_m"], harness.positions_m, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(ros["estimates_m"], harness.estimates_m, rtol=0, atol=1e-9)
+        published = {name for name, _ in runs["/team_b"][1][0].get_publisher_names_and_types_by_node(
+            "robot_1", "/team_b/robot_1")}
+        assert {"/team_b/robot_1/cmd_vel", "/team_b/radio/packets"} <= published, published
+        assert not any(name.startswith("/team_a") for name in published)
+    finally:
         for node in nodes:
             node.destroy_node()

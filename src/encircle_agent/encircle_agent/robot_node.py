@@ -190,8 +190,13 @@ class RobotNode(Node):
     def __init__(self, config: RobotConfig, own_inbox: bool = True, **node_kwargs) -> None:
         """``own_inbox=False``: no own consensus subscription; a ``ConsensusInbox`` feeds this node."""
         robot_id = config.robot_id
+        node_kwargs.setdefault("namespace", topics.robot_namespace(robot_id))
         super().__init__(f"{topics.ROBOT_PREFIX}{robot_id}", **node_kwargs)
         self.robot_id = robot_id
+        # Its own topics are relative to its namespace; the shared ones live in its team's, the
+        # parent of its namespace (``-r __ns:=/team_a/robot_1`` moves both).
+        self.team_namespace = topics.team_of(self.get_namespace())
+        self.consensus_topic = topics.in_team(topics.RADIO_CONSENSUS, self.team_namespace)
         self.declare_parameter("robot_id", robot_id)
         self.round_timeout_s = declare_float(self, "round_timeout_s", ROUND_TIMEOUT_S)
         self.world_timeout_s = declare_float(self, "world_timeout_s", WORLD_TIMEOUT_S)
@@ -209,31 +214,32 @@ class RobotNode(Node):
         self._encode_packet = (codecs.serialize_flood_packet if self.agent.flooding
                                else codecs.serialize_consensus_packet)
 
-        me = robot_id
-        self._consensus_pub = self.create_publisher(Float64MultiArray, topics.RADIO_CONSENSUS,
+        own = topics.OWN_TOPICS
+        self._consensus_pub = self.create_publisher(Float64MultiArray, self.consensus_topic,
                                                     consensus_qos(config))
-        self._cmd_pub = self.create_publisher(TwistStamped, topics.cmd_vel(me), qos.COMMAND)
-        self._estimate_pub = self.create_publisher(PoseWithCovarianceStamped, topics.estimate(me), qos.WATCH)
-        self._target_pub = self.create_publisher(PoseWithCovarianceStamped, topics.target_estimate(me), qos.WATCH)
-        self._goal_pub = self.create_publisher(PointStamped, topics.goal(me), qos.WATCH)
-        self._cell_pub = self.create_publisher(PolygonStamped, topics.cell(me), qos.WATCH)
-        self._mode_pub = self.create_publisher(String, topics.mode(me), qos.WATCH)
-        self._stages_pub = self.create_publisher(MarkerArray, topics.cell_stages(me), qos.WATCH)
+        self._cmd_pub = self.create_publisher(TwistStamped, own["cmd_vel"], qos.COMMAND)
+        self._estimate_pub = self.create_publisher(PoseWithCovarianceStamped, own["estimate"], qos.WATCH)
+        self._target_pub = self.create_publisher(PoseWithCovarianceStamped, own["target_estimate"], qos.WATCH)
+        self._goal_pub = self.create_publisher(PointStamped, own["goal"], qos.WATCH)
+        self._cell_pub = self.create_publisher(PolygonStamped, own["cell"], qos.WATCH)
+        self._mode_pub = self.create_publisher(String, own["mode"], qos.WATCH)
+        self._stages_pub = self.create_publisher(MarkerArray, own["cell_stages"], qos.WATCH)
         self._tf_type = tf_message_type()  # None without tf2_msgs (the PyPI wheels): no TF then
         self._tf_pub = None if self._tf_type is None else self.create_publisher(self._tf_type, topics.TF, qos.TF)
-        self._ready_pub = self.create_publisher(Header, topics.ROBOT_READY, qos.READY(len(self.roster)))
-        self._gps_sub = self.create_subscription(PoseWithCovarianceStamped, topics.gps(me), self._on_gps,
+        self._ready_pub = self.create_publisher(Header, topics.in_team(topics.ROBOT_READY, self.team_namespace), qos.READY(len(self.roster)))
+        self._gps_sub = self.create_subscription(PoseWithCovarianceStamped, own["gps"], self._on_gps,
                                                  qos.SENSOR)
-        self._detections_sub = self.create_subscription(DiagnosticArray, topics.detections(me),
+        self._detections_sub = self.create_subscription(DiagnosticArray, own["detections"],
                                                         self._on_detections, qos.SENSOR)
-        self._reception_sub = self.create_subscription(DiagnosticArray, topics.reception(me), self._on_reception,
+        self._reception_sub = self.create_subscription(DiagnosticArray, own["reception"], self._on_reception,
                                                        qos.SENSOR)
         self._consensus_sub: Subscription | None = None
         self._shared_inbox = not own_inbox
         if own_inbox:
-            self._consensus_sub = self.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS,
+            self._consensus_sub = self.create_subscription(Float64MultiArray, self.consensus_topic,
                                                            self._on_packet, consensus_qos(config), raw=True)
-        self._shutdown_sub = self.create_subscription(Header, topics.ROBOTS_SHUTDOWN, self._on_shutdown,
+        self._shutdown_sub = self.create_subscription(Header, topics.in_team(topics.ROBOTS_SHUTDOWN, self.team_namespace),
+                                                      self._on_shutdown,
                                                       qos.LATCHED_ORDER)
 
         self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
@@ -267,7 +273,7 @@ class RobotNode(Node):
         self.agent.clock = self._clock
         self.radio.clock = self._clock
         self._timer = self.create_timer(TICK_S, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.get_logger().info(f"robot {me} up: mission {config.mission.name!r}, "
+        self.get_logger().info(f"robot {robot_id} up: mission {config.mission.name!r}, "
                                f"{len(self.roster)} robots; waiting for peers and the world")
 
     # -- inputs -----------------------------------------------------------------------------------
@@ -494,8 +500,10 @@ class RobotNode(Node):
 
     def _robots_discovered(self) -> set[int]:
         """Return the roster's robot nodes that DDS discovery shows (this one included)."""
-        names = {name for name, _ in self.get_node_names_and_namespaces()}
-        return {i for i in self.roster if f"{topics.ROBOT_PREFIX}{i}" in names} | {self.robot_id}
+        nodes = set(self.get_node_names_and_namespaces())
+        return {i for i in self.roster
+                if (f"{topics.ROBOT_PREFIX}{i}", topics.in_team(topics.robot_namespace(i), self.team_namespace))
+                in nodes} | {self.robot_id}
 
     def _matched(self) -> bool:
         # Before a run: every robot of the roster. A process joining a run in progress matches
@@ -505,7 +513,7 @@ class RobotNode(Node):
         if self._consensus_sub is None:
             return False
         # One subscription per robot, or (shared inbox) per process: then every one in the graph.
-        readers = max(1, self.count_subscribers(topics.RADIO_CONSENSUS)) if self._shared_inbox else n
+        readers = max(1, self.count_subscribers(self.consensus_topic)) if self._shared_inbox else n
         return (self._consensus_pub.get_subscription_count() >= readers
                 and publisher_count(self, self._consensus_sub) >= n
                 and self._cmd_pub.get_subscription_count() >= 1
@@ -563,7 +571,7 @@ class ConsensusInbox:
     def __init__(self, nodes: list[RobotNode]) -> None:
         self.nodes = list(nodes)
         host = self.nodes[0]
-        self.subscription = host.create_subscription(Float64MultiArray, topics.RADIO_CONSENSUS, self._on_packet,
+        self.subscription = host.create_subscription(Float64MultiArray, host.consensus_topic, self._on_packet,
                                                      consensus_qos(host.config), raw=True)
         for node in self.nodes:
             node._consensus_sub = self.subscription
@@ -620,8 +628,11 @@ def read_configs(config: str, robot_id: int, scenario: str, seed: int, all_robot
     return list(configs_from_scenario(scenario, seed=None if seed < 0 else seed, robot_ids=ids).values())
 
 
-def _make_nodes(all_robots: bool, some: str = "") -> list[RobotNode]:
-    """Read config / robot_id / scenario / seed once, then create one node (one per robot with --all or --ids)."""
+def _make_nodes(all_robots: bool, some: str = "", team: str = "/") -> list[RobotNode]:
+    """Read config / robot_id / scenario / seed once, then create one node (one per robot with --all or --ids).
+
+    ``team``: the team namespace; robot i's node is created in ``<team>/robot_<i>``.
+    """
     boot = Node("robot_node", start_parameter_services=False, enable_rosout=False)
     try:
         config = str(boot.declare_parameter("config", "").value)
@@ -631,9 +642,13 @@ def _make_nodes(all_robots: bool, some: str = "") -> list[RobotNode]:
     finally:
         boot.destroy_node()
     configs = read_configs(config, robot_id, path, seed, all_robots, some)
+
+    def namespace(c: RobotConfig) -> str:
+        return topics.in_team(topics.robot_namespace(c.robot_id), team)
+
     if len(configs) == 1:
-        return [RobotNode(configs[0])]
-    nodes = [RobotNode(c, own_inbox=False) for c in configs]
+        return [RobotNode(configs[0], namespace=namespace(configs[0]))]
+    nodes = [RobotNode(c, own_inbox=False, namespace=namespace(c)) for c in configs]
     ConsensusInbox(nodes)
     return nodes
 
@@ -644,14 +659,21 @@ def main(args: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="robot_node", description=__doc__.splitlines()[0])
     parser.add_argument("--all", action="store_true", help="host every robot of the scenario in this process")
     parser.add_argument("--ids", default="", help="host these robots (comma-separated ids) in this process")
+    parser.add_argument("--team-namespace", default="/", metavar="NS",
+                        help="the team's namespace: robot i in NS/robot_<i>, the shared topics under NS (default /)")
     options = parser.parse_args(remove_ros_args(argv)[1:])
+    try:
+        topics.check_namespace(options.team_namespace)
+    except ValueError as err:
+        print(f"robot_node: --team-namespace: {err}", file=sys.stderr)
+        return 2
     stop = StopRequest().install()
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[RobotNode] = []
     executor = None
     code = 0
     try:
-        nodes = _make_nodes(options.all, options.ids)
+        nodes = _make_nodes(options.all, options.ids, options.team_namespace)
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)

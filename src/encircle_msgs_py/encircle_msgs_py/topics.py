@@ -1,7 +1,12 @@
 """Topic names and frame ids of the encircle system (pure Python, no ROS import).
 
 Per-robot topics live under the namespace ``/robot_<id>``; shared topics under ``/radio``,
-``/world`` and ``/robots``. Frames follow REP 103/105: ``map`` for the world and
+``/world`` and ``/robots``. Those are the names in the default team namespace ``/``: a team
+run in namespace ``/team_a`` (``encircle run --namespace /team_a``) has its world in
+``/team_a``, robot i in ``/team_a/robot_<i>`` and every shared topic under ``/team_a``
+(``in_team``). A robot node uses relative names for its own topics (``OWN_TOPICS``), so
+``--ros-args -r __ns:=...`` and remappings move it, and finds its team as the parent of its
+namespace (``team_of``). Frames follow REP 103/105: ``map`` for the world and
 ``robot_<id>/base_link`` for a robot's body (x forward, y left). The message type of every
 topic is given in ``codecs.py`` and its QoS profile in ``qos.py``.
 """
@@ -23,6 +28,38 @@ WORLD_SUMMARY = "/world/summary"  # the final metrics.json text (latched)
 TF = "/tf"  # map → robot_<i>/base_link from each robot's own estimate, where tf2_msgs is installed
 
 MAP_FRAME = "map"
+
+# A robot's own topics, relative to its namespace (``/robot_<i>`` by default).
+OWN_TOPICS = {"gps": "gps", "detections": "detections", "reception": "radio_reception", "cmd_vel": "cmd_vel",
+              "estimate": "estimate", "target_estimate": "target_estimate", "goal": "goal", "cell": "cell",
+              "mode": "mode", "cell_stages": "cell_stages"}
+
+_NAMESPACE = re.compile(r"^/$|^(/[A-Za-z][A-Za-z0-9_]*)+$")
+
+
+def check_namespace(namespace: str) -> str:
+    """Return an absolute ROS namespace as given (``/`` or ``/a/b``); raise ValueError naming what is allowed."""
+    if not isinstance(namespace, str) or not _NAMESPACE.match(namespace) or "__" in namespace:
+        raise ValueError(f"namespace {namespace!r}: expected '/' or an absolute name such as /team_a "
+                         "(tokens of letters, digits and single underscores, each starting with a letter)")
+    return namespace
+
+
+def in_team(name: str, team_namespace: str = "/") -> str:
+    """Return a default-namespace topic name (``/radio/consensus``) in a team namespace (``/team_a/radio/consensus``)."""
+    team = check_namespace(team_namespace)
+    return name if team == "/" else f"{team}{name}"
+
+
+def relative(name: str) -> str:
+    """Return a default-namespace name relative to a node's namespace (``/world/truth`` → ``world/truth``)."""
+    return name.lstrip("/")
+
+
+def team_of(robot_namespace_: str) -> str:
+    """Return the team namespace of a robot node's namespace: its parent (``/team_a/robot_1`` → ``/team_a``)."""
+    parent = robot_namespace_.rstrip("/").rsplit("/", 1)[0]
+    return parent or "/"
 
 ROBOT_PREFIX = "robot_"
 

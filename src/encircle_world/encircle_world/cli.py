@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="ros mode: a robot exits after S s without input from the world (default 30)")
     run.add_argument("--round-timeout", type=float, metavar="S",
                      help="ros mode: a robot re-sends a consensus round after S s, gives up after 2 S (default 2)")
+    run.add_argument("--namespace", metavar="NS",
+                     help="ros mode: the team namespace: the world in NS, robot i in NS/robot_<i>, the shared "
+                          "topics under NS, so several runs share a ROS domain (default /)")
     run.add_argument("--only", choices=("world", "robots"),
                      help="ros mode, across machines: start only the world, or only robots, on this host "
                           "(needs ROS_DOMAIN_ID; see README, Running across machines)")
@@ -208,7 +211,7 @@ def _load(args: argparse.Namespace):
 
 
 ROS_ONLY_OPTIONS = ("robots_in_one_process", "realtime", "respawn", "respawn_delay", "command_timeout",
-                    "world_timeout", "round_timeout", "only", "robot_ids")
+                    "world_timeout", "round_timeout", "only", "robot_ids", "namespace")
 
 
 def _option_problem(args: argparse.Namespace) -> str:
@@ -259,7 +262,8 @@ def _run_in(args: argparse.Namespace, scenario, run_dir: Path) -> int:
         code = run_ros(scenario, run_dir, robots_in_one_process=args.robots_in_one_process,
                        realtime=args.realtime, quiet=args.quiet, respawn=args.respawn,
                        respawn_delay_s=args.respawn_delay, world_params=world_params, robot_params=robot_params,
-                       only=args.only, robot_ids=args.robot_ids, force=args.force)
+                       only=args.only, robot_ids=args.robot_ids, force=args.force,
+                       namespace=args.namespace or "/")
         if args.report and code != 130:
             code = max(code, _report(Path(run_dir).resolve(), None, True))
         return code

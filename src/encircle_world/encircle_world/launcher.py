@@ -58,6 +58,8 @@ from typing import IO
 from encircle_msgs_py.robot_config import CONFIG_FOLDER, config_path, write_robot_configs
 from encircle_msgs_py.scenario import Scenario
 
+from encircle_msgs_py import topics
+
 from . import progress as progress_bar
 from .metrics import MetricsRecorder
 from .run_folder import claim_run_dir, metrics_table, write_metrics, write_scenario
@@ -151,10 +153,11 @@ class NodeSpec:
     module: str
     arguments: tuple[str, ...]
     parameters: tuple[tuple[str, str | int | float | bool], ...]
+    remaps: tuple[tuple[str, str], ...] = ()
 
     def ros_arguments(self) -> list[str]:
-        """Return the parameters as ROS arguments: ``-p name:=value ...``."""
-        return _params(dict(self.parameters))
+        """Return the parameters and remappings as ROS arguments: ``-p name:=value ... -r from:=to ...``."""
+        return _params(dict(self.parameters)) + [a for old, new in self.remaps for a in ("-r", f"{old}:={new}")]
 
     def command(self) -> list[str]:
         """Return the node's command line with this interpreter."""
@@ -166,50 +169,60 @@ def _param_items(base: Mapping[str, object], more: Mapping[str, object] | None) 
     return tuple((k, str(v) if isinstance(v, Path) else v) for k, v in merged.items())
 
 
+def _team_remaps(namespace: str) -> tuple[tuple[str, str], ...]:
+    """Return the remappings of a node in a team namespace: sim time from the team's own clock."""
+    return () if namespace == "/" else (("/clock", topics.in_team(topics.CLOCK, namespace)),)
+
+
 def world_spec(scenario_path: Path, run_dir: Path, realtime: bool = False,
-               params: Mapping[str, object] | None = None, progress: bool = True) -> NodeSpec:
-    """Return the world node (``params``: more node parameters, e.g. command_timeout_s)."""
+               params: Mapping[str, object] | None = None, progress: bool = True, namespace: str = "/") -> NodeSpec:
+    """Return the world node (``params``: more node parameters, e.g. command_timeout_s), in ``namespace``."""
     base = {"scenario": scenario_path, "out": run_dir, "use_sim_time": True, "progress": progress,
             "realtime": realtime}
+    remaps = () if namespace == "/" else (("__ns", namespace), *_team_remaps(namespace))
     return NodeSpec("world", "encircle_world", "world_node", "encircle_world.world_node", (),
-                    _param_items(base, params))
+                    _param_items(base, params), remaps)
 
 
 def robot_spec(configs: Path, robot_id: int | None, params: Mapping[str, object] | None = None,
-               ids: Sequence[int] | None = None) -> NodeSpec:
+               ids: Sequence[int] | None = None, namespace: str = "/") -> NodeSpec:
     """Return one robot node, or (``robot_id`` None) every robot (or ``ids``) in one process.
 
     ``configs``: the folder of the robots' config files (``write_robot_configs``): a robot
     node gets its own file (or, hosting several, the folder), never the scenario.
+    ``namespace``: the team's; robot i's node lives in ``<namespace>/robot_<i>``.
     """
     which = () if robot_id is not None else (("--ids", ",".join(str(i) for i in ids)) if ids else ("--all",))
+    which += () if namespace == "/" else ("--team-namespace", namespace)
     config = configs if robot_id is None else config_path(configs, robot_id)
     base = {"config": config, "use_sim_time": True}
     return NodeSpec("robots" if robot_id is None else f"robot_{robot_id}", "encircle_agent", "robot_node",
-                    "encircle_agent.robot_node", which, _param_items(base, params))
+                    "encircle_agent.robot_node", which, _param_items(base, params), _team_remaps(namespace))
 
 
 def node_specs(scenario_path: Path, run_dir: Path, ids: Sequence[int], *, with_world: bool = True,
                with_robots: bool = True, robots_in_one_process: bool = False, realtime: bool = False,
                progress: bool = True, world_params: Mapping[str, object] | None = None,
-               robot_params: Mapping[str, object] | None = None) -> list[NodeSpec]:
+               robot_params: Mapping[str, object] | None = None, namespace: str = "/") -> list[NodeSpec]:
     """Return a run's nodes in start order: the robots (one per robot, or one for all), then the world.
 
     The one list behind ``run_ros`` and the ROS 2 launch file, so both start the same nodes.
+    ``namespace``: the team namespace of the run (``topics.in_team``).
     """
+    topics.check_namespace(namespace)
     specs: list[NodeSpec] = []
     configs = run_dir / CONFIG_FOLDER  # written by the caller (write_robot_configs)
     if with_robots and robots_in_one_process:
-        specs.append(robot_spec(configs, None, robot_params, ids))
+        specs.append(robot_spec(configs, None, robot_params, ids, namespace))
     elif with_robots:
-        specs += [robot_spec(configs, i, robot_params) for i in ids]
+        specs += [robot_spec(configs, i, robot_params, namespace=namespace) for i in ids]
     if with_world:
-        specs.append(world_spec(scenario_path, run_dir, realtime, world_params, progress))
+        specs.append(world_spec(scenario_path, run_dir, realtime, world_params, progress, namespace))
     return specs
 
 
 def launch_plan(scenario: str = "default", seed: int | None = None, robots: int | None = None,
-                out: Path | str | None = None) -> tuple[Path, list[NodeSpec]]:
+                out: Path | str | None = None, namespace: str = "/") -> tuple[Path, list[NodeSpec]]:
     """Resolve ``encircle run``'s ``--scenario/--seed/--robots/--out``, write the run's ``scenario.yaml``
     and return (run folder, its nodes): what ``launch/encircle.launch.py`` starts.
 
@@ -230,7 +243,12 @@ def launch_plan(scenario: str = "default", seed: int | None = None, robots: int 
     run_dir = (Path(out) if out else default_run_dir(resolved)).resolve()
     write_scenario(run_dir, resolved)
     write_robot_configs(resolved, run_dir / CONFIG_FOLDER, resolved.robot_ids)
-    return run_dir, node_specs(run_dir / "scenario.yaml", run_dir, resolved.robot_ids, progress=False)
+    try:
+        topics.check_namespace(namespace)
+    except ValueError as err:
+        raise ScenarioError([f"namespace: {err}"]) from None
+    return run_dir, node_specs(run_dir / "scenario.yaml", run_dir, resolved.robot_ids, progress=False,
+                               namespace=namespace)
 
 
 def world_command(scenario_path: Path, run_dir: Path, realtime: bool = False,
@@ -360,7 +378,8 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
             realtime: bool = False, quiet: bool = False, respawn: bool = False,
             respawn_delay_s: float = 0.0, world_params: Mapping[str, object] | None = None,
             robot_params: Mapping[str, object] | None = None,
-            only: str | None = None, robot_ids: Sequence[int] | None = None, force: bool = False) -> int:
+            only: str | None = None, robot_ids: Sequence[int] | None = None, force: bool = False,
+            namespace: str = "/") -> int:
     """Run ``scenario`` as a ROS 2 system (one process per node) and return the exit status (``EXIT_*``).
 
     ``respawn``: start a robot process again when it dies during the run (it rejoins),
@@ -370,8 +389,15 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     ``only``: start just the world (``"world"``) or just robots (``"robots"``) on this host;
     ``robot_ids``: which robots this host starts (default every robot of the scenario);
     ``force``: replace the contents of an earlier run's folder (``run_folder.claim_run_dir``;
-    without it a non-empty ``run_dir`` raises ``RunFolderError`` before anything is written).
+    without it a non-empty ``run_dir`` raises ``RunFolderError`` before anything is written);
+    ``namespace``: the team namespace (the world in it, robot i in ``<namespace>/robot_<i>``), so
+    several runs share a ROS domain without hearing each other.
     """
+    try:
+        topics.check_namespace(namespace)
+    except ValueError as err:
+        print(f"encircle: --namespace: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if only is not None and only not in ONLY:
         raise ValueError(f"only must be one of {ONLY}, got {only!r}")
     if not respawn_delay_s >= 0.0:  # also NaN
@@ -416,7 +442,7 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
     try:
         for spec in node_specs(scenario_path, run_dir, ids, with_world=with_world, with_robots=with_robots,
                                robots_in_one_process=robots_in_one_process, realtime=realtime,
-                               world_params=world_params, robot_params=robot_params):
+                               world_params=world_params, robot_params=robot_params, namespace=namespace):
             with _held_signals():
                 child = _start(spec.name, spec.command(), env, logs, pipe_stdout=spec.name == "world")
                 if spec.name == "world":

@@ -132,33 +132,35 @@ class WorldNode(Node):
         self._mode_counts: Counter[int] = Counter()
         self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
 
-        self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.SENSOR)
-        self._gps_pub = {i: self.create_publisher(PoseWithCovarianceStamped, topics.gps(i), qos.SENSOR)
+        # Every name relative: the world lives in its team's namespace (``-r __ns:=/team_a``; default /).
+        here = topics.relative
+        self._clock_pub = self.create_publisher(ClockMsg, here(topics.CLOCK), qos.SENSOR)
+        self._gps_pub = {i: self.create_publisher(PoseWithCovarianceStamped, here(topics.gps(i)), qos.SENSOR)
                          for i in self.ids}
-        self._detections_pub = {i: self.create_publisher(DiagnosticArray, topics.detections(i), qos.SENSOR)
+        self._detections_pub = {i: self.create_publisher(DiagnosticArray, here(topics.detections(i)), qos.SENSOR)
                                 for i in self.ids}
-        self._links_pub = self.create_publisher(DiagnosticArray, topics.RADIO_LINKS, qos.SENSOR)
-        self._reception_pub = {i: self.create_publisher(DiagnosticArray, topics.reception(i), qos.SENSOR)
+        self._links_pub = self.create_publisher(DiagnosticArray, here(topics.RADIO_LINKS), qos.SENSOR)
+        self._reception_pub = {i: self.create_publisher(DiagnosticArray, here(topics.reception(i)), qos.SENSOR)
                                for i in self.ids}
-        self._step_pub = self.create_publisher(Header, topics.WORLD_STEP, qos.STEP)
-        self._truth_pub = self.create_publisher(PoseArray, topics.WORLD_TRUTH, qos.WATCH)
-        self._markers_pub = self.create_publisher(MarkerArray, topics.WORLD_MARKERS, qos.LATCHED)
-        self._metrics_pub = self.create_publisher(DiagnosticArray, topics.WORLD_METRICS, qos.WATCH)
-        self._summary_pub = self.create_publisher(String, topics.WORLD_SUMMARY, qos.LATCHED)
-        self._shutdown_pub = self.create_publisher(Header, topics.ROBOTS_SHUTDOWN, qos.LATCHED)
-        self._ready_sub = self.create_subscription(Header, topics.ROBOT_READY, self._on_ready, qos.READY(n))
-        self._cmd_sub = {i: self.create_subscription(TwistStamped, topics.cmd_vel(i),
+        self._step_pub = self.create_publisher(Header, here(topics.WORLD_STEP), qos.STEP)
+        self._truth_pub = self.create_publisher(PoseArray, here(topics.WORLD_TRUTH), qos.WATCH)
+        self._markers_pub = self.create_publisher(MarkerArray, here(topics.WORLD_MARKERS), qos.LATCHED)
+        self._metrics_pub = self.create_publisher(DiagnosticArray, here(topics.WORLD_METRICS), qos.WATCH)
+        self._summary_pub = self.create_publisher(String, here(topics.WORLD_SUMMARY), qos.LATCHED)
+        self._shutdown_pub = self.create_publisher(Header, here(topics.ROBOTS_SHUTDOWN), qos.LATCHED)
+        self._ready_sub = self.create_subscription(Header, here(topics.ROBOT_READY), self._on_ready, qos.READY(n))
+        self._cmd_sub = {i: self.create_subscription(TwistStamped, here(topics.cmd_vel(i)),
                                                      lambda m, i=i: self._on_command(i, m), qos.COMMAND)
                          for i in self.ids}
         for i in self.ids:
-            self.create_subscription(PoseWithCovarianceStamped, topics.estimate(i),
+            self.create_subscription(PoseWithCovarianceStamped, here(topics.estimate(i)),
                                      lambda m, i=i: self._on_estimate(i, m), qos.WATCH)
-            self.create_subscription(PoseWithCovarianceStamped, topics.target_estimate(i),
+            self.create_subscription(PoseWithCovarianceStamped, here(topics.target_estimate(i)),
                                      lambda m, i=i: self._on_target_estimate(i, m), qos.WATCH)
-            self.create_subscription(PointStamped, topics.goal(i), lambda m, i=i: self._on_goal(i, m), qos.WATCH)
-            self.create_subscription(PolygonStamped, topics.cell(i), lambda m, i=i: self._on_cell(i, m), qos.WATCH)
-            self.create_subscription(String, topics.mode(i), lambda m, i=i: self._on_mode(i, m), qos.WATCH)
-            self.create_subscription(MarkerArray, topics.cell_stages(i), lambda m, i=i: self._on_cell_stages(i, m),
+            self.create_subscription(PointStamped, here(topics.goal(i)), lambda m, i=i: self._on_goal(i, m), qos.WATCH)
+            self.create_subscription(PolygonStamped, here(topics.cell(i)), lambda m, i=i: self._on_cell(i, m), qos.WATCH)
+            self.create_subscription(String, here(topics.mode(i)), lambda m, i=i: self._on_mode(i, m), qos.WATCH)
+            self.create_subscription(MarkerArray, here(topics.cell_stages(i)), lambda m, i=i: self._on_cell_stages(i, m),
                                      qos.WATCH)
 
         self._state = WAITING

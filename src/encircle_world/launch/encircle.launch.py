@@ -2,7 +2,7 @@
 
 Arguments as ``encircle run``'s options: ``scenario`` (a shipped name or a path, default
 ``default``), ``seed``, ``robots`` (keep the first N), ``out`` (the run folder, default
-``runs/<time>-<scenario>-s<seed>``). The nodes are ``encircle_world.launcher.node_specs``, the
+``runs/<time>-<scenario>-s<seed>``), ``namespace`` (the team namespace, default ``/``). The nodes are ``encircle_world.launcher.node_specs``, the
 list ``encircle run --mode ros`` starts too. Unlike ``encircle run`` this leaves
 ``ROS_DOMAIN_ID`` and the discovery range as the shell has them, shows no progress bar and
 prints no metrics table: the run folder holds them.
@@ -21,6 +21,7 @@ ARGUMENTS = {
     "seed": ("", "override the scenario's seed (empty: the scenario's own)"),
     "robots": ("", "keep only the first N robots (empty: all)"),
     "out": ("", "run folder (empty: runs/<time>-<scenario>-s<seed>)"),
+    "namespace": ("/", "team namespace: the world in it, robot i in <namespace>/robot_<i>"),
 }
 
 
@@ -48,7 +49,8 @@ def _optional_int(context, name: str) -> int | None:
 
 def _nodes(context, *args, **kwargs) -> list[Node]:
     _, specs = launch_plan(LaunchConfiguration("scenario").perform(context), _optional_int(context, "seed"),
-                           _optional_int(context, "robots"), LaunchConfiguration("out").perform(context) or None)
+                           _optional_int(context, "robots"), LaunchConfiguration("out").perform(context) or None,
+                           LaunchConfiguration("namespace").perform(context) or "/")
     return [ros_node(spec) for spec in specs]
 
 
