@@ -21,6 +21,7 @@ PYTHON_KEYS = {
 }
 
 ROS_PACKAGES = {  # import name (= package and key) → the Jazzy repository that releases it
+    "ament_index_python": "ament_index",
     "builtin_interfaces": "rcl_interfaces",
     "diagnostic_msgs": "common_interfaces",
     "geometry_msgs": "common_interfaces",
