@@ -40,11 +40,12 @@ from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell, 
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_velocity
 from .ekf import command_input, make_estimator
-from .evade import VELOCITY_WINDOW_STEPS, EvadeParams, check_command, mover_velocity
+from .evade import EvadeParams, check_command
 from .flooding import FloodingConsensus
-from .outlines import OutlineTracker
+from .outlines import BoundaryMemory
 from .planner import Planner
 from .relative import project_detection, project_points, rotation
+from .tracking import MoverFit, ObstacleTracker
 
 STAGES: tuple[str, ...] = ("ekf", "consensus", "cell", "planning", "control")
 """The stages of ``Agent.stage_s``: wall seconds spent in each during the current step."""
@@ -77,8 +78,8 @@ class Agent:
             FloodingConsensus(robot_id, self.roster, scenario.consensus) if self.flooding
             else WlsConsensus(robot_id, self.roster, scenario.consensus))
         self._target_speed_mps = scenario.target.speed_mps
-        self._obstacle_speeds = {o.id: (o.speed_mps if o.motion != "static" else 0.0)
-                                 for o in scenario.punctual_obstacles}
+        # The design bound on a punctual obstacle's speed (what the robot may assume, not what it is).
+        self._obstacle_max_speed_mps = scenario.design.assumed_obstacle_max_speed_mps
         m = scenario.map
         closing = scenario.cell.closing_radius_m or self.spec.camera_range_m / 2.0
         self._cell_params = CellParams(
@@ -133,14 +134,15 @@ class Agent:
         self.last_command: Command | None = None
         self._estimate_rng = entity_rng(self.scenario.seed, "estimate_motion", self.robot_id)
         heading_drift = float(self._drift_full[2, 2]) if self.unicycle else 0.0
-        self._outlines = OutlineTracker(self.unicycle, self.scenario.cell.outline_memory_steps,
+        self._outlines = BoundaryMemory(self.unicycle, self.scenario.cell.outline_memory_steps,
                                         self._drift_full[:2, :2], heading_drift)
-        # id → z, C (for the cell), top speed, σ of z in the map frame (for the velocity fit)
-        self._moving_obstacles: dict[int, tuple[np.ndarray, np.ndarray, float, float]] = {}
-        # Movers' recent estimates, for their velocities: (kind, id) → [(step, z)], the last
-        # VELOCITY_WINDOW_STEPS steps they were followed without a break; and this step's fit.
-        self._mover_tracks: dict[tuple[str, int], list[tuple[int, np.ndarray]]] = {}
-        self._mover_velocities: dict[tuple[str, int], np.ndarray] = {}
+        self._tracker = ObstacleTracker(self.unicycle, self.dt_s, self._obstacle_max_speed_mps,
+                                        self._drift_full[:2, :2], heading_drift)
+        # Obstacles seen moving this step, by the robot's own track label: z, C (map frame) and
+        # the velocity in the map frame (for the evasion check).
+        self._moving_obstacles: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._target_fit = MoverFit(self.dt_s)  # the target's velocity from its fused estimates
+        self.dropped: list[str] = []  # this step's detections and stretches left out, and why
         self.step = -1
         self.stamp_s = 0.0
         self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -185,7 +187,9 @@ class Agent:
             if self.scenario.noise.process_noise_on == "estimate":  # REFERENCE §4.2
                 disturbance = sample_gaussian(self._estimate_rng, self.noise.process)
             self.estimator.predict(self.last_command, self.dt_s, disturbance)
-            self._outlines.move(command_input(self.spec.dynamics, self.last_command, self.dt_s))
+            u = command_input(self.spec.dynamics, self.last_command, self.dt_s)
+            self._outlines.move(u)
+            self._tracker.move(u)
         if gps is not None and self.estimator.is_finite():
             self.estimator.update_gps(gps)
         self._fault = self._check_estimator(gps)
@@ -199,38 +203,42 @@ class Agent:
         self._moving_obstacles = {}
         self._obstacle_generators = []
         self._obstacle_shapes = []
+        self.dropped = [] if detections is None else [f"stretch dropped by the decoder: {r}" for r in detections.dropped]
         lost = bool(self._fault) and not self.estimator.is_finite()
+        own_frame = "body" if self.unicycle else "map"
+        obstacles: list[Detection] = []
         for det in detections.items if detections is not None and not lost else ():
+            if det.frame != own_frame:
+                self.dropped.append(f"{det.kind} detection in frame {det.frame!r}, not this robot's {own_frame!r}")
+                continue
             z, c = project_detection(det, position, heading, cov)
             if not (np.all(np.isfinite(z)) and np.all(np.isfinite(c))):
-                continue  # a detection that is not a number tells nothing
+                self.dropped.append(f"{det.kind} detection not a number")
+                continue
             if det.kind == "obstacle":
-                speed = self._obstacle_speeds.get(det.entity_id, 0.0)
-                sigma = _sigma(c)  # z's error in the map frame, x̂'s included
-                relative = self._cell_params.obstacle_uncertainty_m is not None
-                if relative:  # cell.obstacle_margin: relative, as the outlines (see _seen_from_here)
-                    c = self._seen_from_here(det.covariance_m2, det.frame, heading)
-                self._obstacle_generators.append(
-                    Generator(z, c, "obstacle", max_step_m=speed * self.dt_s, relative=relative))
-                if speed > 0.0:
-                    self._moving_obstacles[det.entity_id] = (z, c, speed, sigma)
+                obstacles.append(det)
             elif det.kind == "robot" and det.entity_id in self.roster and det.entity_id != self.robot_id:
                 self._measured[det.entity_id] = (z, c)
                 self._seen[det.entity_id] = (z, _relative_covariance(det, position, heading, cov))
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
                 self._seen[TARGET_ID] = (z, _relative_covariance(det, position, heading, cov))
-        outlines = detections.outlines if detections is not None and not lost else ()
-        for outline in outlines:
-            vertices = outline.vertices_m
-            if (outline.frame == "body") == self.unicycle and np.all(np.isfinite(vertices)):
-                vertices = self._outlines.fuse(outline.entity_id, vertices, outline.covariance_m2)
-            points, _ = project_points(vertices, outline.frame, position, heading, cov,
-                                       outline.covariance_m2)
-            if not (np.all(np.isfinite(points)) and np.all(np.isfinite(outline.covariance_m2))):
-                continue
-            self._obstacle_shapes.append(ObstacleShape(points, _camera_in_map(outline.covariance_m2, outline.frame, heading)))
-        self._outlines.keep_only(o.entity_id for o in outlines)
+            else:
+                self.dropped.append(f"{det.kind} {det.entity_id}: not in the roster")
+        self._add_obstacles(obstacles, position, heading, cov)
+        stretches = [st for st in (detections.stretches if detections is not None and not lost else ())
+                     if self._stretch_usable(st, own_frame)]
+        if stretches:
+            camera_cov = stretches[0].covariance_m2
+            same = [st for st in stretches if np.array_equal(st.covariance_m2, camera_cov)]
+            if len(same) < len(stretches):
+                self.dropped.append(f"{len(stretches) - len(same)} stretch(es) with another camera covariance")
+            fused = self._outlines.fuse([st.points_m for st in same], camera_cov)
+            for st, pts in zip(same, fused, strict=True):
+                points, _ = project_points(pts, st.frame, position, heading, cov, st.covariance_m2)
+                self._obstacle_shapes.append(ObstacleShape(points, _camera_in_map(st.covariance_m2, st.frame, heading)))
+        else:
+            self._outlines.fuse([], np.eye(2))
         t1 = self.clock()
         self.stage_s["ekf"] = t1 - t0
         own_position, own_cov = position, self.estimator.position_covariance
@@ -252,6 +260,45 @@ class Agent:
         self._consensus.start(step, F, a, links.senders_to(self.robot_id), rounds)
         self._started = True
         self.stage_s["consensus"] += self.clock() - t1
+
+    def _stretch_usable(self, stretch, own_frame: str) -> bool:
+        """Return whether a boundary stretch can enter the cell; note why not in ``dropped``."""
+        pts = np.asarray(stretch.points_m, dtype=float)
+        if stretch.frame != own_frame:
+            self.dropped.append(f"stretch in frame {stretch.frame!r}, not this robot's {own_frame!r}")
+        elif pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+            self.dropped.append(f"stretch of shape {pts.shape}: need (S ≥ 2, 2) points")
+        elif not (np.all(np.isfinite(pts)) and np.all(np.isfinite(stretch.covariance_m2))):
+            self.dropped.append("stretch not a number")
+        else:
+            return True
+        return False
+
+    def _add_obstacles(self, detections: Sequence[Detection], position: np.ndarray, heading: float | None,
+                       cov: np.ndarray) -> None:
+        """Track this step's point-obstacle detections (tracking.py) and make them the cell's generators.
+
+        A detection the tracker calls moving (or does not know yet) is compensated by the design
+        bound's step, v_max,obs·dt (§11.8); one it has seen move also enters the evasion check with
+        its tracked velocity.
+        """
+        if not detections:
+            self._tracker.update(np.zeros((0, 2)), np.eye(2))
+            return
+        rel = np.array([np.asarray(d.relative_position_m, dtype=float) for d in detections])
+        # One camera: every detection carries the same covariance; the tracker takes the largest.
+        R = max((np.asarray(d.covariance_m2, dtype=float) for d in detections), key=lambda c: float(np.trace(c)))
+        tracked = self._tracker.update(rel, R)
+        for det, info in zip(detections, tracked, strict=True):
+            z, c = project_detection(det, position, heading, cov)
+            relative = self._cell_params.obstacle_uncertainty_m is not None
+            if relative:  # cell.obstacle_margin: relative, as the outlines (see _seen_from_here)
+                c = self._seen_from_here(det.covariance_m2, det.frame, heading)
+            step_m = self._obstacle_max_speed_mps * self.dt_s if info.moving else 0.0
+            self._obstacle_generators.append(Generator(z, c, "obstacle", max_step_m=step_m, relative=relative))
+            if info.confirmed_mover:
+                velocity = info.velocity if heading is None else rotation(heading) @ info.velocity
+                self._moving_obstacles[info.track_id] = (z, c, velocity)
 
     def _check_estimator(self, gps: GpsFix | None) -> str:
         """Return why the EKF cannot be trusted this step ("" if it can); restart it if it is not finite.
@@ -340,10 +387,10 @@ class Agent:
                 target_bounds = True
                 self._bound_by(generators, TARGET_ID, target_pos, target_cov, "target", position, pos_cov,
                                self._target_speed_mps * self.dt_s)
-        movers = {("obstacle", i): (z, sigma, speed) for i, (z, _, speed, sigma) in self._moving_obstacles.items()}
+        movers = {}
         if target_bounds:
-            movers[("target", TARGET_ID)] = (target_pos, _sigma(target_cov), self._target_speed_mps)
-        self._track_movers(movers)
+            movers[TARGET_ID] = (target_pos, _sigma(target_cov), self._target_speed_mps)
+        self._target_fit.add(self.step, movers)
         cell = build_cell(position, pos_cov, generators, self._obstacle_shapes, self._cell_params,
                           with_diagnostics=self.keep_cell_diagnostics)
         t2 = self.clock()
@@ -467,20 +514,6 @@ class Agent:
         p = self._cell_params
         return float(coverage_radius(covariance, p.coverage_factor, p.coverage_convention))
 
-    def _track_movers(self, movers: Mapping[tuple[str, int], tuple[np.ndarray, float, float]]) -> None:
-        """Add this step's estimates (z, σ, top speed) of the movers followed and fit their velocities.
-
-        A mover not followed this step loses its track (seen again, it is first predicted standing).
-        """
-        tracks, velocities = {}, {}
-        for key, (z, sigma, max_speed) in movers.items():
-            track = [s for s in self._mover_tracks.get(key, []) if s[0] > self.step - VELOCITY_WINDOW_STEPS]
-            track.append((self.step, np.asarray(z, dtype=float).copy()))
-            tracks[key] = track
-            velocities[key] = mover_velocity(np.array([k for k, _ in track], dtype=float),
-                                             np.array([p for _, p in track]), self.dt_s, max_speed, sigma_m=sigma)
-        self._mover_tracks, self._mover_velocities = tracks, velocities
-
     def _avoid_movers(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
                       cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
         """Replace the command by an escape if it would bring the robot too near a mover (evade.py).
@@ -496,12 +529,12 @@ class Agent:
             if seen is not None and self._pull(seen[1]) < lam:
                 z, lam = seen[0], self._pull(seen[1])
             movers.append(z)
-            velocities.append(self._mover_velocities[("target", TARGET_ID)])
+            velocities.append(self._target_fit.velocities[TARGET_ID])
             safe.append(self.spec.radius_m + lam + self._target_speed_mps * self.dt_s)
-        for i, (z, c, speed, _) in sorted(self._moving_obstacles.items()):
+        for _, (z, c, velocity) in sorted(self._moving_obstacles.items()):
             movers.append(z)
-            velocities.append(self._mover_velocities[("obstacle", i)])
-            safe.append(self.spec.radius_m + self._pull(c) + speed * self.dt_s)
+            velocities.append(velocity)
+            safe.append(self.spec.radius_m + self._pull(c) + self._obstacle_max_speed_mps * self.dt_s)
         if not movers:
             return linear, angular, reason
         result = check_command(position, heading, linear, angular, np.array(movers), np.array(velocities),

@@ -79,14 +79,17 @@ class Generator:
 
 @dataclass(frozen=True)
 class ObstacleShape:
-    """An extended obstacle as measured: polygon vertices in the map frame, one covariance per vertex.
+    """A visible stretch of an extended obstacle's boundary as measured: an open polyline in the map frame.
 
-    The caller decides what ``vertex_covariance_m2`` holds (the camera's C_cam as in the
-    paper, or C_cam + P_i as in the reference); its coverage radius is λ_CAM.
+    ``points_m`` (S, 2), the samples in order along the stretch (docs/camera.md); the caller
+    decides what ``point_covariance_m2`` holds (the camera's C_cam as in the paper, or
+    C_cam + P_i as in the reference); its coverage radius is λ_CAM. What lies behind the
+    stretch as seen from x̂ is removed with it (its shadow), so the obstacle's hidden back
+    need not be known: it lies in the shadow of its visible front (see ``_remove_obstacles``).
     """
 
-    vertices_m: np.ndarray  # (V, 2)
-    vertex_covariance_m2: np.ndarray  # (2, 2)
+    points_m: np.ndarray  # (S, 2)
+    point_covariance_m2: np.ndarray  # (2, 2)
 
 
 @dataclass(frozen=True)
@@ -408,23 +411,19 @@ def _shrunk_bounds(x: np.ndarray, bounds: tuple[float, float, float, float], mar
     )
 
 
-def _obstacle_geometry(vertices: np.ndarray):
-    """Return the measured obstacle as a valid geometry, or None when it has no finite vertex."""
-    v = np.asarray(vertices, dtype=float).reshape(-1, 2)
+def _obstacle_geometry(points: np.ndarray):
+    """Return the measured stretch as an open polyline (a point if it has one finite sample), None if it has none.
+
+    A non-finite sample is left out: the chord across the gap lies within the inflation only
+    if the neighbours are near, so the caller should drop such stretches (the agent does).
+    """
+    v = np.asarray(points, dtype=float).reshape(-1, 2)
     v = v[np.isfinite(v).all(axis=1)]
     if len(v) == 0:
         return None
-    if len(v) == 1:
+    if len(v) == 1 or np.ptp(v, axis=0).max() == 0.0:
         return Point(v[0])
-    if len(v) == 2:
-        return LineString(v)
-    poly = Polygon(v)
-    if poly.is_valid and poly.area > 0.0:
-        return poly
-    fixed = shapely.make_valid(poly)
-    if fixed.is_empty or fixed.area <= 0.0:
-        return shapely.MultiPoint(v).convex_hull
-    return fixed
+    return LineString(v)
 
 
 def _remove_obstacles(
@@ -439,7 +438,16 @@ def _remove_obstacles(
     continuous: bool = False,
     margins: list | None = None,
 ) -> Polygon:
-    """Remove every inflated obstacle and its shadow from x̂: cell ← cell ∩ visibility polygon (§11.7).
+    """Remove every inflated stretch and its shadow from x̂: cell ← cell ∩ visibility polygon (§11.7).
+
+    Conservative with open stretches: the camera saw the stretch from x, and the agent places
+    it at x̂ plus the same relative view, so from x̂ it hides what it hid from x, the obstacle's
+    unseen back included. The inflated stretch contains the true stretch (to λ_CAM per sample:
+    between two samples the true boundary is the straight segment between their true points,
+    since every corner is a sample, and it lies within the larger of their errors of the
+    chord), so its shadow contains the true stretch's, and a point within δ of the hidden back
+    is within δ of the front's end or inside that shadow: the shadow of the disc of radius
+    δ + λ at an end widens with distance, and the back lies beyond the front.
 
     When x̂ lies within an obstacle's inflation, it is scaled down in tenths (the reference) or,
     ``continuous``, to x̂'s distance from the obstacle, so that no step brings x̂ nearer; the
@@ -450,11 +458,11 @@ def _remove_obstacles(
     reach = 4.0 * radius + 1.0  # far ends of the shadows, beyond the cell (which lies in the disc)
     removals = []
     for k, obstacle in enumerate(obstacles):
-        shape = _obstacle_geometry(obstacle.vertices_m)
+        shape = _obstacle_geometry(obstacle.points_m)
         if shape is None:
-            notes.append(f"obstacle {k} ignored: no finite vertex")
+            notes.append(f"obstacle {k} ignored: no finite point")
             continue
-        lam_cam = float(coverage_radius(np.asarray(obstacle.vertex_covariance_m2, dtype=float).reshape(2, 2), kappa, params.coverage_convention))
+        lam_cam = float(coverage_radius(np.asarray(obstacle.point_covariance_m2, dtype=float).reshape(2, 2), kappa, params.coverage_convention))
         inflation = margin_m + lam_cam  # δ + λ_P + λ_CAM (§IV-D)
         if not np.isfinite(inflation):
             raise _Degenerate(f"obstacle {k}: non-finite covariance")

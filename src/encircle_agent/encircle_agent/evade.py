@@ -57,56 +57,6 @@ class EvadeResult:
     predicted_slack_m: float  # worst predicted (distance − safe distance) over movers and horizon
 
 
-VELOCITY_WINDOW_STEPS = 10
-"""Most estimates a mover's velocity is fitted over (1 s at dt = 0.1 s)."""
-VELOCITY_NOISE_SHARE = 0.25
-"""The fit takes the fewest recent estimates whose noise leaves a velocity error under this
-share of the mover's top speed. A velocity from two consecutive fused estimates ~1 m off
-(paper noise) points anywhere (crowded, paper noise, seed 16: a unicycle predicted the
-target passing beside it while it ran it down); one from ten lags a corner by half a second
-(default, reference noise, seed 14: estimates 5 cm off, the target turned onto a robot that
-predicted it going on straight). The slope of n samples with noise σ has error
-σ·√(12 / (n³ − n)) / dt."""
-
-
-def velocity_samples(sigma_m: float, dt_s: float, max_speed_mps: float) -> int:
-    """Return how many recent estimates of position noise ``sigma_m`` the velocity fit needs (2 … the window)."""
-    if not (math.isfinite(sigma_m) and sigma_m > 0.0):
-        return 2 if sigma_m == 0.0 else VELOCITY_WINDOW_STEPS
-    tolerance = VELOCITY_NOISE_SHARE * max_speed_mps * dt_s / sigma_m
-    for n in range(2, VELOCITY_WINDOW_STEPS + 1):
-        if math.sqrt(12.0 / (n**3 - n)) <= tolerance:
-            return n
-    return VELOCITY_WINDOW_STEPS
-
-
-def mover_velocity(steps: np.ndarray, positions_m: np.ndarray, dt_s: float, max_speed_mps: float,
-                   sigma_m: float = 0.0) -> np.ndarray:
-    """Return a mover's velocity: the least-squares slope of its latest estimates, capped at its top speed.
-
-    ``steps`` (S,) the step numbers of the estimates ``positions_m`` (S, 2), oldest first;
-    ``sigma_m`` their noise (per axis), which sets how many of the latest are fitted
-    (``velocity_samples``). Fewer than two finite samples give zero (a mover first seen is
-    predicted standing).
-    """
-    k = np.asarray(steps, dtype=float).reshape(-1)
-    z = np.asarray(positions_m, dtype=float).reshape(-1, 2)
-    good = np.isfinite(z).all(axis=1) & np.isfinite(k)
-    k, z = k[good], z[good]
-    n = velocity_samples(float(sigma_m), dt_s, max_speed_mps)
-    k, z = k[-n:], z[-n:]
-    if len(k) < 2 or np.ptp(k) <= 0.0:
-        return np.zeros(2)
-    t = (k - k.mean()) * dt_s
-    v = (t @ (z - z.mean(axis=0))) / float(t @ t)
-    speed = float(np.linalg.norm(v))
-    if not math.isfinite(speed):
-        return np.zeros(2)
-    if speed > max_speed_mps:
-        v *= max_speed_mps / speed
-    return v
-
-
 def _candidates(p: EvadeParams) -> tuple[np.ndarray, np.ndarray]:
     """Return candidate commands: (K, 2) linear parts and (K,) angular rates, the zero command first."""
     if p.unicycle:

@@ -1,52 +1,50 @@
-"""Follow the extended obstacles' outlines over the steps they stay in view (beyond the paper).
+"""Remember the extended obstacles' boundary over the steps it stays in view (beyond the paper).
 
-The paper builds each step's cell from that step's camera outline alone. Each vertex then
-carries fresh noise every step, and a robot that waits beside an obstacle draws, step after
-step, until one outline lies far enough off to let it in: measured in this project (crowded,
-paper noise, seed 1), a unicycle 0.36 m from a corner stepped 0.31 m nearer on two draws of
-2.4σ and 3.3σ in a row and touched it. Obstacles are static, and a robot knows its own
-motion (it sent the command), so it can average what it saw: each vertex is a Kalman filter
-in the robot's current frame (body for unicycles, map axes for linear robots), moved by the
-robot's own step, with the truth's drift as process noise and a floor that keeps about
-``window_steps`` measurements in memory. The averaged vertex is about √window times more
-precise; the cell still inflates by λ_CAM of one measurement, so the margin is unchanged
-and a single draw of the camera's tail no longer carries the outline with it.
+The camera reports the visible boundary as anonymous stretches of noisy samples (docs/camera.md).
+Built from one step's samples alone, the cell inherits fresh noise every step, and a robot
+that waits beside an obstacle draws, step after step, until one sample lies far enough off to
+let it in: measured in this project with whole outlines (crowded, paper noise), a unicycle
+0.36 m from a corner stepped 0.31 m nearer on two draws of 2.4σ and 3.3σ in a row and touched
+it. Obstacles are static and a robot knows its own motion (it sent the command), so it
+averages what it saw: a memory of boundary points, each a Kalman filter in the robot's current
+frame (body for unicycles, map axes for linear robots), moved by the robot's own step, with
+the truth's drift as process noise and a floor that keeps about ``window_steps`` measurements.
 
-A vertex whose new measurement falls outside the gate (a missed command, a restart, a jump
-of the world) restarts its outline from the measurement: the average is never trusted over
-the camera.
-
-Written by hand: a Kalman filter per vertex with a known, rigid, shared motion is a few array
-operations (filterpy's KalmanFilter holds one state; a bank of them would be slower and no
-clearer).
+No identity crosses from the camera: this step's samples are associated with the remembered
+points by position alone, a χ² gate on the innovation and one-to-one assignment (scipy's
+``linear_sum_assignment`` on the Mahalanobis² costs). The camera samples fixed points of the
+boundary (corners and points anchored at them), so the same point is met again while it
+stays in view; a stretch's end where a shadow or the range cuts it slides along its edge,
+and an average of points of one edge stays on that edge. The cell is built on this step's
+stretches with each sample replaced by its average: the topology is always this step's view,
+the memory only removes noise. The inflation still covers one measurement (λ_CAM), so the
+margin is unchanged and a single draw of the camera's tail no longer carries the boundary
+with it. A sample outside every gate starts a new point from the measurement: the average is
+never trusted over the camera. Points unseen for ``window_steps`` steps are forgotten.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from .relative import rotation
 
-GATE_CHI2 = 18.42
-"""Mahalanobis² of a vertex's innovation beyond which its outline restarts (χ²₂ at 99.99 %)."""
+GATE_CHI2 = 9.21
+"""Mahalanobis² of a sample's innovation beyond which it is not a remembered point (χ²₂ at 99 %).
+
+Tighter than a track's gate: neighbouring samples lie a spacing apart, and a sample averaged
+with its neighbour across a corner would cut the corner."""
 
 
-@dataclass
-class _Outline:
-    vertices: np.ndarray  # (V, 2) relative to the robot, in its current frame
-    covariances: np.ndarray  # (V, 2, 2)
+class BoundaryMemory:
+    """Average the boundary samples seen over the last steps, in the robot's own frame, with no ids.
 
-
-class OutlineTracker:
-    """Average each static obstacle's outline over the steps it stays in view, in the robot's own frame.
-
-    ``unicycle``: vertices are in the body frame and the motion input is (Δs, Δθ) (eq. 2,
+    ``unicycle``: points are in the body frame and the motion input is (Δs, Δθ) (eq. 2,
     translating along the old heading); otherwise map-aligned, and the input is v·dt (eq. 1).
     ``drift_cov`` (2, 2) and ``heading_drift_var``: the truth's one-step process noise that the
     robot's own motion model does not know (zero with the noise on the estimate).
-    ``window_steps`` ≤ 1: no memory, every outline passes unchanged (the paper).
+    ``window_steps`` ≤ 1: no memory, every stretch passes unchanged (the paper).
     """
 
     def __init__(self, unicycle: bool, window_steps: int, drift_cov: np.ndarray, heading_drift_var: float = 0.0):
@@ -54,62 +52,76 @@ class OutlineTracker:
         self.window_steps = int(window_steps)
         self.drift_cov = np.asarray(drift_cov, dtype=float).reshape(2, 2)
         self.heading_drift_var = float(heading_drift_var) if unicycle else 0.0
-        self._outlines: dict[int, _Outline] = {}
-        self.restarts = 0  # outlines restarted by the gate, for diagnostics
+        self.restarts = 0  # samples that started a new point although points were remembered, for diagnostics
+        self.reset()
 
     def reset(self) -> None:
-        """Forget every outline (a restart: the robot no longer knows where it was)."""
-        self._outlines = {}
+        """Forget every point (a restart: the robot no longer knows where it was)."""
+        self.points = np.zeros((0, 2))  # (M, 2) relative to the robot, in its current frame
+        self.covariances = np.zeros((0, 2, 2))
+        self._unseen = np.zeros(0, dtype=int)
+
+    def __len__(self) -> int:
+        return len(self.points)
 
     def move(self, u: np.ndarray) -> None:
-        """Carry every outline through the robot's own step ``u`` (from ``ekf.command_input``)."""
+        """Carry every point through the robot's own step ``u`` (from ``ekf.command_input``)."""
         u = np.asarray(u, dtype=float).reshape(2)
         if not np.isfinite(u).all():
             self.reset()
             return
-        for outline in self._outlines.values():
-            if self.unicycle:
-                ds, dtheta = u
-                rot = rotation(-dtheta)
-                outline.vertices = (outline.vertices - np.array([ds, 0.0])) @ rot.T
-                outline.covariances = rot @ outline.covariances @ rot.T
-                r2 = np.einsum("ij,ij->i", outline.vertices, outline.vertices)
-                outline.covariances = outline.covariances + self.heading_drift_var * r2[:, None, None] * np.eye(2)
-            else:
-                outline.vertices = outline.vertices - u
-            outline.covariances = outline.covariances + self.drift_cov
+        if self.unicycle:
+            ds, dtheta = u
+            rot = rotation(-dtheta)
+            self.points = (self.points - np.array([ds, 0.0])) @ rot.T
+            self.covariances = rot @ self.covariances @ rot.T
+            r2 = np.einsum("ij,ij->i", self.points, self.points)
+            self.covariances = self.covariances + self.heading_drift_var * r2[:, None, None] * np.eye(2)
+        else:
+            self.points = self.points - u
+        self.covariances = self.covariances + self.drift_cov
 
-    def fuse(self, entity_id: int, vertices: np.ndarray, camera_cov: np.ndarray) -> np.ndarray:
-        """Fuse this step's outline (V, 2), each vertex with ``camera_cov`` (2, 2) in the same frame; return the average (V, 2)."""
-        z = np.asarray(vertices, dtype=float).reshape(-1, 2)
+    def fuse(self, stretches: list[np.ndarray], camera_cov: np.ndarray) -> list[np.ndarray]:
+        """Fuse this step's stretches (each (S, 2), every sample with ``camera_cov`` (2, 2)); return their averages."""
         R = np.asarray(camera_cov, dtype=float).reshape(2, 2)
-        if self.window_steps <= 1:
-            return z
-        track = self._outlines.get(entity_id)
-        if track is None or track.vertices.shape != z.shape:
-            return self._start(entity_id, z, R)
-        # The floor on the memory: process noise R/W² keeps about W measurements (steady
-        # state P ≈ R/W of a scalar filter with q ≪ r).
-        P = track.covariances + R / self.window_steps**2
-        S = P + R
-        innovation = z - track.vertices
-        S_inv = np.linalg.inv(S)
-        d2 = np.einsum("vi,vij,vj->v", innovation, S_inv, innovation)
-        if not np.all(d2 <= GATE_CHI2):  # also catches NaN
-            self.restarts += 1
-            return self._start(entity_id, z, R)
-        K = P @ S_inv
-        track.vertices = track.vertices + np.einsum("vij,vj->vi", K, innovation)
-        track.covariances = (np.eye(2) - K) @ P
-        track.covariances = 0.5 * (track.covariances + track.covariances.transpose(0, 2, 1))
-        return track.vertices.copy()
+        if self.window_steps <= 1 or not stretches:
+            self._unseen += 1
+            self._forget()
+            return [np.asarray(s, dtype=float).reshape(-1, 2) for s in stretches]
+        sizes = [len(s) for s in stretches]
+        z = np.concatenate([np.asarray(s, dtype=float).reshape(-1, 2) for s in stretches])
+        fused = z.copy()
+        matched = np.zeros(len(z), dtype=bool)
+        seen = np.zeros(len(self.points), dtype=bool)
+        if len(self.points):
+            # The floor on the memory: process noise R/W² keeps about W measurements (steady
+            # state P ≈ R/W of a scalar filter with q ≪ r).
+            P = self.covariances + R / self.window_steps**2
+            S_inv = np.linalg.inv(P + R)
+            d = z[None, :, :] - self.points[:, None, :]  # (M, N, 2)
+            d2 = np.einsum("mni,mij,mnj->mn", d, S_inv, d)
+            cost = np.where(d2 <= GATE_CHI2, d2, 1e9)  # NaN fails the gate too
+            mi, ni = linear_sum_assignment(cost)
+            ok = d2[mi, ni] <= GATE_CHI2
+            mi, ni = mi[ok], ni[ok]
+            K = P[mi] @ S_inv[mi]
+            self.points[mi] = self.points[mi] + np.einsum("kij,kj->ki", K, d[mi, ni])
+            C = (np.eye(2) - K) @ P[mi]
+            self.covariances[mi] = 0.5 * (C + C.transpose(0, 2, 1))
+            fused[ni] = self.points[mi]
+            matched[ni] = True
+            seen[mi] = True
+            self.restarts += int((~matched).sum())
+        self._unseen[seen] = 0
+        self._unseen[~seen] += 1
+        self._forget()
+        new = ~matched & np.isfinite(z).all(axis=1)
+        self.points = np.vstack([self.points, z[new]])
+        self.covariances = np.concatenate([self.covariances, np.broadcast_to(R, (int(new.sum()), 2, 2))])
+        self._unseen = np.concatenate([self._unseen, np.zeros(int(new.sum()), dtype=int)])
+        return np.split(fused, np.cumsum(sizes)[:-1])
 
-    def _start(self, entity_id: int, z: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Start an outline from this measurement alone and return it."""
-        self._outlines[entity_id] = _Outline(z.copy(), np.broadcast_to(R, (len(z), 2, 2)).copy())
-        return z.copy()
-
-    def keep_only(self, entity_ids) -> None:
-        """Drop the outlines not seen this step (out of range: a new sighting starts afresh)."""
-        seen = set(entity_ids)
-        self._outlines = {i: o for i, o in self._outlines.items() if i in seen}
+    def _forget(self) -> None:
+        """Drop the points unseen for the whole window."""
+        keep = self._unseen < max(self.window_steps, 1)
+        self.points, self.covariances, self._unseen = self.points[keep], self.covariances[keep], self._unseen[keep]

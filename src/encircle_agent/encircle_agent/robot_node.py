@@ -301,6 +301,8 @@ class RobotNode(Node):
         dets = codecs.decode_detections(msg, self.robot_id, self.dt_s, self.roster)
         if self._rejected(dets, "detections"):
             return
+        for reason in dets.dropped:  # a malformed stretch is dropped alone
+            self.rejections.drop("detections stretch", reason)
         self._world_input()
         if dets.step > self._last_step and dets.step != self._step:
             self._hold(self._detections, dets.step, dets)

@@ -10,7 +10,7 @@ decodes to a ``Rejection`` with a reason, and no decoder ever raises.
 | record | message | frame |
 |---|---|---|
 | ``GpsFix`` | geometry_msgs/PoseWithCovarianceStamped | ``map`` |
-| ``Detections`` | diagnostic_msgs/DiagnosticArray | ``robot_<i>/base_link`` |
+| ``Detections`` | diagnostic_msgs/DiagnosticArray | ``robot_<i>/base_link`` (unicycle) or ``map`` (linear) |
 | ``LinkTable`` | diagnostic_msgs/DiagnosticArray | ``""`` (not spatial) |
 | ``ConsensusPacket`` | std_msgs/Float64MultiArray | (unstamped; carries step and round) |
 | ``FloodPacket`` | std_msgs/Float64MultiArray (other labels) | (unstamped; carries step and round) |
@@ -75,6 +75,7 @@ from .cdr import KnownLayout, pack_multiarray, unpack_multiarray
 from .records import (
     TARGET_ID,
     AgentReport,
+    BoundaryStretch,
     Command,
     ConsensusPacket,
     Detection,
@@ -84,7 +85,6 @@ from .records import (
     GpsFix,
     LinkTable,
     Mode,
-    ObstacleOutline,
     TargetEstimate,
 )
 
@@ -96,7 +96,7 @@ MAX_ABS_COVARIANCE = 1.0e12  # m², rad², m·rad
 MAX_ABS_INFORMATION = 1.0e12  # information blocks and vectors of the consensus
 MAX_ENTITIES = 1000  # entities per consensus packet
 MAX_STATUSES = 10_000  # detections per DiagnosticArray
-MAX_VERTICES = 10_000  # vertices per outline or cell
+MAX_VERTICES = 10_000  # points per boundary stretch, vertices per cell
 MAX_ID = 2**31 - 1
 MAX_TEXT = 1_000  # characters of a mode message
 SYMMETRY_TOLERANCE = 1.0e-9  # relative to the largest entry of the matrix
@@ -106,7 +106,7 @@ DynamicsKind = Literal["linear", "unicycle"]
 MODES: tuple[str, ...] = get_args(Mode)
 KINDS: tuple[str, ...] = ("robot", "target", "obstacle")
 FRAMES: tuple[str, ...] = ("map", "body")
-OUTLINE = "outline"
+STRETCH = "stretch"
 LINKS_STATUS = "links"
 RADIO_HARDWARE_ID = "radio"
 LINK_TABLE_FRAME = ""
@@ -128,7 +128,7 @@ _XY = (0, 1)
 _XY_YAW = (0, 1, 5)
 _IDENTITY_Q = (0.0, 0.0, 0.0, 1.0)
 _QUATERNION_TOLERANCE = 1.0e-6
-_STATUS_NAME = re.compile(r"^(robot|target|obstacle|outline)/(0|[1-9][0-9]{0,9})$")
+_STATUS_NAME = re.compile(r"^(robot|target|obstacle|stretch)/(0|[1-9][0-9]{0,9})$")
 _ID_LIST = re.compile(r"^(?:[1-9][0-9]{0,9}(?:,[1-9][0-9]{0,9})*)?$")
 _LINK_LIST = re.compile(r"^(?:[1-9][0-9]{0,9}>[1-9][0-9]{0,9}(?:,[1-9][0-9]{0,9}>[1-9][0-9]{0,9})*)?$")
 _COV_KEYS = ("cov_xx", "cov_xy", "cov_yy")
@@ -512,28 +512,49 @@ def _cov_kvs(c: np.ndarray) -> list[KeyValue]:
     return [_kv(k, v) for k, v in zip(_COV_KEYS, _cov2_values(c), strict=True)]
 
 
-def encode_detections(detections: Detections) -> DiagnosticArray:
-    """Encode a camera frame: one DiagnosticStatus per detection and per obstacle outline.
+def detections_frame_id(robot_id: int, frame: str) -> str:
+    """Return the header frame of a camera frame: ``map`` (map axes, linear robots) or ``robot_<i>/base_link``."""
+    if frame == "map":
+        return "map"
+    if frame == "body":
+        return topics.base_link(robot_id)
+    raise ValueError(f"detection frame must be 'map' or 'body', got {frame!r}")
 
-    Detection: name ``<kind>/<id>``, hardware_id the frame (``map`` | ``body``), values x, y,
-    cov_xx, cov_xy, cov_yy. Outline: name ``outline/<id>``, values vx0, vy0, vx1, vy1, ...,
-    cov_xx, cov_xy, cov_yy. Floats are written with repr() so they parse back exactly.
+
+def encode_detections(detections: Detections) -> DiagnosticArray:
+    """Encode a camera frame: one DiagnosticStatus per detection and per boundary stretch.
+
+    The header's frame is the detections' (REP 105): ``map`` when they are map-aligned vectors
+    from the robot (linear robots), ``robot_<i>/base_link`` in the body frame (unicycles); every
+    status's hardware_id repeats it. Detection: name ``<kind>/<id>`` (robots, the target) or
+    ``obstacle/<n>`` with n = 1, 2, ... its place in this frame (obstacles have no identity),
+    values x, y, cov_xx, cov_xy, cov_yy. Stretch: name ``stretch/<n>``, values px0, py0, px1,
+    py1, ..., cov_xx, cov_xy, cov_yy. Floats are written with repr() so they parse back exactly.
     """
+    frame_id = detections_frame_id(detections.robot_id, detections.frame)
     statuses = []
+    obstacles = 0
     for d in detections.items:
         p = np.asarray(d.relative_position_m, dtype=np.float64)
         if p.shape != (2,):
             raise ValueError(f"detection {d.kind}/{d.entity_id}: position must have shape (2,)")
-        statuses.append(_status(f"{d.kind}/{int(d.entity_id)}", d.frame,
-                                [_kv("x", p[0]), _kv("y", p[1]), *_cov_kvs(d.covariance_m2)]))
-    for o in detections.outlines:
-        v = np.asarray(o.vertices_m, dtype=np.float64)
+        if d.frame != detections.frame:
+            raise ValueError(f"detection {d.kind}/{d.entity_id}: frame {d.frame!r} differs from the frame's {detections.frame!r}")
+        if d.kind == "obstacle":
+            obstacles += 1
+            name = f"obstacle/{obstacles}"
+        else:
+            name = f"{d.kind}/{int(d.entity_id)}"
+        statuses.append(_status(name, frame_id, [_kv("x", p[0]), _kv("y", p[1]), *_cov_kvs(d.covariance_m2)]))
+    for n, o in enumerate(detections.stretches, start=1):
+        v = np.asarray(o.points_m, dtype=np.float64)
         if v.ndim != 2 or v.shape[1] != 2:
-            raise ValueError(f"outline {o.entity_id}: vertices must have shape (V, 2), got {v.shape}")
-        values = [_kv(f"v{axis}{k}", v[k, j]) for k in range(len(v)) for j, axis in enumerate("xy")]
-        statuses.append(_status(f"{OUTLINE}/{int(o.entity_id)}", o.frame, values + _cov_kvs(o.covariance_m2)))
-    return DiagnosticArray(header=_make_header(detections.stamp_s, topics.base_link(detections.robot_id)),
-                           status=statuses)
+            raise ValueError(f"stretch {n}: points must have shape (S, 2), got {v.shape}")
+        if o.frame != detections.frame:
+            raise ValueError(f"stretch {n}: frame {o.frame!r} differs from the frame's {detections.frame!r}")
+        values = [_kv(f"p{axis}{k}", v[k, j]) for k in range(len(v)) for j, axis in enumerate("xy")]
+        statuses.append(_status(f"{STRETCH}/{n}", frame_id, values + _cov_kvs(o.covariance_m2)))
+    return DiagnosticArray(header=_make_header(detections.stamp_s, frame_id), status=statuses)
 
 
 def _values(status: DiagnosticStatus, what: str) -> dict[str, str]:
@@ -571,56 +592,64 @@ def _detection(kind: str, entity_id: int, frame: str, values: dict[str, str], wh
     if kind == "target" and entity_id != TARGET_ID:
         raise _Invalid(f"{what}: the target's id is {TARGET_ID}")
     if kind != "target" and entity_id < 1:
-        raise _Invalid(f"{what}: a {kind} id must be ≥ 1")
+        raise _Invalid(f"{what}: a {kind} id (or an obstacle's place) must be ≥ 1")
     if kind == "robot" and robot_ids is not None and entity_id not in robot_ids:
         raise _Invalid(f"{what}: robot {entity_id} is not in the roster")
     position = np.array([_number(values, "x", what), _number(values, "y", what)])
-    return Detection(kind, entity_id, position, _cov2(values, what), frame)
+    return Detection(kind, None if kind == "obstacle" else entity_id, position, _cov2(values, what), frame)
 
 
-def _outline(entity_id: int, frame: str, values: dict[str, str], what: str) -> ObstacleOutline:
-    if entity_id < 1:
-        raise _Invalid(f"{what}: an obstacle id must be ≥ 1")
-    vertex_keys = [k for k in values if k not in _COV_KEYS]
+def _stretch(frame: str, values: dict[str, str], what: str) -> BoundaryStretch:
+    point_keys = [k for k in values if k not in _COV_KEYS]
     if not set(_COV_KEYS) <= set(values):
         raise _Invalid(f"{what}: missing cov_xx, cov_xy or cov_yy")
-    n = len(vertex_keys) // 2
-    if n < 1 or n > MAX_VERTICES or set(vertex_keys) != {f"v{a}{k}" for k in range(n) for a in "xy"}:
-        raise _Invalid(f"{what}: vertex keys must be vx0, vy0, ..., vx<V-1>, vy<V-1> with 1 ≤ V ≤ {MAX_VERTICES}")
-    vertices = np.array([[_number(values, f"v{a}{k}", what) for a in "xy"] for k in range(n)])
-    return ObstacleOutline(entity_id, vertices, _cov2(values, what), frame)
+    n = len(point_keys) // 2
+    if n < 2 or n > MAX_VERTICES or set(point_keys) != {f"p{a}{k}" for k in range(n) for a in "xy"}:
+        raise _Invalid(f"{what}: point keys must be px0, py0, ..., px<S-1>, py<S-1> with 2 ≤ S ≤ {MAX_VERTICES}")
+    points = np.array([[_number(values, f"p{a}{k}", what) for a in "xy"] for k in range(n)])
+    return BoundaryStretch(points, _cov2(values, what), frame)
 
 
 @_guard("Detections")
 def decode_detections(msg: DiagnosticArray, robot_id: int, dt_s: float,
                       robot_ids: Collection[int] | None = None) -> Detections | Rejection:
-    """Decode robot ``robot_id``'s camera frame; robot detections must be in ``robot_ids``."""
+    """Decode robot ``robot_id``'s camera frame; robot detections must be in ``robot_ids``.
+
+    A malformed boundary stretch is dropped alone, its reason in ``Detections.dropped``: the
+    rest of the frame still tells the robot what is around it.
+    """
     _expect(msg, DiagnosticArray)
-    step, stamp_s = _header(msg.header, topics.base_link(robot_id), dt_s)
+    frame_ids = {"map": "map", topics.base_link(robot_id): "body"}
+    step, stamp_s = _header(msg.header, tuple(frame_ids), dt_s)
+    frame = frame_ids[msg.header.frame_id]
     statuses = list(msg.status)
     if len(statuses) > MAX_STATUSES:
         raise _Invalid(f"{len(statuses)} statuses; at most {MAX_STATUSES}")
     items: list[Detection] = []
-    outlines: list[ObstacleOutline] = []
+    stretches: list[BoundaryStretch] = []
+    dropped: list[str] = []
     seen: set[str] = set()
     for s in statuses:
         if not isinstance(s, DiagnosticStatus):
             raise _Invalid("status entries must be diagnostic_msgs/DiagnosticStatus")
         match = _STATUS_NAME.match(s.name) if isinstance(s.name, str) else None
         if match is None:
-            raise _Invalid(f"status name {s.name!r}; expected <robot|target|obstacle|outline>/<id>")
+            raise _Invalid(f"status name {s.name!r}; expected <robot|target|obstacle|stretch>/<n>")
         if s.name in seen:
             raise _Invalid(f"duplicate detection {s.name!r}")
         seen.add(s.name)
         kind, entity_id = match.group(1), _int(int(match.group(2)), f"{s.name} id")
-        if s.hardware_id not in FRAMES:
-            raise _Invalid(f"{s.name}: hardware_id {s.hardware_id!r}; expected the frame 'map' or 'body'")
-        values = _values(s, s.name)
-        if kind == OUTLINE:
-            outlines.append(_outline(entity_id, s.hardware_id, values, s.name))
+        if s.hardware_id != msg.header.frame_id:
+            raise _Invalid(f"{s.name}: hardware_id {s.hardware_id!r} differs from the header's frame "
+                           f"{msg.header.frame_id!r}")
+        if kind == STRETCH:
+            try:
+                stretches.append(_stretch(frame, _values(s, s.name), s.name))
+            except _Invalid as exc:
+                dropped.append(str(exc))
         else:
-            items.append(_detection(kind, entity_id, s.hardware_id, values, s.name, robot_ids))
-    return Detections(robot_id, step, stamp_s, tuple(items), tuple(outlines))
+            items.append(_detection(kind, entity_id, frame, _values(s, s.name), s.name, robot_ids))
+    return Detections(robot_id, step, stamp_s, tuple(items), tuple(stretches), frame, tuple(dropped))
 
 
 def encode_link_table(table: LinkTable) -> DiagnosticArray:

@@ -5,7 +5,8 @@ them, the agent core consumes them, the in-process harness passes them directly 
 nodes carry them through the codecs in ``codecs.py``. Shapes are noted per field.
 
 Entity ids: robots are numbered from 1 (the scenario's ids); in the consensus state the
-target is entity ``TARGET_ID`` = 0. Punctual obstacles have their own ids (kind "obstacle").
+target is entity ``TARGET_ID`` = 0. The camera does not know which punctual obstacle it sees
+(kind "obstacle", ``entity_id`` None), nor which extended obstacle a boundary stretch belongs to.
 """
 
 from __future__ import annotations
@@ -39,38 +40,48 @@ class Detection:
     """One camera detection: the relative position of an entity seen by a robot.
 
     ``frame`` is ``map`` for linear robots (map-aligned axes, no heading) and ``body`` for
-    unicycles (x forward, y left, REP 103).
+    unicycles (x forward, y left, REP 103). ``entity_id``: a robot's id or ``TARGET_ID``; None
+    for a punctual obstacle (the camera does not tell one obstacle from another).
     """
 
     kind: EntityKind
-    entity_id: int
+    entity_id: int | None
     relative_position_m: np.ndarray  # (2,)
     covariance_m2: np.ndarray  # (2, 2), in the same frame
     frame: DetectionFrame
 
 
 @dataclass(frozen=True)
-class ObstacleOutline:
-    """An extended obstacle seen by the camera: its polygon's vertices, relative to the robot.
+class BoundaryStretch:
+    """One stretch of an extended obstacle's boundary in the camera's line of sight and range.
 
-    Same frame convention as ``Detection``; each vertex carries the camera covariance.
+    ``points_m`` are noisy samples along the stretch in order (an open polyline: its ends, its
+    visible corners and points in between, see docs/camera.md), relative to the robot in
+    ``frame`` (as ``Detection``); each carries the camera covariance. No identity: the same
+    obstacle seen in two stretches, or in two steps, gives unrelated records.
     """
 
-    entity_id: int
-    vertices_m: np.ndarray  # (V, 2), relative to the robot, in ``frame``
-    covariance_m2: np.ndarray  # (2, 2), per vertex, in ``frame``
+    points_m: np.ndarray  # (S, 2), S ≥ 2, relative to the robot, in ``frame``
+    covariance_m2: np.ndarray  # (2, 2), per point, in ``frame``
     frame: DetectionFrame
 
 
 @dataclass(frozen=True)
 class Detections:
-    """Everything one robot's camera saw at one step: point entities and obstacle outlines."""
+    """Everything one robot's camera saw at one step: point entities and boundary stretches.
+
+    ``frame``: the frame of every item and stretch (``map`` axes for linear robots, ``body``
+    for unicycles), so that an empty frame still says where it was taken. ``dropped``: the
+    reasons a decoder dropped malformed stretches (the rest of the frame stands).
+    """
 
     robot_id: int
     step: int
     stamp_s: float
     items: tuple[Detection, ...] = ()
-    outlines: tuple[ObstacleOutline, ...] = ()
+    stretches: tuple[BoundaryStretch, ...] = ()
+    frame: DetectionFrame = "map"
+    dropped: tuple[str, ...] = ()  # why a decoder dropped a malformed stretch (never sent)
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,24 @@ from shapely.geometry import LineString, Polygon
 
 
 @dataclass(frozen=True)
+class EdgePiece:
+    """The part t ∈ [t0, t1] of edge ``edge`` (from ``a_m`` to ``b_m``, of ``edges`` edges) of polygon ``polygon``."""
+
+    polygon: int
+    edge: int
+    edges: int
+    a_m: np.ndarray  # (2,)
+    b_m: np.ndarray  # (2,)
+    t0: float
+    t1: float
+
+    def continues_into(self, other: EdgePiece) -> bool:
+        """Return whether ``other`` starts at the corner where this piece ends (the next edge of the same ring)."""
+        return (self.polygon == other.polygon and other.edge == (self.edge + 1) % self.edges
+                and self.t1 >= 1.0 - 1e-9 and other.t0 <= 1e-9)
+
+
+@dataclass(frozen=True)
 class ExtendedObstacles:
     """The extended obstacles' polygons with a spatial index, in id order."""
 
@@ -80,12 +98,82 @@ class ExtendedObstacles:
         p = shapely.points(np.asarray(point, dtype=float))
         return np.sort(self.tree.query(p, predicate="dwithin", distance=float(range_m)))
 
+    def visible_boundary(self, origin: np.ndarray, range_m: float) -> list[list[EdgePiece]]:
+        """Return the stretches of boundary in line of sight from ``origin`` and within ``range_m``.
+
+        A stretch is a chain of edge pieces of one polygon's exterior, in counter-clockwise
+        order, each piece ending where the next begins (at a corner). A point of an edge is
+        hidden when the segment from ``origin`` to it crosses the interior of a polygon, its own
+        included: it then enters that polygon through an edge that faces ``origin``, and lies in
+        that edge's shadow. So only edges that face ``origin`` are seen (back faces never), each
+        clipped by the range disc (inscribed: never beyond the range) and by the shadows of the
+        other facing edges. Holes are not seen (scenario polygons have none).
+        """
+        o = np.asarray(origin, dtype=float).reshape(2)
+        near = self.within(o, range_m)
+        if len(near) == 0:
+            return []
+        edges, owner = [], []
+        for k in near:
+            ring = np.asarray(shapely.orient_polygons(self.polygons[int(k)]).exterior.coords, dtype=float)
+            a, b = ring[:-1], ring[1:]
+            e = b - a
+            cross = e[:, 0] * (o[1] - a[:, 1]) - e[:, 1] * (o[0] - a[:, 0])  # > 0: o on the interior's side
+            facing = cross < -1e-12 * np.linalg.norm(e, axis=1)
+            edges.append(np.stack([a[facing], b[facing]], axis=1))
+            owner += [(int(k), int(j), len(a)) for j in np.flatnonzero(facing)]
+        seg = np.concatenate(edges)
+        if len(seg) == 0:
+            return []
+        seen = shapely.intersection(shapely.linestrings(seg), shapely.Point(o).buffer(float(range_m), quad_segs=32))
+        shadows = _edge_shadows(seg, o, 2.0 * float(range_m) + 1.0)
+        hit_line, hit_shadow = shapely.STRtree(shadows).query(seen, predicate="intersects")
+        others = hit_line != hit_shadow
+        for e in np.unique(hit_line[others]):
+            seen[e] = shapely.difference(seen[e], shapely.union_all(shadows[hit_shadow[others & (hit_line == e)]]))
+        pieces = []
+        for n, geom in enumerate(seen):
+            a, b = seg[n]
+            length2 = float((b - a) @ (b - a))
+            for part in shapely.get_parts(geom):
+                if not isinstance(part, LineString) or part.length <= 1e-9:
+                    continue
+                t = np.clip((np.asarray(part.coords, dtype=float)[[0, -1]] - a) @ (b - a) / length2, 0.0, 1.0)
+                pieces.append(EdgePiece(owner[n][0], owner[n][1], owner[n][2], a, b, float(t.min()), float(t.max())))
+        pieces.sort(key=lambda q: (q.polygon, q.edge, q.t0))
+        chains: list[list[EdgePiece]] = []
+        for q in pieces:
+            if chains and chains[-1][-1].continues_into(q):
+                chains[-1].append(q)
+            else:
+                chains.append([q])
+        # The ring closes: a polygon's last chain may run on into its first one.
+        out: list[list[EdgePiece]] = []
+        for chain in chains:
+            head = next((c for c in out if c[0].polygon == chain[0].polygon), None)
+            if head is not None and head is not chain and chain[-1].continues_into(head[0]):
+                head[:0] = chain
+            else:
+                out.append(chain)
+        return out
+
     def segment_hits(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Return whether the segment a→b (or the point, if a = b) touches any polygon."""
         if len(self.polygons) == 0:
             return False
         geom = shapely.points(b) if np.allclose(a, b) else LineString([a, b])
         return len(self.tree.query(geom, predicate="intersects")) > 0
+
+
+def _edge_shadows(seg: np.ndarray, o: np.ndarray, reach: float) -> np.ndarray:
+    """Return, per segment (E, 2, 2) not through ``o``, the region behind it seen from ``o`` (its cone beyond it)."""
+    a, b = seg[:, 0] - o, seg[:, 1] - o
+    ua = a / np.linalg.norm(a, axis=1, keepdims=True)
+    ub = b / np.linalg.norm(b, axis=1, keepdims=True)
+    mid = ua + ub  # a facing edge spans less than 180°, so its bisector is defined
+    mid /= np.maximum(np.linalg.norm(mid, axis=1, keepdims=True), 1e-300)
+    # Far chain at `reach`: each chord spans ≤ 90°, so it stays ≥ reach/√2 from o.
+    return shapely.polygons(np.stack([a, b, reach * ub, reach * mid, reach * ua], axis=1) + o)
 
 
 class PunctualObstacle:

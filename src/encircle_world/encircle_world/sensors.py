@@ -12,12 +12,22 @@ position plus ``n ~ N(0, R_CAM)`` drawn in the detection's frame:
 * unicycles: body frame (x forward, y left), frame "body": ``z = Rot(−θ)(p − x) + n``, θ the
   true heading.
 
-The reported covariance is R_CAM in that frame. Extended obstacles whose polygon lies within
-R_cam of the robot (no occlusion test) are reported as ``ObstacleOutline``: every exterior
-vertex relative to the robot in the same frame, each with independent N(0, R_CAM) noise.
+The reported covariance is R_CAM in that frame. Punctual obstacles carry no id (``entity_id``
+None) and are listed by measured distance: the camera does not tell one from another, nor
+whether it moves; the robot tracks them itself (encircle_agent/tracking.py).
 
-Order of items (and of the noise draws from the robot's "camera" stream): the target, robots
-by ascending id, punctual obstacles by ascending id; then the outlines by ascending id.
+Extended obstacles (docs/camera.md): only the parts of their boundary in line of sight from
+the true position (every polygon occludes, its own back faces included) and within R_cam,
+as ``BoundaryStretch`` polylines of noisy samples, each with independent N(0, R_CAM) noise in
+the same frame: the stretch's two ends, every corner it turns at, and on each edge the points
+that divide the edge into equal parts no longer than ``sample_spacing_m``, anchored at its
+corners (so the same physical points are seen step after step while they stay in view).
+Corners must be samples: a chord across a convex corner lies inside the obstacle. Stretches
+carry no id and are listed by the measured distance of their nearest sample.
+
+Order of the noise draws from the robot's "camera" stream: the target, robots by ascending
+id, punctual obstacles by ascending id; then the stretches, polygon by polygon in id order,
+counter-clockwise.
 """
 
 from __future__ import annotations
@@ -26,10 +36,13 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from encircle_msgs_py.records import TARGET_ID, Detection, Detections, GpsFix, ObstacleOutline
+from encircle_msgs_py.records import TARGET_ID, BoundaryStretch, Detection, Detections, GpsFix
 from encircle_msgs_py.scenario.noise import gaussian_factor, sample_gaussian  # noqa: F401 (re-exported)
 
-from .obstacles import ExtendedObstacles
+from .obstacles import EdgePiece, ExtendedObstacles
+
+DEFAULT_SAMPLE_SPACING_M = 1.0
+"""Longest gap between two samples along an edge (``camera.sample_spacing_m``)."""
 
 
 def gps_fix(robot_id: int, step: int, stamp_s: float, true_position: np.ndarray, covariance: np.ndarray,
@@ -65,6 +78,7 @@ def camera_detections(
     obstacle_positions_m: np.ndarray | None = None,
     extended: ExtendedObstacles | None = None,
     occlusion: bool = True,
+    sample_spacing_m: float = DEFAULT_SAMPLE_SPACING_M,
 ) -> Detections:
     """Return what robot ``robot_id`` at its true pose sees this step.
 
@@ -87,16 +101,36 @@ def camera_detections(
         seen[idx[extended.sight_blocked(x, points[idx])]] = False
     idx = np.flatnonzero(seen)
     rel = _to_frame(points[idx] - x, heading_rad) + sample_gaussian(rng, cov, len(idx))
+    named = [n for n, k in enumerate(idx) if kinds[k] != "obstacle"]
+    anonymous = sorted((n for n, k in enumerate(idx) if kinds[k] == "obstacle"),
+                       key=lambda n: float(np.linalg.norm(rel[n])))
     items = tuple(
-        Detection(kind=kinds[k], entity_id=int(ids[k]), relative_position_m=rel[n], covariance_m2=cov.copy(),
-                  frame=frame)
-        for n, k in enumerate(idx)
+        Detection(kind=kinds[idx[n]], entity_id=None if kinds[idx[n]] == "obstacle" else int(ids[idx[n]]),
+                  relative_position_m=rel[n], covariance_m2=cov.copy(), frame=frame)
+        for n in named + anonymous
     )
-    outlines: list[ObstacleOutline] = []
-    if extended is not None:
-        for k in extended.within(x, camera_range_m):
-            verts = extended.vertices(int(k))
-            noisy = _to_frame(verts - x, heading_rad) + sample_gaussian(rng, cov, len(verts))
-            outlines.append(ObstacleOutline(entity_id=extended.ids[int(k)], vertices_m=noisy,
-                                            covariance_m2=cov.copy(), frame=frame))
-    return Detections(robot_id=robot_id, step=step, stamp_s=stamp_s, items=items, outlines=tuple(outlines))
+    stretches: list[BoundaryStretch] = []
+    if extended is not None and len(extended) > 0:
+        for chain in extended.visible_boundary(x, camera_range_m):
+            true = sample_stretch(chain, sample_spacing_m)
+            noisy = _to_frame(true - x, heading_rad) + sample_gaussian(rng, cov, len(true))
+            stretches.append(BoundaryStretch(points_m=noisy, covariance_m2=cov.copy(), frame=frame))
+    stretches.sort(key=lambda st: float(np.linalg.norm(st.points_m, axis=1).min()))
+    return Detections(robot_id=robot_id, step=step, stamp_s=stamp_s, items=items, stretches=tuple(stretches),
+                      frame=frame)
+
+
+def sample_stretch(chain: list[EdgePiece], spacing_m: float) -> np.ndarray:
+    """Return the samples (S, 2) of one visible stretch: its ends, its corners and the anchored points between.
+
+    On each edge the samples are the points a + (k/n)(b − a), n = ⌈‖b − a‖ / spacing⌉, that fall
+    inside the visible piece: fixed on the obstacle, so a robot that moves sees the same ones.
+    """
+    pts = [chain[0].a_m + chain[0].t0 * (chain[0].b_m - chain[0].a_m)]
+    for q in chain:
+        n = max(1, math.ceil(float(np.linalg.norm(q.b_m - q.a_m)) / spacing_m))
+        t = np.arange(1, n) / n
+        t = t[(t > q.t0 + 1e-9) & (t < q.t1 - 1e-9)]
+        pts.extend(q.a_m + t[:, None] * (q.b_m - q.a_m))
+        pts.append(q.a_m + q.t1 * (q.b_m - q.a_m))
+    return np.array(pts)

@@ -163,7 +163,7 @@ class World:
                 covariance_m2=noise.camera, rng=self._camera_rng[i], robot_ids=self.robot_ids,
                 robot_positions_m=self._positions, target_m=self._target, obstacle_ids=obstacle_ids,
                 obstacle_positions_m=obstacle_positions, extended=self.extended,
-                occlusion=self.scenario.camera.occlusion)
+                occlusion=self.scenario.camera.occlusion, sample_spacing_m=self.scenario.camera.sample_spacing_m)
         links = link_table(k, t, self._live, self._position_map(), {s.id: s.comm_range_m for s in self._specs},
                            self.scenario.radio.packet_loss, self._radio_rng)
         result = (gps, detections, links)

@@ -289,7 +289,19 @@ class CameraSpec(Strict):
     """The stereo camera: a 360° sensor (REFERENCE §3)."""
 
     occlusion: bool = True
-    """Hide detections behind extended obstacles (beyond the paper, ARCHITECTURE.md)."""
+    """Hide point detections behind extended obstacles (beyond the paper, ARCHITECTURE.md).
+    Extended obstacles' boundaries are always seen in line of sight only (docs/camera.md)."""
+    sample_spacing_m: PositiveFloat = 1.0
+    """Longest gap between two samples of an extended obstacle's visible boundary along an edge;
+    the stretch's ends and corners are always samples (docs/camera.md)."""
+
+
+class DesignSpec(Strict):
+    """Bounds a user sets for the robots' design, which the robots may rely on."""
+
+    assumed_obstacle_max_speed_mps: PositiveFloat = 2.78
+    """The fastest a punctual obstacle is assumed to move (10 km/h): a robot that sees one move
+    caps its velocity estimate at this and compensates its cell by it (encircle_agent/tracking.py)."""
 
 
 class MetricsSpec(Strict):
@@ -323,6 +335,7 @@ class Scenario(Strict):
     control: ControlSpec = ControlSpec()
     radio: RadioSpec = RadioSpec()
     camera: CameraSpec = CameraSpec()
+    design: DesignSpec = DesignSpec()
     metrics: MetricsSpec = MetricsSpec()
 
     @model_validator(mode="before")
