@@ -21,13 +21,13 @@ from encircle_msgs_py.records import (  # noqa: E402
     AgentReport,
     Command,
     ConsensusPacket,
+    BoundaryStretch,
     Detection,
     Detections,
     Estimate,
     FloodPacket,
     GpsFix,
     LinkTable,
-    ObstacleOutline,
     TargetEstimate,
 )
 from geometry_msgs.msg import Point32  # noqa: E402
@@ -89,10 +89,10 @@ def detections() -> Detections:
     items = (
         Detection("robot", 2, np.array([1.0 / 3.0, -2.5]), spd(RNG, 2, 0.3), "body"),
         Detection("target", TARGET_ID, np.array([-7.25, 0.1 + 0.2]), spd(RNG, 2, 0.3), "body"),
-        Detection("obstacle", 7, np.array([3.0, 4.0]), spd(RNG, 2, 0.3), "body"),
+        Detection("obstacle", None, np.array([3.0, 4.0]), spd(RNG, 2, 0.3), "body"),
     )
-    outlines = (ObstacleOutline(101, np.array([[0.5, 0.5], [2.0, 0.5], [2.0, 3.0 / 7.0]]), spd(RNG, 2, 0.3), "body"),)
-    return Detections(3, STEP, T, items, outlines)
+    stretches = (BoundaryStretch(np.array([[0.5, 0.5], [2.0, 0.5], [2.0, 3.0 / 7.0]]), spd(RNG, 2, 0.3), "body"),)
+    return Detections(3, STEP, T, items, stretches, "body")
 
 
 def link_table() -> LinkTable:
@@ -272,22 +272,45 @@ def test_every_record_round_trips_exactly_over_the_wire(name, make, encode, deco
 
 def test_detections_keep_kinds_ids_frames_and_order():
     d = Detections(4, 0, 0.0, (
-        Detection("obstacle", 9, np.array([1.0, 2.0]), np.eye(2) * 0.09, "map"),
+        Detection("obstacle", None, np.array([1.0, 2.0]), np.eye(2) * 0.09, "map"),
         Detection("robot", 1, np.array([-1.0, 2.0]), np.eye(2) * 0.09, "map"),
-    ), (ObstacleOutline(3, np.array([[1e-300, 5e5]]), np.eye(2), "map"),))
+    ), (BoundaryStretch(np.array([[1e-300, 5e5], [1.0, 2.0]]), np.eye(2), "map"),))
     assert_same(d, codecs.decode_detections(wire(codecs.encode_detections(d)), 4, DT))
     empty = Detections(4, 3, codecs.sim_time_s(3, DT))
     assert_same(empty, codecs.decode_detections(wire(codecs.encode_detections(empty)), 4, DT))
+    body = Detections(4, 3, codecs.sim_time_s(3, DT), frame="body")
+    assert_same(body, codecs.decode_detections(wire(codecs.encode_detections(body)), 4, DT))
+
+
+def test_no_obstacle_identity_crosses_the_codec():
+    d = Detections(4, 0, 0.0, (
+        Detection("obstacle", 9, np.array([1.0, 2.0]), np.eye(2) * 0.09, "map"),
+        Detection("obstacle", 3, np.array([5.0, 2.0]), np.eye(2) * 0.09, "map"),
+    ), (BoundaryStretch(np.array([[1.0, 1.0], [1.0, 2.0]]), np.eye(2), "map"),))
+    msg = codecs.encode_detections(d)
+    assert [s.name for s in msg.status] == ["obstacle/1", "obstacle/2", "stretch/1"]  # places, not ids
+    assert all("9" not in s.name and "3" not in s.name for s in msg.status)
+    back = codecs.decode_detections(wire(msg), 4, DT)
+    assert [x.entity_id for x in back.items] == [None, None]
+    assert not any(hasattr(s, "entity_id") for s in back.stretches)
 
 
 def test_detections_are_readable_key_values_in_the_robot_frame():
     msg = codecs.encode_detections(detections())
-    assert msg.header.frame_id == "robot_3/base_link"
+    assert msg.header.frame_id == "robot_3/base_link"  # REP 105: the header's frame is the entries'
     names = [s.name for s in msg.status]
-    assert names == ["robot/2", "target/0", "obstacle/7", "outline/101"]
+    assert names == ["robot/2", "target/0", "obstacle/1", "stretch/1"]
     assert [kv.key for kv in msg.status[0].values] == ["x", "y", "cov_xx", "cov_xy", "cov_yy"]
-    assert msg.status[0].values[0].value == repr(1.0 / 3.0) and msg.status[0].hardware_id == "body"
-    assert [kv.key for kv in msg.status[3].values][:6] == ["vx0", "vy0", "vx1", "vy1", "vx2", "vy2"]
+    assert msg.status[0].values[0].value == repr(1.0 / 3.0)
+    assert {s.hardware_id for s in msg.status} == {"robot_3/base_link"}
+    assert [kv.key for kv in msg.status[3].values][:6] == ["px0", "py0", "px1", "py1", "px2", "py2"]
+    linear = codecs.encode_detections(Detections(3, STEP, T, (Detection("target", 0, np.zeros(2), np.eye(2), "map"),)))
+    assert linear.header.frame_id == "map" and linear.status[0].hardware_id == "map"
+
+
+def test_a_record_whose_entries_disagree_with_its_frame_cannot_be_encoded():
+    with pytest.raises(ValueError, match="frame"):
+        codecs.encode_detections(Detections(3, STEP, T, (Detection("target", 0, np.zeros(2), np.eye(2), "body"),)))
 
 
 def test_link_table_reads_as_live_and_directed_links():
@@ -484,6 +507,8 @@ def _set_value(status: int, key: str, value: str):
     (lambda m: setattr(m.status[1], "name", "target/3"), ("target's id",)),
     (lambda m: setattr(m.status[2], "name", "robot/2"), ("duplicate detection",)),
     (lambda m: setattr(m.status[0], "hardware_id", "odom"), ("hardware_id",)),
+    (lambda m: setattr(m.status[0], "hardware_id", "map"), ("differs from the header",)),
+    (lambda m: setattr(m.status[0], "hardware_id", "body"), ("hardware_id",)),
     (_set_value(0, "x", "nan"), ("not finite",)),
     (_set_value(0, "y", "1e7"), ("implausibly large",)),
     (_set_value(0, "x", "one"), ("not a number",)),
@@ -491,8 +516,6 @@ def _set_value(status: int, key: str, value: str):
     (lambda m: m.status[0].values.pop(), ("keys",)),
     (lambda m: m.status[0].values.append(KeyValue(key="x", value="1.0")), ("duplicate key",)),
     (lambda m: m.status[0].values.append(KeyValue(key="z", value="1.0")), ("keys",)),
-    (lambda m: m.status[3].values.pop(1), ("vertex keys",)),
-    (lambda m: m.status[3].values.pop(), ("cov_",)),
     (lambda m: m.status.append(7), ("DiagnosticStatus",)),
     (lambda m: m.status[0].values.append(None), ("KeyValue",)),
 ])
@@ -502,6 +525,19 @@ def test_malformed_detections_are_rejected(edit, words):
 
 def test_detections_must_come_from_the_expected_robot():
     rejected(codecs.decode_detections(codecs.encode_detections(detections()), 4, DT), "frame_id")
+
+
+@pytest.mark.parametrize(("edit", "words"), [
+    (lambda m: m.status[3].values.pop(1), ("point keys",)),
+    (lambda m: m.status[3].values.pop(), ("cov_",)),
+    (lambda m: [m.status[3].values.pop(2) for _ in range(4)], ("2 ≤ S",)),  # one point left
+    (_set_value(3, "px1", "nan"), ("not finite",)),
+])
+def test_a_malformed_stretch_is_dropped_with_a_reason_and_the_rest_kept(edit, words):
+    result = _status_edit(edit)
+    assert isinstance(result, Detections), result
+    assert result.stretches == () and len(result.items) == 3
+    assert len(result.dropped) == 1 and all(w in result.dropped[0] for w in words), result.dropped
 
 
 def _links_edit(**values):
@@ -715,7 +751,7 @@ VALUES = st.one_of(
     st.floats(-10.0, 10.0),
     st.integers(-(2**40), 2**40),
     st.integers(-3, 12),
-    st.sampled_from(["", "nan", "1e400", "map", "robot_3/base_link", "body", "robot/2", "target/0", "outline/1",
+    st.sampled_from(["", "nan", "1e400", "map", "robot_3/base_link", "body", "robot/2", "target/0", "stretch/1",
                      "1,2", "2>1", "keep", "stopped: why", "sender", "entities", "-1", "0.5"]),
     st.text(max_size=8),
     st.none(),
@@ -740,6 +776,9 @@ def test_mutated_messages_decode_to_a_valid_record_or_a_rejection(which, data):
         assert isinstance(result.reason, str) and result.reason
         return
     assert type(result) is type(make())
+    if isinstance(result, Detections):  # a malformed stretch is dropped alone, with a reason (never sent on)
+        assert all(isinstance(r, str) and r for r in result.dropped)
+        result = dataclasses.replace(result, dropped=())
     # A record the decoder accepts is a valid one: it encodes and decodes to itself.
     assert_same(result, decode(wire(encode(result))), heading_ulps=4)
 
@@ -952,7 +991,7 @@ SPECIAL_FLOATS = st.sampled_from([math.nan, -math.nan, math.inf, -math.inf, 1e30
 SPECIAL_INTS = st.sampled_from([0, 1, -1, 2, 3, 4, 5, 99, 2**31 - 1, 2**31, 2**32 - 1, 2**32, 2**63 - 1, -(2**31)])
 SPECIAL_TEXT = st.sampled_from(["", "nan", "inf", "-inf", "1e400", "-0", "0x10", "1_000", " 1", "map", "odom",
                                 "robot_3/base_link", "robot_4/base_link", "robot_0/base_link", "robot_99/base_link",
-                                "body", "robot/4", "robot/3", "target/1", "obstacle/0", "outline/0", "links",
+                                "body", "robot/4", "robot/3", "target/1", "obstacle/0", "stretch/0", "links",
                                 "1,2,3,5", "1,1", "1>1", "1>9", "9>1", "keep", "search: ok", "failed:", "\x00",
                                 "é", "x" * 2000, "9" * 70, "sender", "entities", "known"])
 BAD_VALUES = st.one_of(VALUES, SPECIAL_FLOATS, SPECIAL_INTS, SPECIAL_TEXT)
@@ -997,6 +1036,9 @@ def _check_decoded(result, make, encode, decode, prefix) -> bool:
         return False
     assert type(result) is type(make())
     assert _finite(result), result
+    if isinstance(result, Detections):  # a malformed stretch is dropped alone, with a reason (never sent on)
+        assert all(isinstance(r, str) and r for r in result.dropped)
+        result = dataclasses.replace(result, dropped=())
     # An accepted record is a valid one: it goes back on the wire and decodes to itself.
     _assert_same_record(result, decode(wire(encode(result))))
     return True
@@ -1110,7 +1152,7 @@ def test_a_packet_is_accepted_only_from_a_robot_of_the_roster(sender, flood):
 @settings(derandomize=True, max_examples=200, deadline=None)
 @given(entity=st.one_of(st.integers(-3, 12), SPECIAL_INTS), kind=st.sampled_from(["robot", "target", "obstacle"]))
 def test_a_detection_is_accepted_only_with_a_valid_id(entity, kind):
-    msg = codecs.encode_detections(Detections(3, STEP, T, detections().items[:1]))
+    msg = codecs.encode_detections(Detections(3, STEP, T, detections().items[:1], frame="body"))
     msg.status[0].name = f"{kind}/{entity}"
     result = codecs.decode_detections(msg, 3, DT, ROSTER)
     valid = {"robot": entity in ROSTER, "target": entity == TARGET_ID, "obstacle": 1 <= entity <= codecs.MAX_ID}[kind]

@@ -22,7 +22,7 @@ WALL = ExtendedObstacles.from_specs([ExtendedObstacleSpec(id=9, polygon_m=[(4, -
 
 
 def _see(position, target, robots=(), obstacles=(), heading=None, cov=ZERO, extended=None, occlusion=True,
-         camera_range=12.0, rng_seed=0, observer_id=1):
+         camera_range=12.0, rng_seed=0, observer_id=1, spacing=1.0):
     robot_ids = [observer_id] + [100 + k for k in range(len(robots))]
     positions = np.vstack([np.asarray(position, float).reshape(1, 2), np.asarray(robots, float).reshape(-1, 2)])
     return camera_detections(
@@ -30,7 +30,8 @@ def _see(position, target, robots=(), obstacles=(), heading=None, cov=ZERO, exte
         camera_range_m=camera_range, covariance_m2=cov, rng=np.random.default_rng(rng_seed), robot_ids=robot_ids,
         robot_positions_m=positions, target_m=np.asarray(target, float),
         obstacle_ids=[50 + k for k in range(len(obstacles))],
-        obstacle_positions_m=np.asarray(obstacles, float).reshape(-1, 2), extended=extended, occlusion=occlusion)
+        obstacle_positions_m=np.asarray(obstacles, float).reshape(-1, 2), extended=extended, occlusion=occlusion,
+        sample_spacing_m=spacing)
 
 
 def _ids(det):
@@ -39,7 +40,7 @@ def _ids(det):
 
 def test_camera_sees_only_within_range_inclusive():
     det = _see((0, 0), target=(0, 12.0), robots=[(11.9, 0), (12.1, 0)], obstacles=[(-13, 0), (0, -5)])
-    assert _ids(det) == [("target", TARGET_ID), ("robot", 100), ("obstacle", 51)]
+    assert _ids(det) == [("target", TARGET_ID), ("robot", 100), ("obstacle", None)]
     assert det.robot_id == 1 and det.step == 3 and det.stamp_s == 0.3
 
 
@@ -70,7 +71,7 @@ def test_a_wall_hides_what_is_behind_it():
     assert _ids(det) == [("robot", 100)]
     det = _see((0, 0), target=(10, 0), robots=[(10, 5), (8, 0.5)], obstacles=[(7, -0.5)], extended=WALL,
                occlusion=False)
-    assert _ids(det) == [("target", TARGET_ID), ("robot", 100), ("robot", 101), ("obstacle", 50)]
+    assert _ids(det) == [("target", TARGET_ID), ("robot", 100), ("robot", 101), ("obstacle", None)]
 
 
 def test_touching_a_vertex_or_running_along_an_edge_does_not_block():
@@ -82,17 +83,75 @@ def test_touching_a_vertex_or_running_along_an_edge_does_not_block():
     assert _ids(det) == []
 
 
-def test_extended_obstacle_outline_is_reported_within_range_in_the_detection_frame():
+def test_only_the_facing_side_of_an_extended_obstacle_is_reported_in_the_detection_frame():
     det = _see((0, 0), target=(50, 50), extended=WALL)
-    assert len(det.outlines) == 1
-    out = det.outlines[0]
-    assert out.entity_id == 9 and out.frame == "map"
-    np.testing.assert_allclose(out.vertices_m, [(4, -1), (5, -1), (5, 1), (4, 1)])
+    assert len(det.stretches) == 1 and det.frame == "map"
+    st = det.stretches[0]
+    assert st.frame == "map" and not hasattr(st, "entity_id")
+    # The face x = 4 only (the back and the sides are edge-on or turned away), corners and midpoint.
+    np.testing.assert_allclose(st.points_m, [(4, 1), (4, 0), (4, -1)], atol=1e-12)
     det = _see((0, 0), target=(50, 50), extended=WALL, heading=math.pi / 2)
-    np.testing.assert_allclose(det.outlines[0].vertices_m, [(-1, -4), (-1, -5), (1, -5), (1, -4)], atol=1e-12)
-    assert det.outlines[0].frame == "body"
-    assert _see((-10, 0), target=(50, 50), extended=WALL, camera_range=13.9).outlines == ()
-    assert len(_see((-10, 0), target=(50, 50), extended=WALL, camera_range=14.0).outlines) == 1
+    np.testing.assert_allclose(det.stretches[0].points_m, [(1, -4), (0, -4), (-1, -4)], atol=1e-12)
+    assert det.stretches[0].frame == "body" and det.frame == "body"
+    assert _see((-10, 0), target=(50, 50), extended=WALL, camera_range=13.9).stretches == ()
+
+
+def test_from_a_corner_two_faces_are_seen_as_one_stretch_through_the_corner():
+    det = _see((0, -3), target=(50, 50), extended=WALL)
+    (st,) = det.stretches
+    # Counter-clockwise: down the face x = 4, through the corner (4, −1), along y = −1 (relative to (0, −3)).
+    np.testing.assert_allclose(st.points_m + (0, -3), [(4, 1), (4, 0), (4, -1), (5, -1)], atol=1e-12)
+
+
+def test_parts_beyond_range_are_not_reported():
+    long_wall = ExtendedObstacles.from_specs([ExtendedObstacleSpec(id=3, polygon_m=[(5, -20), (6, -20), (6, 20), (5, 20)])])
+    (st,) = _see((0, 0), target=(50, 50), extended=long_wall, camera_range=10.0).stretches
+    assert np.linalg.norm(st.points_m, axis=1).max() <= 10.0 + 1e-9
+    assert st.points_m[:, 1].max() > 8.5 and st.points_m[:, 1].min() < -8.5  # up to the range (a 128-gon)
+    np.testing.assert_allclose(st.points_m[:, 0], 5.0, atol=1e-12)
+    assert np.abs(np.diff(st.points_m[:, 1])).max() <= 1.0 + 1e-9  # the spacing
+
+
+def test_an_occluded_obstacle_and_the_hidden_part_of_a_partly_occluded_one_are_not_reported():
+    both = ExtendedObstacles.from_specs([
+        ExtendedObstacleSpec(id=1, polygon_m=[(2, -1), (4, -1), (4, 1), (2, 1)]),
+        ExtendedObstacleSpec(id=2, polygon_m=[(6, -2.5), (7, -2.5), (7, 2.5), (6, 2.5)]),  # inside the shadow
+    ])
+    det = _see((0, 0), target=(50, 50), extended=both)
+    (st,) = det.stretches
+    np.testing.assert_allclose(st.points_m[:, 0], 2.0)
+    taller = ExtendedObstacles.from_specs([
+        ExtendedObstacleSpec(id=1, polygon_m=[(2, -1), (4, -1), (4, 1), (2, 1)]),
+        ExtendedObstacleSpec(id=2, polygon_m=[(6, -5), (7, -5), (7, 5), (6, 5)]),  # sticks out above and below
+    ])
+    det = _see((0, 0), target=(50, 50), extended=taller)
+    far = [st.points_m for st in det.stretches if np.allclose(st.points_m[:, 0], 6.0)]
+    assert len(far) == 2  # above and below the shadow, which ends at |y| = 3 at x = 6
+    for pts in far:
+        assert np.abs(pts[:, 1]).min() == pytest.approx(3.0, abs=1e-9)
+        assert np.abs(pts[:, 1]).max() == pytest.approx(5.0, abs=1e-9)
+
+
+def test_a_concave_obstacle_hides_part_of_itself():
+    # A U open to the right seen from its left: the inner faces are behind the outer one.
+    u = ExtendedObstacles.from_specs([ExtendedObstacleSpec(id=1, polygon_m=[
+        (4, -2), (8, -2), (8, -1), (5, -1), (5, 1), (8, 1), (8, 2), (4, 2)])])
+    (st,) = _see((0, 0), target=(50, 50), extended=u).stretches
+    np.testing.assert_allclose(st.points_m[:, 0], 4.0)
+
+
+def test_stretch_samples_lie_on_the_true_boundary_within_the_noise():
+    sigma = 0.05
+    cov = sigma**2 * np.eye(2)
+    poly = ExtendedObstacles.from_specs([ExtendedObstacleSpec(id=1, polygon_m=[(3, -2), (6, -3), (7, 2), (4, 3)])])
+    boundary = poly.polygons[0].exterior
+    from shapely.geometry import Point
+    errors = []
+    for seed in range(20):
+        for st in _see((0, 0.5), target=(50, 50), extended=poly, cov=cov, rng_seed=seed, spacing=0.5).stretches:
+            errors += [boundary.distance(Point(p + (0, 0.5))) for p in st.points_m]
+    errors = np.array(errors)
+    assert len(errors) > 100 and errors.max() < 5 * sigma and 0.3 * sigma < errors.mean() < 1.2 * sigma
 
 
 def test_camera_noise_has_covariance_r_cam_in_the_body_frame():
@@ -143,7 +202,7 @@ def test_world_sense_gives_each_live_robot_its_readings_and_failed_robots_stay_v
     assert sorted(gps) == [1, 2, 3] and sorted(det) == [1, 2, 3]
     assert {d.entity_id for d in det[1].items if d.kind == "robot"} == {2, 3}
     assert det[3].items[0].frame == "body"
-    assert [o.entity_id for o in det[1].outlines] == [8]
+    assert len(det[1].stretches) == 1  # the face of obstacle 8 turned to robot 1, with no id
     w.apply({})
     w.fail(2)
     gps, det, links = w.sense()

@@ -173,7 +173,7 @@ def _edge_shadows(seg: np.ndarray, o: np.ndarray, reach: float) -> np.ndarray:
     mid = ua + ub  # a facing edge spans less than 180°, so its bisector is defined
     mid /= np.maximum(np.linalg.norm(mid, axis=1, keepdims=True), 1e-300)
     # Far chain at `reach`: each chord spans ≤ 90°, so it stays ≥ reach/√2 from o.
-    return shapely.polygons(np.stack([a, b, reach * ub, reach * mid, reach * ua], axis=1) + o)
+    return shapely.make_valid(shapely.polygons(np.stack([a, b, reach * ub, reach * mid, reach * ua], axis=1) + o))
 
 
 class PunctualObstacle:
