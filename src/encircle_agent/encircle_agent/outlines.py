@@ -11,30 +11,35 @@ frame (body for unicycles, map axes for linear robots), moved by the robot's own
 the truth's drift as process noise and a floor that keeps about ``window_steps`` measurements.
 
 No identity crosses from the camera: this step's samples are associated with the remembered
-points by position alone, a χ² gate on the innovation and one-to-one assignment (scipy's
-``linear_sum_assignment`` on the Mahalanobis² costs). The camera samples fixed points of the
-boundary (corners and points anchored at them), so the same point is met again while it
-stays in view; a stretch's end where a shadow or the range cuts it slides along its edge,
-and an average of points of one edge stays on that edge. The cell is built on this step's
+points by position alone: each sample with its nearest point within a χ² gate on the
+innovation, nearest pairs first, one sample per point. The camera samples fixed points of the
+boundary (corners and points anchored at them, at most ``camera.sample_spacing_m`` apart), so
+the same point is met again while it stays in view; a stretch's end where a shadow or the
+range cuts it slides along its edge, and an average of points of one edge stays on that edge.
+A sample paired with its neighbour's point would put the neighbour's place in its own (across
+a corner, the polyline would cut a chord inside the obstacle where a face is); that takes a
+draw of half the spacing toward the neighbour, 3.3σ at the default 2 m and the paper's σ of
+0.3 m, rarer than the 3σ draw that already escapes the inflation of a raw sample; and two
+neighbours matched in reverse order are caught (``_keep_order``). A sample no point's gate
+holds starts a new point from the measurement: the average is never trusted over the camera.
+The cell is built on this step's
 stretches with each sample replaced by its average: the topology is always this step's view,
 the memory only removes noise. The inflation still covers one measurement (λ_CAM), so the
 margin is unchanged and a single draw of the camera's tail no longer carries the boundary
-with it. A sample outside every gate starts a new point from the measurement: the average is
-never trusted over the camera. Points unseen for ``window_steps`` steps are forgotten.
+with it. Points unseen for ``window_steps`` steps are forgotten.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from .relative import rotation
 
-GATE_CHI2 = 9.21
-"""Mahalanobis² of a sample's innovation beyond which it is not a remembered point (χ²₂ at 99 %).
+GATE_CHI2 = 18.42
+"""Mahalanobis² of a sample's innovation beyond which it is not a remembered point (χ²₂ at 99.99 %).
 
-Tighter than a track's gate: neighbouring samples lie a spacing apart, and a sample averaged
-with its neighbour across a corner would cut the corner."""
+A tighter gate rejects the camera's own tail too (at 99 %, one sample in twenty of a
+five-sample stretch each step starts afresh and passes its raw noise to the cell)."""
 
 
 class BoundaryMemory:
@@ -92,6 +97,7 @@ class BoundaryMemory:
         z = np.concatenate([np.asarray(s, dtype=float).reshape(-1, 2) for s in stretches])
         fused = z.copy()
         matched = np.zeros(len(z), dtype=bool)
+        known = np.zeros(len(z), dtype=bool)  # within the gate of some point (matched or ambiguous)
         seen = np.zeros(len(self.points), dtype=bool)
         if len(self.points):
             # The floor on the memory: process noise R/W² keeps about W measurements (steady
@@ -100,10 +106,20 @@ class BoundaryMemory:
             S_inv = np.linalg.inv(P + R)
             d = z[None, :, :] - self.points[:, None, :]  # (M, N, 2)
             d2 = np.einsum("mni,mij,mnj->mn", d, S_inv, d)
-            cost = np.where(d2 <= GATE_CHI2, d2, 1e9)  # NaN fails the gate too
-            mi, ni = linear_sum_assignment(cost)
-            ok = d2[mi, ni] <= GATE_CHI2
-            mi, ni = mi[ok], ni[ok]
+            # Each sample pairs with its nearest point in the gate, nearest pairs first, one sample per point.
+            valid = d2 <= GATE_CHI2  # NaN fails the gate too
+            known = valid.any(axis=0)
+            cols = np.arange(len(z))
+            best = np.argmin(np.where(valid, d2, np.inf), axis=0)
+            best_d2 = d2[best, cols]
+            match = np.full(len(z), -1)
+            taken = np.zeros(len(self.points), dtype=bool)
+            for n in np.flatnonzero(known)[np.argsort(best_d2[known])]:
+                if not taken[best[n]]:
+                    match[n], taken[best[n]] = best[n], True
+            match = self._keep_order(match, z, d2, np.cumsum(sizes)[:-1])
+            ni = np.flatnonzero(match >= 0)
+            mi = match[ni]
             K = P[mi] @ S_inv[mi]
             self.points[mi] = self.points[mi] + np.einsum("kij,kj->ki", K, d[mi, ni])
             C = (np.eye(2) - K) @ P[mi]
@@ -115,11 +131,32 @@ class BoundaryMemory:
         self._unseen[seen] = 0
         self._unseen[~seen] += 1
         self._forget()
-        new = ~matched & np.isfinite(z).all(axis=1)
+        new = ~known & np.isfinite(z).all(axis=1)  # an ambiguous sample starts no point: it would make more
         self.points = np.vstack([self.points, z[new]])
         self.covariances = np.concatenate([self.covariances, np.broadcast_to(R, (int(new.sum()), 2, 2))])
         self._unseen = np.concatenate([self._unseen, np.zeros(int(new.sum()), dtype=int)])
         return np.split(fused, np.cumsum(sizes)[:-1])
+
+    def _keep_order(self, match: np.ndarray, z: np.ndarray, d2: np.ndarray, breaks: np.ndarray) -> np.ndarray:
+        """Return ``match`` (sample → point, −1 none) with no two neighbours of a stretch swapped.
+
+        The cell joins this step's samples in their order, so two neighbouring samples matched
+        to points in the reverse order would draw the stretch back and forth (across a corner,
+        a chord inside the obstacle in place of a face). Such a pair is matched the other way
+        round if both stay in the gate, and left unmatched (raw samples) otherwise.
+        """
+        first = np.ones(len(z), dtype=bool)
+        first[breaks] = False
+        first[0] = False  # first[i]: sample i follows sample i − 1 on the same stretch
+        for i in np.flatnonzero(first):
+            a, b = match[i - 1], match[i]
+            if a < 0 or b < 0 or (self.points[b] - self.points[a]) @ (z[i] - z[i - 1]) >= 0.0:
+                continue
+            if d2[b, i - 1] <= GATE_CHI2 and d2[a, i] <= GATE_CHI2:
+                match[i - 1], match[i] = b, a
+            else:
+                match[i - 1] = match[i] = -1
+        return match
 
     def _forget(self) -> None:
         """Drop the points unseen for the whole window."""

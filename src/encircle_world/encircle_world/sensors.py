@@ -41,7 +41,7 @@ from encircle_msgs_py.scenario.noise import gaussian_factor, sample_gaussian  # 
 
 from .obstacles import EdgePiece, ExtendedObstacles
 
-DEFAULT_SAMPLE_SPACING_M = 1.0
+DEFAULT_SAMPLE_SPACING_M = 2.0
 """Longest gap between two samples along an edge (``camera.sample_spacing_m``)."""
 
 

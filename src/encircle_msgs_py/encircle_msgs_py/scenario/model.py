@@ -291,9 +291,10 @@ class CameraSpec(Strict):
     occlusion: bool = True
     """Hide point detections behind extended obstacles (beyond the paper, ARCHITECTURE.md).
     Extended obstacles' boundaries are always seen in line of sight only (docs/camera.md)."""
-    sample_spacing_m: PositiveFloat = 1.0
+    sample_spacing_m: PositiveFloat = 2.0
     """Longest gap between two samples of an extended obstacle's visible boundary along an edge;
-    the stretch's ends and corners are always samples (docs/camera.md)."""
+    the stretch's ends and corners are always samples. Over twice the boundary memory's gate at
+    the paper's camera noise, so that the robot tells neighbouring samples apart (docs/camera.md)."""
 
 
 class DesignSpec(Strict):
