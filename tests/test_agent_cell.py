@@ -152,7 +152,7 @@ def test_robot_beyond_the_shrunk_bounds_keeps_a_cell_containing_it():
 # --- extended obstacles (§11.7) ------------------------------------------------------------------
 
 
-WALL = ObstacleShape(np.array([[2.0, -1.0], [2.2, -1.0], [2.2, 1.0], [2.0, 1.0]]), 0.01 * np.eye(2))
+WALL = ObstacleShape(np.array([[2.0, 1.0], [2.0, 0.0], [2.0, -1.0]]), 0.01 * np.eye(2))  # its face seen from x̂
 
 
 def test_wall_removes_the_region_behind_it_and_keeps_the_cell_star_shaped():
@@ -179,7 +179,7 @@ def test_raw_cell_removes_the_uninflated_wall_and_its_shadow():
 
 
 def test_estimate_within_the_margin_scales_the_inflation_down():
-    wall = ObstacleShape(np.array([[0.3, -1.0], [0.5, -1.0], [0.5, 1.0], [0.3, 1.0]]), ZERO)
+    wall = ObstacleShape(np.array([[0.3, 1.0], [0.3, -1.0]]), ZERO)
     result = build_cell(ORIGIN, ZERO, [], [wall], params(body_radius_m=0.5))
     assert result.fallback and "scaled to 0.5" in result.reason
     assert result.polygon.contains(Point(0.04, 0.0))
@@ -194,14 +194,15 @@ def test_room_closed_by_the_inflation_keeps_the_robot_inside_it():
         [slit, inner], [inner, inner], [inner, -inner], [-inner, -inner], [-inner, inner], [-slit, inner],
         [-slit, outer], [-outer, outer], [-outer, -outer], [outer, -outer], [outer, outer], [slit, outer],
     ])
-    result = build_cell(ORIGIN, ZERO, [], [ObstacleShape(frame, ZERO)], params(body_radius_m=0.2))
+    ring = np.vstack([frame, frame[:1]])  # a closed stretch (the robot inside sees all around)
+    result = build_cell(ORIGIN, ZERO, [], [ObstacleShape(ring, ZERO)], params(body_radius_m=0.2))
     assert not result.fallback
     assert result.polygon.contains(Point(1.75, 1.75)) and not result.polygon.contains(Point(1.85, 0.0))
     assert not result.polygon.contains(Point(0.0, 2.5)) and not result.polygon.contains(Point(0.0, 5.0))
     assert is_star_shaped_from(result.polygon, ORIGIN)
 
 
-def test_self_intersecting_obstacle_is_repaired_and_removed():
+def test_self_intersecting_stretch_is_removed():
     bowtie = ObstacleShape(np.array([[2.0, -1.0], [3.0, 1.0], [3.0, -1.0], [2.0, 1.0]]), ZERO)
     result = build_cell(ORIGIN, ZERO, [], [bowtie], params())
     assert not result.polygon.contains(Point(2.6, 0.6))
@@ -230,7 +231,7 @@ def test_degenerate_input_never_raises_and_gives_a_fallback_cell_containing_the_
     elif case == "empty_obstacle":
         obstacles.append(ObstacleShape(np.empty((0, 2)), cov))
     elif case == "robot_inside_obstacle":
-        obstacles.append(ObstacleShape(np.array([[0.0, -3.0], [2.0, -3.0], [2.0, -1.0], [0.0, -1.0]]), cov))
+        obstacles.append(ObstacleShape(np.array([[0.0, -2.0], [2.0, -2.0]]), cov))  # through x̂
     else:
         obstacles.append(ObstacleShape(np.array([[3.0, -3.0], [4.0, -3.0], [4.0, -1.0]]), np.full((2, 2), np.nan)))
     result = build_cell(x, cov, generators, obstacles, params())
@@ -245,7 +246,7 @@ def test_fallback_disc_is_at_most_a_millimetre_wide():
     assert max_x(result.polygon) <= 1e-3 + 1e-12
 
 
-def test_collinear_obstacle_vertices_act_as_a_segment():
+def test_collinear_samples_act_as_a_segment():
     line = ObstacleShape(np.array([[2.0, -1.0], [2.0, 0.0], [2.0, 1.0]]), ZERO)
     result = build_cell(ORIGIN, ZERO, [], [line], params(body_radius_m=0.2))
     assert not result.polygon.contains(Point(3.0, 0.0))

@@ -5,7 +5,8 @@ import math
 
 import numpy as np
 from encircle_agent.cell import CellParams, ObstacleShape, build_cell
-from encircle_agent.evade import EvadeParams, check_command, mover_velocity, velocity_samples
+from encircle_agent.evade import EvadeParams, check_command
+from encircle_agent.tracking import mover_velocity, velocity_samples
 from shapely.geometry import Point, Polygon, box
 
 TARGET_SPEED = 20.0 / 3.6
@@ -89,7 +90,7 @@ def test_the_escape_stays_in_the_cell():
 
 
 def _wall_cell(x, uncertainty):
-    wall = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0]]), 0.0001 * np.eye(2))
+    wall = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0], [1.0, -5.0]]), 0.0001 * np.eye(2))
     params = CellParams(body_radius_m=0.3, obstacle_uncertainty_m=uncertainty)
     return build_cell(np.asarray(x, float), 4.0 * np.eye(2), [], [wall], params, with_diagnostics=False)
 
@@ -133,7 +134,7 @@ def test_inside_the_margin_the_cell_says_where_the_margin_ends():
     assert wall.distance(retreat) >= margin - 1e-9  # all of it outside the full margin
     assert _wall_cell([0.0, 0.0], 0.0).retreat is None  # outside the margin: nothing to leave
     off = CellParams(body_radius_m=0.3, obstacle_uncertainty_m=0.0, retreat_from_margin=False)
-    shape = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0]]), 0.0001 * np.eye(2))
+    shape = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0], [1.0, -5.0]]), 0.0001 * np.eye(2))
     assert build_cell(np.array([0.8, 0.0]), 4.0 * np.eye(2), [], [shape], off, with_diagnostics=False).retreat is None
 
 
@@ -147,7 +148,7 @@ def test_the_truths_drift_cannot_carry_a_robot_into_an_obstacle_when_the_goal_le
     from encircle_msgs_py.scenario import load_scenario
 
     scenario = load_scenario("default")
-    shape = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0]]), 0.0001 * np.eye(2))
+    shape = ObstacleShape(np.array([[1.0, -5.0], [1.4, -5.0], [1.4, 5.0], [1.0, 5.0], [1.0, -5.0]]), 0.0001 * np.eye(2))
     margin = 0.3 + 0.1 + math.sqrt(3.0 * 0.0001)
     target, drift = np.array([4.2, 0.0]), np.array([0.03, 0.0])
 
@@ -171,11 +172,11 @@ def test_the_truths_drift_cannot_carry_a_robot_into_an_obstacle_when_the_goal_le
 def test_the_full_margin_holds_at_an_obstacles_corners_too():
     # The buffer's arcs are chords: drawn at the margin itself they cut up to 1.9 % into it at a
     # corner, which a robot working round the corner takes step after step.
-    corner = ObstacleShape(np.array([[2.0, 2.0], [4.0, 2.0], [4.0, 4.0], [2.0, 4.0]]), 0.0001 * np.eye(2))
+    corner = ObstacleShape(np.array([[2.0, 2.0], [4.0, 2.0], [4.0, 4.0], [2.0, 4.0], [2.0, 2.0]]), 0.0001 * np.eye(2))
     params = CellParams(body_radius_m=0.3, obstacle_uncertainty_m=1.0, closing_radius_m=6.0)
     cell = build_cell(np.zeros(2), 4.0 * np.eye(2), [], [corner], params, with_diagnostics=False).polygon
     margin = 0.3 + 1.0 + float(np.sqrt(3.0 * 0.0001))  # δ + uncertainty + λ_CAM (reference coverage)
-    outline = Polygon(corner.vertices_m)
+    outline = Polygon(corner.points_m)
     boundary = np.asarray(cell.exterior.coords)
     dense = np.concatenate([np.linspace(a, b, 50) for a, b in zip(boundary[:-1], boundary[1:], strict=True)])
     gaps = np.array([outline.distance(Point(q)) for q in dense])

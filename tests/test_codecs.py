@@ -19,9 +19,9 @@ from encircle_msgs_py.codecs import CellPolygon, GoalPoint, ModeStatus, Rejectio
 from encircle_msgs_py.records import (  # noqa: E402
     TARGET_ID,
     AgentReport,
+    BoundaryStretch,
     Command,
     ConsensusPacket,
-    BoundaryStretch,
     Detection,
     Detections,
     Estimate,
