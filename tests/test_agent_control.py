@@ -166,7 +166,7 @@ coordinate = st.floats(-6.0, 6.0, allow_nan=False)
 def test_unicycle_step_stays_inside_the_cell(x, heading, goal, others, wall, speed, weighting):
     x = np.array(x)
     cx, cy, w, h = wall
-    obstacle = ObstacleShape(np.array([[cx, cy], [cx + w, cy], [cx + w, cy + h], [cx, cy + h], [cx, cy]])  # a closed stretch, 0.01 * np.eye(2))
+    obstacle = ObstacleShape(np.array([[cx, cy], [cx + w, cy], [cx + w, cy + h], [cx, cy + h], [cx, cy]]), 0.01 * np.eye(2))
     generators = [Generator(np.array(o), 0.01 * np.eye(2), "robot") for o in others]
     cell = build_cell(x, 0.01 * np.eye(2), generators, [obstacle], CellParams(closing_radius_m=6.0), with_diagnostics=False).polygon
     v, omega = unicycle_velocity(x, heading, np.array(goal), speed, 1.3, KP, DT, cell, weighting)

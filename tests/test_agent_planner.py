@@ -210,7 +210,7 @@ coordinate = st.floats(-8.0, 8.0, allow_nan=False)
 def test_goal_always_lies_in_the_cell(x, others, wall, target, target_var, seed):
     x = np.array(x)
     cx, cy, w, h = wall
-    obstacle = ObstacleShape(np.array([[cx, cy], [cx + w, cy], [cx + w, cy + h], [cx, cy + h], [cx, cy]])  # a closed stretch, SMALL)
+    obstacle = ObstacleShape(np.array([[cx, cy], [cx + w, cy], [cx + w, cy + h], [cx, cy + h], [cx, cy]]), SMALL)
     generators = [Generator(np.array(o), SMALL, "robot") for o in others]
     cell = build_cell(x, SMALL, generators, [obstacle], CellParams(closing_radius_m=6.0), with_diagnostics=False).polygon
     neighbours = {k + 1: (np.array(o), SMALL) for k, o in enumerate(others)}

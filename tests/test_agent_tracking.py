@@ -19,7 +19,7 @@ def test_two_crossing_obstacles_keep_their_tracks_under_noise():
     rng = np.random.default_rng(4)
     tracker = _tracker()
     swaps = 0
-    for seed in range(5):
+    for _ in range(5):
         tracker.reset()
         labels = None
         for k in range(60):
