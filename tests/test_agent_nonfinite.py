@@ -167,7 +167,7 @@ def test_a_non_finite_detection_never_reaches_a_command(value):
         if self.robot_id == UNICYCLE and step == CORRUPT_AT:
             bad = Detection("target", 0, np.array([value, 1.0]), np.eye(2), "body")
             items = tuple(d for d in detections.items if d.kind != "target") + (bad,)
-            detections = Detections(UNICYCLE, step, stamp_s, items, detections.outlines)
+            detections = Detections(UNICYCLE, step, stamp_s, items, detections.stretches, detections.frame)
         return original(self, step, stamp_s, gps, detections, links)
 
     Agent.begin_step = begin_step

@@ -121,7 +121,7 @@ def _reach_toward_a_point_obstacle(margin: str) -> tuple[float, float]:
     agent = Agent(scenario, 1)
     rel = np.array([7.0, 0.0])
     links = LinkTable(0, 0.0, (1,), frozenset())
-    agent.begin_step(0, 0.0, None, Detections(1, 0, 0.0, (Detection("obstacle", 900, rel, 0.09 * np.eye(2), "map"),)), links)
+    agent.begin_step(0, 0.0, None, Detections(1, 0, 0.0, (Detection("obstacle", None, rel, 0.09 * np.eye(2), "map"),)), links)
     while not agent.consensus_finished:
         agent.consensus_absorb({})
     agent.finish_step()

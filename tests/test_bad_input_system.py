@@ -165,7 +165,8 @@ class Garbage(Node):
             gps = codecs.encode_gps_fix(GpsFix(i, 5, t, np.array([1.0, 2.0]), _spd()))
             dets = codecs.encode_detections(Detections(i, 5, t, (
                 Detection("target", TARGET_ID, np.array([3.0, 1.0]), _spd(0.1), frame),
-                Detection("robot", ids[0] if ids[0] != i else ids[1], np.array([-1.0, 1.0]), _spd(0.1), frame))))
+                Detection("robot", ids[0] if ids[0] != i else ids[1], np.array([-1.0, 1.0]), _spd(0.1), frame)),
+                frame=frame))
             cmd = codecs.encode_command(Command(i, 5, t, np.array([1.0, 0.0]), 0.0), dynamics)
             estimate = codecs.encode_estimate(Estimate(i, 5, t, np.array([1.0, 2.0]),
                                                        0.5 if dynamics == "unicycle" else None,
