@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import shapely
@@ -91,6 +92,11 @@ class ExtendedObstacles:
         blocked[idx[seg_i[crosses]]] = True
         return blocked
 
+    @cached_property
+    def _rings(self) -> tuple[np.ndarray, ...]:
+        """Return every polygon's exterior ring (V + 1, 2), counter-clockwise."""
+        return tuple(np.asarray(shapely.orient_polygons(p).exterior.coords, dtype=float) for p in self.polygons)
+
     def within(self, point: np.ndarray, range_m: float) -> np.ndarray:
         """Return the indices (ascending) of polygons at distance ≤ ``range_m`` from ``point``."""
         if len(self.polygons) == 0:
@@ -115,7 +121,7 @@ class ExtendedObstacles:
             return []
         edges, owner = [], []
         for k in near:
-            ring = np.asarray(shapely.orient_polygons(self.polygons[int(k)]).exterior.coords, dtype=float)
+            ring = self._rings[int(k)]
             a, b = ring[:-1], ring[1:]
             e = b - a
             cross = e[:, 0] * (o[1] - a[:, 1]) - e[:, 1] * (o[0] - a[:, 0])  # > 0: o on the interior's side
@@ -125,7 +131,7 @@ class ExtendedObstacles:
         seg = np.concatenate(edges)
         if len(seg) == 0:
             return []
-        seen = shapely.intersection(shapely.linestrings(seg), shapely.Point(o).buffer(float(range_m), quad_segs=32))
+        seen = _clip_to_disc(seg, o, float(range_m))
         shadows = _edge_shadows(seg, o, 2.0 * float(range_m) + 1.0)
         hit_line, hit_shadow = shapely.STRtree(shadows).query(seen, predicate="intersects")
         others = hit_line != hit_shadow
@@ -163,6 +169,24 @@ class ExtendedObstacles:
             return False
         geom = shapely.points(b) if np.allclose(a, b) else LineString([a, b])
         return len(self.tree.query(geom, predicate="intersects")) > 0
+
+
+def _clip_to_disc(seg: np.ndarray, o: np.ndarray, radius: float) -> np.ndarray:
+    """Return each segment (E, 2, 2) cut to the disc of ``radius`` about ``o`` (empty lines where it misses)."""
+    a = seg[:, 0] - o
+    d = seg[:, 1] - seg[:, 0]
+    dd = np.einsum("ij,ij->i", d, d)
+    ad = np.einsum("ij,ij->i", a, d)
+    disc = ad**2 - dd * (np.einsum("ij,ij->i", a, a) - radius**2)  # |a + t d|² = r² has real roots
+    root = np.sqrt(np.clip(disc, 0.0, None))
+    t0 = np.clip((-ad - root) / dd, 0.0, 1.0)
+    t1 = np.clip((-ad + root) / dd, 0.0, 1.0)
+    hit = (disc > 0.0) & (t1 - t0 > 1e-12)
+    lines = np.full(len(seg), shapely.LineString(), dtype=object)
+    if hit.any():
+        ends = seg[hit, 0][:, None, :] + np.stack([t0[hit], t1[hit]], axis=1)[:, :, None] * d[hit][:, None, :]
+        lines[hit] = shapely.linestrings(ends)
+    return lines
 
 
 def _edge_shadows(seg: np.ndarray, o: np.ndarray, reach: float) -> np.ndarray:
