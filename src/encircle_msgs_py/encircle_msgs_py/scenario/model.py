@@ -293,8 +293,8 @@ class CameraSpec(Strict):
     Extended obstacles' boundaries are always seen in line of sight only (docs/camera.md)."""
     sample_spacing_m: PositiveFloat = 2.0
     """Longest gap between two samples of an extended obstacle's visible boundary along an edge;
-    the stretch's ends and corners are always samples. Over twice the boundary memory's gate at
-    the paper's camera noise, so that the robot tells neighbouring samples apart (docs/camera.md)."""
+    the stretch's ends and corners are always samples. Half the default is 3.3σ of the paper's
+    camera noise, so a robot's boundary memory rarely takes a sample for its neighbour (docs/camera.md)."""
 
 
 class DesignSpec(Strict):
