@@ -228,3 +228,10 @@ def test_gps_fix_uses_the_robot_noise_covariance_in_the_world():
     np.testing.assert_allclose(gps[1].covariance_m2, 9.0 * np.eye(2))
     assert gps[1].position_m.shape == (2,)
     assert pytest.approx(w.t_s) == gps[1].stamp_s
+
+
+def test_punctual_obstacles_carry_no_id_and_are_listed_nearest_first():
+    det = _see((0, 0), target=(50, 50), obstacles=[(6, 0), (2, 0), (4, 0)])
+    obstacles = [d for d in det.items if d.kind == "obstacle"]
+    assert [d.entity_id for d in obstacles] == [None, None, None]
+    np.testing.assert_allclose([d.relative_position_m[0] for d in obstacles], [2, 4, 6])  # not the file's order

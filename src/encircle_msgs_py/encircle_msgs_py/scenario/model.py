@@ -233,10 +233,10 @@ class CellSpec(Strict):
     margin the inflation is the current distance: the robot may not come nearer. Punctual
     obstacles are then seen from x̂ too: their camera covariance (and drift), no λ_P pull."""
     outline_memory_steps: Annotated[int, Field(ge=1, le=1000)] = 10
-    """Beyond the paper: each extended obstacle's outline is averaged over about this many
-    steps while it stays in view, in the robot's own frame moved by its own commands
-    (encircle_agent/outlines.py); the inflation still covers one measurement. 1: this step's
-    outline only (the paper)."""
+    """Beyond the paper: the boundary samples the camera reports are averaged over about this
+    many steps while they stay in view, in the robot's own frame moved by its own commands,
+    associated by position (encircle_agent/outlines.py, docs/camera.md); the inflation still
+    covers one measurement. 1: this step's samples only (the paper)."""
     retreat_from_margin: bool = True
     """Beyond the paper: while x̂ lies inside an extended obstacle's margin, the goal is taken in
     the part of the cell outside it, so the robot steps out again. Without it the cell only
