@@ -22,6 +22,7 @@ import numpy as np
 from encircle_msgs_py.records import (
     TARGET_ID,
     AgentReport,
+    BoundaryStretch,
     Command,
     ConsensusPacket,
     Detection,
@@ -261,7 +262,7 @@ class Agent:
         self._started = True
         self.stage_s["consensus"] += self.clock() - t1
 
-    def _stretch_usable(self, stretch, own_frame: str) -> bool:
+    def _stretch_usable(self, stretch: BoundaryStretch, own_frame: str) -> bool:
         """Return whether a boundary stretch can enter the cell; note why not in ``dropped``."""
         pts = np.asarray(stretch.points_m, dtype=float)
         if stretch.frame != own_frame:
