@@ -10,8 +10,8 @@ tracks' predictions by a χ² gate on the innovation and one-to-one assignment
 (scipy's ``linear_sum_assignment`` on the Mahalanobis² costs), so two obstacles that cross or
 pass near each other keep their tracks while their predictions tell them apart. A detection
 outside every χ² gate but within the reach of a track's abrupt turn (a random walk redraws its
-heading: the velocity may change by twice the design bound in one step) keeps the track and
-restarts its velocity; one beyond that starts a new track; a track not seen for
+heading: the velocity may change by twice the design bound in one step) keeps the track,
+restarts its velocity and makes it a mover; one beyond that starts a new track; a track not seen for
 ``COAST_STEPS`` steps is dropped.
 
 What moves: a track is a mover once its velocity is significantly non-zero (v̂ᵀP_v⁻¹v̂ beyond
@@ -165,6 +165,7 @@ class ObstacleTracker:
                 self._P[t] = 0.5 * (P + P.T)
             else:  # an abrupt turn: keep the track, restart its velocity from nothing
                 self._x[t], self._P[t] = self._fresh(zk, R)
+                self._mover[t] = True  # it left its gate: whatever it was called, it moves
                 note = "velocity restarted (turn)"
             seen[t] = True
             self._updates[t] += 1
