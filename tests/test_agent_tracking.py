@@ -49,10 +49,10 @@ def test_a_mover_is_flagged_moving_with_its_velocity_and_a_static_one_static():
         z = np.array([[5.0, 1.0], [-3.0 + 1.5 * k * DT, 4.0]]) + rng.normal(0.0, 0.05, (2, 2))
         static, mover = tracker.update(z, R)
         if k == 0:
-            assert static.moving and mover.moving  # unknown yet: assumed to move, for the cell
+            assert static.speed_bound_mps == mover.speed_bound_mps == V_MAX  # unknown yet: the design bound
             assert not static.confirmed_mover and not mover.confirmed_mover
-    assert not static.moving and not static.confirmed_mover
-    assert mover.moving and mover.confirmed_mover
+    assert not static.confirmed_mover and static.speed_bound_mps < 0.25 * V_MAX
+    assert mover.confirmed_mover and mover.speed_bound_mps == V_MAX
     np.testing.assert_allclose(mover.velocity, [1.5, 0.0], atol=0.25)
     assert np.linalg.norm(static.velocity) < 0.2
 
@@ -72,7 +72,8 @@ def test_a_static_obstacle_stays_static_while_the_robot_drives_and_turns():
         body = np.array([[c, s], [-s, c]]) @ (world - pose)
         (out,) = tracker.update(body[None] + rng.normal(0.0, 0.05, (1, 2)), R)
         assert out.note in ("", "new track") and (out.note == "new track") == (k == 0)
-    assert k + 1 > MIN_STATIC_UPDATES and not out.moving and len(tracker) == 1
+    assert k + 1 > MIN_STATIC_UPDATES and not out.confirmed_mover and len(tracker) == 1
+    assert out.speed_bound_mps < 0.25 * V_MAX
 
 
 def test_a_mover_faster_than_the_design_bound_is_capped_and_kept_through_a_turn():
@@ -94,7 +95,7 @@ def test_unassociable_detections_are_reported_and_never_crash():
     tracker.update(np.array([[1.0, 1.0]]), R)
     tracker.move(np.zeros(2))
     out = tracker.update(np.array([[np.nan, 1.0], [9.0, 9.0]]), R)
-    assert out[0].track_id == UNASSOCIATED and "not a number" in out[0].note and out[0].moving
+    assert out[0].track_id == UNASSOCIATED and "not a number" in out[0].note and out[0].speed_bound_mps == V_MAX
     assert out[1].note == "new track"
     for _ in range(5):  # the first one, unseen, is dropped after coasting
         tracker.move(np.zeros(2))
@@ -104,13 +105,13 @@ def test_unassociable_detections_are_reported_and_never_crash():
     assert len(tracker) == 0
 
 
-def test_the_agent_compensates_by_the_design_bound_until_it_knows_an_obstacle_stands_still():
+def test_the_agent_compensates_by_the_design_bound_until_it_sees_an_obstacle_stand_still():
     scenario = load_scenario("default", overrides={"design": {"assumed_obstacle_max_speed_mps": 2.0}})
     rid = scenario.robot_ids[0]
     agent = Agent(scenario, rid)
     frame = "body" if agent.unicycle else "map"
     steps = []
-    for step in range(12):
+    for step in range(30):
         det = Detection("obstacle", None, np.array([4.0, 0.5]), 0.0004 * np.eye(2), frame)
         agent.begin_step(step, 0.1 * step, None, Detections(rid, step, 0.1 * step, (det,), frame=frame),
                          LinkTable(step, 0.1 * step, (rid,), frozenset()))
@@ -118,4 +119,4 @@ def test_the_agent_compensates_by_the_design_bound_until_it_knows_an_obstacle_st
         (gen,) = agent._obstacle_generators
         steps.append(gen.max_step_m)
     assert steps[0] == 2.0 * scenario.dt_s  # unknown: the design bound's step
-    assert steps[-1] == 0.0  # seen standing still for long enough
+    assert steps[-1] < 0.5 * steps[0]  # seen standing still: only the speed it cannot rule out

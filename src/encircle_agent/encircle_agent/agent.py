@@ -279,9 +279,9 @@ class Agent:
                        cov: np.ndarray) -> None:
         """Track this step's point-obstacle detections (tracking.py) and make them the cell's generators.
 
-        A detection the tracker calls moving (or does not know yet) is compensated by the design
-        bound's step, v_max,obs·dt (§11.8); one it has seen move also enters the evasion check with
-        its tracked velocity.
+        Each detection's generator is compensated by the step of the speed its track cannot rule
+        out (the design bound v_max,obs for a mover or a new track, §11.8); one it has seen move
+        also enters the evasion check with its tracked velocity.
         """
         if not detections:
             self._tracker.update(np.zeros((0, 2)), np.eye(2))
@@ -295,8 +295,8 @@ class Agent:
             relative = self._cell_params.obstacle_uncertainty_m is not None
             if relative:  # cell.obstacle_margin: relative, as the outlines (see _seen_from_here)
                 c = self._seen_from_here(det.covariance_m2, det.frame, heading)
-            step_m = self._obstacle_max_speed_mps * self.dt_s if info.moving else 0.0
-            self._obstacle_generators.append(Generator(z, c, "obstacle", max_step_m=step_m, relative=relative))
+            self._obstacle_generators.append(
+                Generator(z, c, "obstacle", max_step_m=info.speed_bound_mps * self.dt_s, relative=relative))
             if info.confirmed_mover:
                 velocity = info.velocity if heading is None else rotation(heading) @ info.velocity
                 self._moving_obstacles[info.track_id] = (z, c, velocity)

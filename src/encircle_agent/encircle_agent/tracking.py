@@ -15,11 +15,17 @@ restarts its velocity and makes it a mover; one beyond that starts a new track; 
 ``COAST_STEPS`` steps is dropped.
 
 What moves: a track is a mover once its velocity is significantly non-zero (v̂ᵀP_v⁻¹v̂ beyond
-χ²₂ at 99.99 % and faster than ``MOVING_SPEED_FRACTION`` of the design bound) and stays one
-(a random walk that paused is still a mover); until it has been followed for
-``MIN_STATIC_UPDATES`` updates it is treated as one too (unknown, so assumed moving, for the
-cell). A mover's speed is capped at the design bound ``assumed_obstacle_max_speed_mps``, and the
-cell compensates it by that bound, not by its estimate.
+χ²₂ at 99.99 % and faster than ``MOVING_SPEED_FRACTION`` of the design bound) or once it left
+its gate, and stays one (a random walk that paused is still a mover). A mover enters the
+evasion check at its velocity, capped at the design bound ``assumed_obstacle_max_speed_mps``.
+The cell compensates every track by the speed it cannot rule out: the design bound for a mover
+and for a track followed fewer than ``MIN_STATIC_UPDATES`` times, otherwise ‖v̂‖ + 3σ_v (σ_v the
+largest standard deviation of the velocity), capped at the bound. Why not a plain static label:
+a unicycle's heading drift (reference noise, ~0.03 rad a step) makes an obstacle 8 m away
+jitter by ~0.25 m a step, about a 10 km/h mover's step, and its track then tells a mover from a
+static obstacle only slowly; measured in this project (crowded, reference noise, seed 1), a
+robot's track of a random walk at full speed had ‖v̂‖ ≈ 0.3 m/s with σ_v ≈ 0.7 m/s after 13
+steps, which a static label after 5 updates let through as standing still.
 
 Written by hand over numpy: filterpy's KalmanFilter holds one state; a bank of a few filters
 with a shared motion is a handful of batched array operations, and the association is scipy's.
@@ -40,15 +46,17 @@ from .relative import rotation
 
 GATE_CHI2 = 18.42
 """Mahalanobis² of an innovation beyond which a detection is not the track's next measurement (χ²₂ at 99.99 %)."""
+SPEED_BOUND_SIGMAS = 3.0
+"""The speed a track cannot rule out: ‖v̂‖ plus this many σ of its velocity."""
 MOVING_CHI2 = 18.42
 """v̂ᵀP_v⁻¹v̂ beyond which a track's velocity is significantly non-zero (χ²₂ at 99.99 %)."""
 MOVING_SPEED_FRACTION = 0.1
 """A mover must also be faster than this share of the design bound (a static obstacle's estimate wanders)."""
 MIN_STATIC_UPDATES = 5
-"""Updates before a track may be called static; until then it is assumed to move."""
+"""Updates before a track's speed bound may fall below the design bound."""
 COAST_STEPS = 3
 """Steps a track survives unseen (a brief occlusion) before it is dropped."""
-ACCELERATION_SIGMA_MPS2 = 1.0
+ACCELERATION_SIGMA_MPS2 = 0.5
 """White-acceleration process noise of the constant-velocity model (turns are handled by the reach gate)."""
 UNASSOCIATED = -1
 
@@ -58,7 +66,7 @@ class TrackedDetection:
     """What the tracker says of one of this step's detections."""
 
     track_id: int  # the robot's own label (never the world's id)
-    moving: bool  # assumed to move (for the cell's compensation)
+    speed_bound_mps: float  # the speed it cannot rule out (for the cell's compensation)
     confirmed_mover: bool  # seen to move (for the evasion check)
     velocity: np.ndarray  # (2,) in the robot's frame, capped at the design bound
     note: str = ""  # how it was associated: "", "new track", "velocity restarted (turn)"
@@ -133,7 +141,7 @@ class ObstacleTracker:
         good = np.isfinite(z).all(axis=1) & bool(np.isfinite(R).all())
         out: list[TrackedDetection | None] = [None] * len(z)
         for k in np.flatnonzero(~good):
-            out[k] = TrackedDetection(UNASSOCIATED, True, False, np.zeros(2), "not a number: not tracked")
+            out[k] = TrackedDetection(UNASSOCIATED, self.max_speed_mps, False, np.zeros(2), "not a number: not tracked")
         rows = np.flatnonzero(good)
         pairs: list[tuple[int, int, bool]] = []  # (track, detection, within the χ² gate)
         if len(self._x) and len(rows):
@@ -198,7 +206,7 @@ class ObstacleTracker:
         return np.array([z[0], z[1], 0.0, 0.0]), P
 
     def _report(self, t: int, note: str) -> TrackedDetection:
-        """Decide whether track ``t`` moves and return what to say of its detection."""
+        """Decide whether track ``t`` moves and how fast it may, and return what to say of its detection."""
         v = self._x[t, 2:].copy()
         Pv = self._P[t, 2:, 2:]
         speed = float(np.linalg.norm(v))
@@ -207,8 +215,11 @@ class ObstacleTracker:
             self._mover[t] = True
         if speed > self.max_speed_mps:
             v *= self.max_speed_mps / speed
-        unconfirmed = self._updates[t] < MIN_STATIC_UPDATES
-        return TrackedDetection(int(self._ids[t]), bool(self._mover[t] or unconfirmed), bool(self._mover[t]), v, note)
+        bound = self.max_speed_mps
+        if not self._mover[t] and self._updates[t] >= MIN_STATIC_UPDATES:
+            sigma_v = math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (Pv + Pv.T))[-1]), 0.0))
+            bound = min(bound, speed + SPEED_BOUND_SIGMAS * sigma_v)
+        return TrackedDetection(int(self._ids[t]), float(bound), bool(self._mover[t]), v, note)
 
 
 VELOCITY_WINDOW_STEPS = 10
