@@ -10,7 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=["setuptools", "numpy", "shapely>=2", "filterpy", "encircle_msgs_py"],
+    install_requires=["setuptools", "numpy", "scipy", "shapely>=2", "filterpy", "encircle_msgs_py"],
     zip_safe=True,
     maintainer="encircle developers",
     maintainer_email="encircle@example.org",
