@@ -16,6 +16,7 @@ PYTHON_KEYS = {
     "numpy": "python3-numpy",
     "pydantic": "python3-pydantic",
     "rosbags": "python3-rosbags-pip",
+    "scipy": "python3-scipy",
     "shapely": "python3-shapely",
     "yaml": "python3-yaml",
 }

@@ -119,7 +119,7 @@ def _reach_toward_a_point_obstacle(margin: str) -> tuple[float, float]:
     scenario = with_robot_count(load_scenario("table2_linear", overrides=overrides), 2)
     agent = Agent(robot_config(scenario, 1))
     rel = np.array([7.0, 0.0])
-    agent.begin_step(0, 0.0, None, Detections(1, 0, 0.0, (Detection("obstacle", 900, rel, 0.09 * np.eye(2), "map"),)))
+    agent.begin_step(0, 0.0, None, Detections(1, 0, 0.0, (Detection("obstacle", None, rel, 0.09 * np.eye(2), "map"),)))
     while not agent.consensus_finished:
         agent.consensus_absorb({})
     agent.finish_step()

@@ -155,7 +155,7 @@ def _first_step_obstacle_steps(design: dict) -> list[float]:
     scenario = with_robot_count(load_scenario("table2_linear", overrides={"design": design}), 1)
     agent = Agent(robot_config(scenario, 1))
     x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
-    seen = Detections(1, 0, 0.0, (Detection("obstacle", 7, np.array([3.0, 0.0]), 0.01 * np.eye(2), "map"),))
+    seen = Detections(1, 0, 0.0, (Detection("obstacle", None, np.array([3.0, 0.0]), 0.01 * np.eye(2), "map"),))
     agent.begin_step(0, 0.0, GpsFix(1, 0, 0.0, x1, 0.04 * np.eye(2)), seen)
     return [g.max_step_m for g in agent._obstacle_generators]
 

@@ -235,10 +235,10 @@ class CellSpec(Strict):
     margin the inflation is the current distance: the robot may not come nearer. Punctual
     obstacles are then seen from x̂ too: their camera covariance (and drift), no λ_P pull."""
     outline_memory_steps: Annotated[int, Field(ge=1, le=1000)] = 10
-    """Beyond the paper: each extended obstacle's outline is averaged over about this many
-    steps while it stays in view, in the robot's own frame moved by its own commands
-    (encircle_agent/outlines.py); the inflation still covers one measurement. 1: this step's
-    outline only (the paper)."""
+    """Beyond the paper: the boundary samples the camera reports are averaged over about this
+    many steps while they stay in view, in the robot's own frame moved by its own commands,
+    associated by position (encircle_agent/outlines.py, docs/camera.md); the inflation still
+    covers one measurement. 1: this step's samples only (the paper)."""
     retreat_from_margin: bool = True
     """Beyond the paper: while x̂ lies inside an extended obstacle's margin, the goal is taken in
     the part of the cell outside it, so the robot steps out again. Without it the cell only
@@ -296,7 +296,12 @@ class CameraSpec(Strict):
     """The stereo camera: a 360° sensor (docs/original_implementation.md §3)."""
 
     occlusion: bool = True
-    """Hide detections behind extended obstacles (beyond the paper, docs/architecture.md)."""
+    """Hide point detections behind extended obstacles (beyond the paper, docs/architecture.md).
+    Extended obstacles' boundaries are always seen in line of sight only (docs/camera.md)."""
+    sample_spacing_m: PositiveFloat = 2.0
+    """Longest gap between two samples of an extended obstacle's visible boundary along an edge;
+    the stretch's ends and corners are always samples. Half the default is 3.3σ of the paper's
+    camera noise, so a robot's boundary memory rarely takes a sample for its neighbour (docs/camera.md)."""
 
 
 class DesignSpec(Strict):
