@@ -8,7 +8,9 @@ import os
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 if "ENCIRCLE_TEST_DOMAIN_ID" in os.environ:
-    os.environ["ROS_DOMAIN_ID"] = os.environ["ENCIRCLE_TEST_DOMAIN_ID"]
+    # Parallel workers (pytest-xdist's gw0, gw1, ...) each take the next domain up.
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw")
+    os.environ["ROS_DOMAIN_ID"] = str(int(os.environ["ENCIRCLE_TEST_DOMAIN_ID"]) + (int(worker) if worker.isdigit() else 0))
 else:
     # Fast DDS accepts domain ids up to 232; derive one from the pid so that parallel
     # sessions on one machine do not meet.
