@@ -35,7 +35,6 @@ from encircle_agent.agent import Agent
 from encircle_msgs_py.codecs import CELL_STAGE_STEPS, encode_cell_stages, encode_command, encode_report
 from encircle_msgs_py.records import AgentReport, Command
 from encircle_msgs_py.scenario import Scenario
-from rclpy.qos import DurabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.storage_mcap import McapWriter
@@ -63,10 +62,9 @@ def offered_qos(topic: str) -> Qos:
     latched ``/world/markers`` and ``/world/summary`` as volatile, and RViz started after the
     first message would never see them.
     """
-    profile = qos.LATCHED if topic in (topics.WORLD_MARKERS, topics.WORLD_SUMMARY) else (
-        qos.COMMAND if topic.endswith("/cmd_vel") else qos.WATCH)
-    durability = (QosDurability.TRANSIENT_LOCAL if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                  else QosDurability.VOLATILE)
+    latched = topic in (topics.WORLD_MARKERS, topics.WORLD_SUMMARY)
+    profile = qos.LATCHED if latched else (qos.COMMAND if topic.endswith("/cmd_vel") else qos.WATCH)
+    durability = QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE
     forever = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)  # rmw's "infinite" as rosbag2 writes it
     return Qos(history=QosHistory.KEEP_LAST, depth=profile.depth, reliability=QosReliability.RELIABLE,
                durability=durability, deadline=forever, lifespan=forever, liveliness=QosLiveliness.AUTOMATIC,
