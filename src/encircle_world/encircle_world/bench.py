@@ -38,6 +38,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -488,6 +489,7 @@ def main_from_args(args: argparse.Namespace) -> int:
     def log(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
+    started, started_utc = time.perf_counter(), datetime.now(UTC).isoformat(timespec="seconds")
     with tempfile.TemporaryDirectory(prefix="encircle-bench-") as tmp:
         folder = args.keep if args.keep is not None else Path(tmp)
         results = run_bench(robots, layouts, methods, args.steps, ros_steps, args.scale, not args.no_floor,
@@ -506,6 +508,11 @@ def main_from_args(args: argparse.Namespace) -> int:
             print(f"| {f['layout']} | {f['kind']} | {f['robots']} | {f['doubles']} | {_fmt(f['rounds_per_s'])} | "
                   f"{_fmt(f['ms_per_round'], 2)} | {_fmt(f['cpu_ms_per_round'], 2)} |")
     if args.json is not None:
+        from .provenance import provenance
+
+        results["provenance"] = provenance(" ".join(["encircle bench", *sys.argv[2:]]), started_utc,
+                                           time.perf_counter() - started, {"kind": "local", "jobs": 1},
+                                           {"total": len(results["cases"]), "cached": 0}, out=args.json.parent)
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=1, default=float))
     return 0

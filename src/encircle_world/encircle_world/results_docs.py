@@ -30,7 +30,9 @@ from .provenance import PACKAGES, package_dir, repo_root
 BLOCK = re.compile(r"(<!-- results:(?P<name>[a-z0-9-]+) -->)(?P<body>.*?)(<!-- /results -->)", re.S)
 RESULT_FILES = {"fig5": "fig5/fig5.json", "table1": "table1/table1.json", "table2": "table2/table2.json",
                 "table3": "table3/table3.json", "fig7": "fig7/fig7.json", "loss": "loss/loss.json",
-                "safety": "safety/safety.json"}
+                "safety": "safety/safety.json", "bench": "bench/bench.json"}
+OWN_SOURCES = {"bench": (("encircle_world.bench",), "encircle_world.bench", True)}
+"""Results made by a command other than ``experiment`` (``bench --json results/bench/bench.json``)."""
 DOC_FILES = ("README.md", "docs/*.md")
 
 
@@ -238,10 +240,26 @@ def block_safety(results: Path) -> str:
     return "\n".join(rows) + "\n\n" + text
 
 
+def block_bench(results: Path) -> str:
+    """Return the benchmark's cases as a table (``bench --json``), with where it was made."""
+    data = load(results, "bench")
+    rows = ["| layout | method | N | steps/s | compute [ms] | EKF | consensus | cell | planning | control | "
+            "target error [m] | MiB/process |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in data["cases"]:
+        stage = c["stage_ms"]
+        rows.append(f"| {c['layout']} | {c['method']} | {c['robots']} | {num(c['steps_per_s'], '{:.1f}')} | "
+                    f"{num(c['compute_ms_median'], '{:.2f}')} | "
+                    + " | ".join(num(stage[k], "{:.2f}") for k in ("ekf", "consensus", "cell", "planning", "control"))
+                    + f" | {num(c.get('target_error_m'), '{:.4f}')} | {num(c['memory_mb'], '{:.0f}')} |")
+    m = data["machine"]
+    return ("\n".join(rows) + f"\n\n{m['cpu']}, {m['cores']} cores, Python {m['python']}, {m['executor']}; "
+            f"made at {made(data)} (`results/bench/bench.json`).")
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
     "glance": block_glance, "safety-headline": block_safety_headline, "fig5": block_fig5, "table1": block_table1,
     "table2": block_table2, "table3": block_table3, "tables-safety": block_tables_safety, "fig7": block_fig7,
-    "loss": block_loss, "safety-intro": block_safety_intro, "safety": block_safety,
+    "loss": block_loss, "safety-intro": block_safety_intro, "safety": block_safety, "bench": block_bench,
 }
 BLOCK_SOURCES = {"glance": tuple(n for n, *_ in GLANCE if n), "safety-headline": ("safety",),
                  "tables-safety": ("table2", "table3"), "safety-intro": ("safety",)}
@@ -321,7 +339,7 @@ def dependency_paths(name: str, root: Path) -> list[str]:
     """Return the repository paths one experiment's results depend on (module docstring)."""
     from .experiments import SOURCES
 
-    modules, own, scenarios = SOURCES[name]
+    modules, own, scenarios = OWN_SOURCES[name] if name in OWN_SOURCES else SOURCES[name]
     files = import_closure(modules) | {_module_file(own)}
     paths = {f.resolve().relative_to(root.resolve()).as_posix() for f in files if f is not None}
     if scenarios:
