@@ -252,8 +252,8 @@ def block_bench(results: Path) -> str:
                     + " | ".join(num(stage[k], "{:.2f}") for k in ("ekf", "consensus", "cell", "planning", "control"))
                     + f" | {num(c.get('target_error_m'), '{:.4f}')} | {num(c['memory_mb'], '{:.0f}')} |")
     m = data["machine"]
-    return ("\n".join(rows) + f"\n\n{m['cpu']}, {m['cores']} cores, Python {m['python']}, {m['executor']}; "
-            f"made at {made(data)} (`results/bench/bench.json`).")
+    return ("\n".join(rows) + f"\n\n{m['cpu']}, {m['cores']} cores, {m['executor']}; made at {made(data)} "
+            "(`results/bench/bench.json`, with the versions in its provenance).")
 
 
 BLOCKS: dict[str, Callable[[Path], str]] = {
