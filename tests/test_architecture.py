@@ -6,7 +6,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent / "src"
 NODE_MODULES = {"robot_node.py", "world_node.py", "launcher.py", "markers.py", "topic_tool.py", "recording.py",
                 "round_floor_node.py",
-                "codecs.py", "qos.py", "transforms.py"}
+                "codecs.py", "qos.py", "transforms.py", "node_runtime.py"}
 ROS_PACKAGES = {"rclpy", "std_msgs", "geometry_msgs", "sensor_msgs", "visualization_msgs",
                 "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces", "nav_msgs", "rosbags", "tf2_msgs"}
 

@@ -28,8 +28,9 @@ rclpy = pytest.importorskip("rclpy")
 
 from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from encircle_agent.robot_node import RobotNode, consensus_qos, make_executor, spin_until  # noqa: E402
+from encircle_agent.robot_node import RobotNode  # noqa: E402
 from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection  # noqa: E402
+from encircle_msgs_py.node_runtime import consensus_qos, make_executor, spin_until  # noqa: E402
 from encircle_msgs_py.records import (  # noqa: E402
     TARGET_ID,
     Command,

@@ -19,7 +19,8 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
-from encircle_agent.robot_node import ConsensusInbox, RobotNode, make_executor, spin_until  # noqa: E402
+from encircle_agent.robot_node import ConsensusInbox, RobotNode  # noqa: E402
+from encircle_msgs_py.node_runtime import make_executor, spin_until  # noqa: E402
 from encircle_msgs_py.records import Reception  # noqa: E402
 from encircle_msgs_py.robot_config import RobotConfig, robot_config  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario  # noqa: E402

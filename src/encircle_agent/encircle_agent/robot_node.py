@@ -49,16 +49,23 @@ process but its sender, instead of once per node.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 from collections import Counter
-from collections.abc import Callable
 from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from encircle_msgs_py.codecs import Rejection
+from encircle_msgs_py.node_runtime import (
+    SPIN_SLICE_S,
+    StopRequest,
+    consensus_qos,
+    declare_float,
+    make_executor,
+    publisher_count,
+    spin_until,
+)
 from encircle_msgs_py.records import TARGET_ID, Detections, GpsFix, Reception
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.robot_config import (
@@ -69,16 +76,14 @@ from encircle_msgs_py.robot_config import (
     configs_from_scenario,
     load_robot_config,
 )
+from encircle_msgs_py.step_profile import StepProfile, profile_dir
 from encircle_msgs_py.transforms import tf_message_type, transform_from_estimate
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
-from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64MultiArray, Header, String
 from visualization_msgs.msg import MarkerArray
@@ -87,7 +92,6 @@ from encircle_msgs_py import codecs, qos, topics
 
 from .agent import Agent
 from .radio_layer import RadioLayer
-from .step_profile import StepProfile, profile_dir
 
 ROUND_TIMEOUT_S = 2.0
 WORLD_TIMEOUT_S = 30.0
@@ -95,93 +99,6 @@ REJOIN_HOLD_STEPS = 10
 TICK_S = 0.1  # deadlines only (round timeout 2 s, ready every 0.5 s): the inputs drive the steps
 READY_PERIOD_S = 0.5
 MAX_PENDING_STEPS = 16  # inputs held per topic for steps not begun yet (beyond: the farthest is dropped)
-
-
-def make_executor(context: rclpy.context.Context | None = None) -> Executor:
-    """Return rclpy's EventsExecutor when this installation has one, else a SingleThreadedExecutor."""
-    try:
-        from rclpy.experimental import EventsExecutor
-    except ImportError:
-        return SingleThreadedExecutor(context=context)
-    return EventsExecutor(context=context)
-
-
-SPIN_SLICE_S = 0.05  # only how soon the loop sees done(): callbacks run within a slice
-
-
-def spin_until(executor: Executor, done: Callable[[], bool], timeout_s: float | None = None,
-               slice_s: float | None = None) -> bool:
-    """Spin until ``done()`` holds; return False if ``timeout_s`` (wall clock) passed first.
-
-    By default ``done()`` is checked after every callback. With ``slice_s`` (the nodes' main
-    loops: ``SPIN_SLICE_S``) the executor runs in slices of that length
-    (``spin_until_future_complete`` on a future that never completes) and ``done()`` is checked
-    between them: the EventsExecutor then dispatches a slice's events in C++ instead of
-    returning to Python after each one (about a quarter more rounds per second over the raw
-    round barrier).
-    """
-    deadline = None if timeout_s is None else time.monotonic() + timeout_s
-    never = Future()
-    while not done():
-        if deadline is not None and time.monotonic() > deadline:
-            return False
-        if slice_s is None:
-            executor.spin_once(timeout_sec=0.05)
-        else:
-            executor.spin_until_future_complete(never, timeout_sec=slice_s)
-    return True
-
-
-class StopRequest:
-    """Turn SIGINT and SIGTERM into a flag the spin loop polls, so no exception hits a callback.
-
-    A second signal raises ``KeyboardInterrupt`` (the impatient Ctrl-C). Use with
-    ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``.
-    """
-
-    def __init__(self) -> None:
-        self.signal: int | None = None
-
-    def install(self) -> StopRequest:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_signal)
-        return self
-
-    def _on_signal(self, signum: int, frame: object) -> None:
-        if self.signal is not None:
-            raise KeyboardInterrupt
-        self.signal = signum
-
-    @property
-    def requested(self) -> bool:
-        return self.signal is not None
-
-
-def publisher_count(node: Node, subscription: Subscription) -> int:
-    """Return how many publishers a subscription is matched with (graph count on older rclpy)."""
-    try:
-        return subscription.get_publisher_count()
-    except AttributeError:
-        return node.count_publishers(subscription.topic_name)
-
-
-def consensus_qos(config: RobotConfig) -> QoSProfile:
-    """Return ``qos.CONSENSUS(N)``, deep enough also for one sender's burst of a whole step.
-
-    A robot that hears nobody runs all its rounds at once; its readers must not lose the
-    early ones. Depth does not take part in QoS matching, so watchers may use the plain profile.
-    """
-    n = len(config.team.ids)
-    profile = qos.CONSENSUS(n)
-    rounds = config.mission.consensus.rounds + config.mission.consensus.warmup_rounds
-    profile.depth = max(profile.depth, n * (rounds + 2))
-    return profile
-
-
-def declare_float(node: Node, name: str, default: float) -> float:
-    """Declare a float parameter that also accepts an integer value; return its value."""
-    value = node.declare_parameter(name, float(default), ParameterDescriptor(dynamic_typing=True)).value
-    return float(value)
 
 
 class RobotNode(Node):

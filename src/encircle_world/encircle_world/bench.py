@@ -43,13 +43,13 @@ from pathlib import Path
 
 import numpy as np
 from encircle_agent.agent import STAGES, Agent
-from encircle_agent.step_profile import PROFILE_ENV, peak_memory_mb
 from encircle_msgs_py.cdr import pack_multiarray
 from encircle_msgs_py.codecs import CONSENSUS_LABELS, CONSENSUS_ROW, FLOOD_LABELS, FLOOD_ROW
 from encircle_msgs_py.records import AgentReport, Command
 from encircle_msgs_py.robot_config import CONFIG_FOLDER, write_robot_configs
 from encircle_msgs_py.scenario import Scenario, load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
+from encircle_msgs_py.step_profile import PROFILE_ENV, peak_memory_mb
 
 from .harness import HarnessObserver, run_harness
 from .launcher import Child, robot_command, ros_environment, stop, world_command
@@ -365,7 +365,7 @@ def machine() -> dict:
     except OSError:
         pass
     try:
-        from encircle_agent.robot_node import make_executor
+        from encircle_msgs_py.node_runtime import make_executor
 
         executor = type(make_executor()).__name__
     except Exception:  # noqa: BLE001 — no rclpy: the harness still runs

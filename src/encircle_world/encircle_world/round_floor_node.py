@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from encircle_agent.robot_node import SPIN_SLICE_S, make_executor, spin_until
-from encircle_agent.step_profile import cpu_s, peak_memory_mb
 from encircle_msgs_py.cdr import pack_multiarray
+from encircle_msgs_py.node_runtime import SPIN_SLICE_S, make_executor, spin_until
+from encircle_msgs_py.step_profile import cpu_s, peak_memory_mb
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout

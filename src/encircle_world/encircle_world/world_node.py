@@ -51,7 +51,8 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from encircle_agent.robot_node import (
+from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
+from encircle_msgs_py.node_runtime import (
     SPIN_SLICE_S,
     StopRequest,
     declare_float,
@@ -59,11 +60,10 @@ from encircle_agent.robot_node import (
     publisher_count,
     spin_until,
 )
-from encircle_agent.step_profile import StepProfile, cpu_s, profile_dir
-from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
 from encircle_msgs_py.records import Command, Reception
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from encircle_msgs_py.step_profile import StepProfile, cpu_s, profile_dir
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseArray, PoseWithCovarianceStamped, TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException

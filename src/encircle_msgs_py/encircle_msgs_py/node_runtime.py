@@ -1,0 +1,111 @@
+"""The node runtime every encircle node shares: executor, spin loop, stop signal, parameters, QoS.
+
+ROS plumbing only, no protocol: the robot node, the world node and the round floor run their
+executors with ``make_executor`` and ``spin_until``, turn signals into a polled flag with
+``StopRequest`` and read float parameters with ``declare_float``. It lives in the contract
+package so that ``encircle_agent`` and ``encircle_world`` share it without importing each other.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.subscription import Subscription
+from rclpy.task import Future
+
+from . import qos
+from .robot_config import RobotConfig
+
+
+def make_executor(context: rclpy.context.Context | None = None) -> Executor:
+    """Return rclpy's EventsExecutor when this installation has one, else a SingleThreadedExecutor."""
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
+SPIN_SLICE_S = 0.05  # only how soon the loop sees done(): callbacks run within a slice
+
+
+def spin_until(executor: Executor, done: Callable[[], bool], timeout_s: float | None = None,
+               slice_s: float | None = None) -> bool:
+    """Spin until ``done()`` holds; return False if ``timeout_s`` (wall clock) passed first.
+
+    By default ``done()`` is checked after every callback. With ``slice_s`` (the nodes' main
+    loops: ``SPIN_SLICE_S``) the executor runs in slices of that length
+    (``spin_until_future_complete`` on a future that never completes) and ``done()`` is checked
+    between them: the EventsExecutor then dispatches a slice's events in C++ instead of
+    returning to Python after each one (about a quarter more rounds per second over the raw
+    round barrier).
+    """
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    never = Future()
+    while not done():
+        if deadline is not None and time.monotonic() > deadline:
+            return False
+        if slice_s is None:
+            executor.spin_once(timeout_sec=0.05)
+        else:
+            executor.spin_until_future_complete(never, timeout_sec=slice_s)
+    return True
+
+
+class StopRequest:
+    """Turn SIGINT and SIGTERM into a flag the spin loop polls, so no exception hits a callback.
+
+    A second signal raises ``KeyboardInterrupt`` (the impatient Ctrl-C). Use with
+    ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``.
+    """
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def install(self) -> StopRequest:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum: int, frame: object) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    @property
+    def requested(self) -> bool:
+        return self.signal is not None
+
+
+def publisher_count(node: Node, subscription: Subscription) -> int:
+    """Return how many publishers a subscription is matched with (graph count on older rclpy)."""
+    try:
+        return subscription.get_publisher_count()
+    except AttributeError:
+        return node.count_publishers(subscription.topic_name)
+
+
+def consensus_qos(config: RobotConfig) -> QoSProfile:
+    """Return ``qos.CONSENSUS(N)``, deep enough also for one sender's burst of a whole step.
+
+    A robot that hears nobody runs all its rounds at once; its readers must not lose the
+    early ones. Depth does not take part in QoS matching, so watchers may use the plain profile.
+    """
+    n = len(config.team.ids)
+    profile = qos.CONSENSUS(n)
+    rounds = config.mission.consensus.rounds + config.mission.consensus.warmup_rounds
+    profile.depth = max(profile.depth, n * (rounds + 2))
+    return profile
+
+
+def declare_float(node: Node, name: str, default: float) -> float:
+    """Declare a float parameter that also accepts an integer value; return its value."""
+    value = node.declare_parameter(name, float(default), ParameterDescriptor(dynamic_typing=True)).value
+    return float(value)
