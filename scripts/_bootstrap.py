@@ -16,7 +16,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 REQ = ROOT / "requirements"
-PACKAGES = ["encircle_msgs_py", "encircle_agent", "encircle_world"]
+PACKAGES = ["encircle_msgs_py", "encircle_agent", "encircle_world", "encircle_lab"]
 
 
 def _system_ros_jazzy() -> bool:

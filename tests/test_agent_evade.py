@@ -194,8 +194,8 @@ def test_the_avoidance_runs_in_the_closed_loop_and_its_horizon_switches_it_off()
     measured) and never with ``target_avoidance_horizon_s: 0``; the mechanism is
     ``test_a_side_on_unicycle_in_the_targets_path_backs_out_of_it``.
     """
+    from encircle_lab.harness import run_harness
     from encircle_msgs_py.scenario import load_scenario
-    from encircle_world.harness import run_harness
 
     def evading_robot_steps(control: dict) -> tuple[int, dict]:
         scenario = load_scenario("default", seed=3, overrides={"radio": {"packet_loss": 0.3}, "control": control})

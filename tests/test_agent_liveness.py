@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from encircle_lab.harness import HarnessObserver, run_harness
 from encircle_msgs_py.scenario.loader import load_scenario_data
-from encircle_world.harness import HarnessObserver, run_harness
 
 TIMEOUT = 5
 FAIL_AT = 10

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from encircle_agent.agent import Agent
 from encircle_agent.consensus import Fused
+from encircle_lab.harness import HarnessObserver, run_harness
 from encircle_msgs_py.records import Detection, Detections, GpsFix
 from encircle_msgs_py.scenario import load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
-from encircle_world.harness import HarnessObserver, run_harness
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")  # sin(inf), inf - inf: on purpose
 

@@ -29,6 +29,7 @@ rclpy = pytest.importorskip("rclpy")
 from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from encircle_agent.robot_node import RobotNode  # noqa: E402
+from encircle_lab.harness import HarnessObserver, run_harness  # noqa: E402
 from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection  # noqa: E402
 from encircle_msgs_py.node_runtime import consensus_qos, make_executor, spin_until  # noqa: E402
 from encircle_msgs_py.records import (  # noqa: E402
@@ -46,7 +47,6 @@ from encircle_msgs_py.rejections import WARN_PERIOD_S  # noqa: E402
 from encircle_msgs_py.robot_config import robot_config  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
-from encircle_world.harness import HarnessObserver, run_harness  # noqa: E402
 from encircle_world.world_node import WorldNode  # noqa: E402
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped  # noqa: E402
 from rclpy.context import Context  # noqa: E402

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 
 import pytest
-from encircle_world.cli import main as encircle
+from encircle_lab.cli import main as encircle
 
-from encircle_world import bench
+from encircle_lab import bench
 
 
 def test_the_harness_bench_prints_a_table_and_writes_json(tmp_path, capsys):

@@ -2,7 +2,7 @@
 
 import json
 
-from encircle_world import cli
+from encircle_lab import cli
 
 
 def test_run_with_too_many_robots_is_refused_with_the_allowed_range(capsys):

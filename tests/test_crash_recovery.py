@@ -12,25 +12,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from encircle_lab.harness_recording import run_recorded
+from encircle_lab.recording_reader import cut_short_note, is_cut_short, message_counts, read_recording, repair
+from encircle_lab.recording_recovery import complete_records_end, mcap_file
 from encircle_msgs_py.scenario import resolved_yaml
 from encircle_world.checkpoint import CheckpointSchedule
-from encircle_world.recording import (
-    RECORDING_DIR,
-    cut_short_note,
-    is_cut_short,
-    message_counts,
-    read_recording,
-    repair,
-    run_recorded,
-)
-from encircle_world.recording_recovery import complete_records_end, mcap_file
-from encircle_world.run_folder import replace_atomically
+from encircle_world.recording import RECORDING_DIR
+from encircle_world.run_files import replace_atomically
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 from test_launcher import launcher_env, tiny_scenario
 
+from encircle_lab import cli
 from encircle_msgs_py import topics
-from encircle_world import cli
 
 RUN_TIMEOUT_S = 150
 KILL_AT_STEP = 100
@@ -150,7 +144,7 @@ def test_a_world_killed_mid_run_leaves_checkpoints_and_a_recording_that_repairs(
     scenario_path = tmp_path / "tiny.yaml"
     scenario_path.write_text(resolved_yaml(tiny_scenario(30.0)))
     out = tmp_path / "run"
-    command = [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--quiet", "--world-timeout", "3",
+    command = [sys.executable, "-m", "encircle_lab.cli", "run", "--mode", "ros", "--quiet", "--world-timeout", "3",
                "--scenario", str(scenario_path), "--out", str(out)]
     launcher = subprocess.Popen(command, env=launcher_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)
@@ -235,7 +229,7 @@ def test_a_disk_that_fills_stops_a_ros_run_cleanly(small_disk, tmp_path):
     out = small_disk / "run"
     env = launcher_env()
     env["ROS_LOG_DIR"] = str(tmp_path / "ros-logs")  # ROS's own logs elsewhere: the run folder fills first
-    command = [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--quiet",
+    command = [sys.executable, "-m", "encircle_lab.cli", "run", "--mode", "ros", "--quiet",
                "--scenario", str(scenario_path), "--out", str(out)]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 1, done.stderr[-3000:]

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from encircle_world.experiments import (  # noqa: E402
+from encircle_lab.experiments import (  # noqa: E402
     EXPERIMENTS,
     FIG5_PAPER_MEAN_M,
     FIG7_CASES,
@@ -20,7 +20,7 @@ from encircle_world.experiments import (  # noqa: E402
 )
 from matplotlib import image as mpimg  # noqa: E402
 
-from encircle_world import cli  # noqa: E402
+from encircle_lab import cli  # noqa: E402
 
 SIZES = {"fig5": (1300, 550), "table1": (1200, 500), "table2": (1200, 800), "table3": (1200, 800),
          "fig7": (1200, 600), "loss": (1200, 800)}

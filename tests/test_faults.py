@@ -23,13 +23,13 @@ import pytest
 pytest.importorskip("rclpy")
 
 from encircle_agent.agent import Agent  # noqa: E402
+from encircle_lab.harness import run_harness  # noqa: E402
+from encircle_lab.launcher import EXIT_DEGRADED, EXIT_FAILED, EXIT_OK  # noqa: E402
+from encircle_lab.recording_reader import read_recording  # noqa: E402
 from encircle_msgs_py.records import GpsFix  # noqa: E402
 from encircle_msgs_py.robot_config import robot_config  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
-from encircle_world.harness import run_harness  # noqa: E402
-from encircle_world.launcher import EXIT_DEGRADED, EXIT_FAILED, EXIT_OK  # noqa: E402
-from encircle_world.recording import read_recording  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -58,7 +58,7 @@ def start_launcher(tmp_path: Path, scenario, *options: str) -> tuple[subprocess.
     scenario_path = tmp_path / "scenario_in.yaml"
     scenario_path.write_text(resolved_yaml(scenario))
     out = tmp_path / "run"
-    command = [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--scenario", str(scenario_path),
+    command = [sys.executable, "-m", "encircle_lab.cli", "run", "--mode", "ros", "--scenario", str(scenario_path),
                "--out", str(out), "--quiet", "--round-timeout", str(ROUND_TIMEOUT_S), *options]
     process = subprocess.Popen(command, env=launcher_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True, start_new_session=True)

@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 from encircle_msgs_py.scenario import load_scenario
 
-from encircle_world import launcher
+from encircle_lab import launcher
 
 ROOT = Path(__file__).resolve().parent.parent
-LAUNCH_FILE = ROOT / "src" / "encircle_world" / "launch" / "encircle.launch.py"
+LAUNCH_FILE = ROOT / "src" / "encircle_lab" / "launch" / "encircle.launch.py"
 
 
 def _without_progress(command: list[str]) -> list[str]:
@@ -126,7 +126,7 @@ def test_a_team_namespace_moves_the_world_and_the_robots_and_their_clock():
 
 
 def test_a_bad_namespace_is_refused_naming_the_option(tmp_path):
-    from encircle_world import cli
+    from encircle_lab import cli
 
     assert cli.main(["run", "--namespace", "/9lives", "--out", str(tmp_path / "x"), "--quiet"]) == 2
     assert not (tmp_path / "x").exists()

@@ -15,23 +15,22 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from encircle_msgs_py.robot_config import CONFIG_FOLDER, config_path, load_robot_config, robot_config  # noqa: E402
-from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
-from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
-from encircle_world.harness import run_harness  # noqa: E402
-from encircle_world.launcher import (  # noqa: E402
+from encircle_lab.harness import run_harness  # noqa: E402
+from encircle_lab.launcher import (  # noqa: E402
     EXIT_DEGRADED,
     EXIT_FAILED,
     EXIT_OK,
-    format_progress,
-    parse_progress,
     respawn_environment,
     robot_command,
     ros_environment,
 )
-from encircle_world.recording import read_recording  # noqa: E402
+from encircle_lab.recording_reader import read_recording  # noqa: E402
+from encircle_msgs_py.robot_config import CONFIG_FOLDER, config_path, load_robot_config, robot_config  # noqa: E402
+from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
+from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
+from encircle_world.status_lines import format_progress, parse_progress  # noqa: E402
 
-from encircle_world import cli  # noqa: E402
+from encircle_lab import cli  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -52,7 +51,7 @@ def launcher_command(tmp_path: Path, duration_s: float, *extra: str) -> tuple[li
     scenario_path = tmp_path / "tiny.yaml"
     scenario_path.write_text(resolved_yaml(tiny_scenario(duration_s)))
     out = tmp_path / "run"
-    return [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--scenario", str(scenario_path),
+    return [sys.executable, "-m", "encircle_lab.cli", "run", "--mode", "ros", "--scenario", str(scenario_path),
             "--out", str(out), "--quiet", *extra], out
 
 
@@ -225,7 +224,7 @@ class _Done:
     (0, [2, 0], {"collisions": 0, "failed_robots": [], "live_at_end": [1, 2]}, 2),
 ], ids=["clean", "robot_killed", "robot_rejoined", "collision_wins", "world_killed", "never_started", "bad_input"])
 def test_the_exit_code_says_how_the_run_went(tmp_path, world, robots, metrics, expected):
-    from encircle_world.launcher import Child, _outcome
+    from encircle_lab.launcher import Child, _outcome
 
     if metrics is not None:
         (tmp_path / "metrics.json").write_text(json.dumps({"robots": {"1": {}, "2": {}}, **metrics}))

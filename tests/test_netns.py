@@ -30,9 +30,9 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+from encircle_lab.harness import run_harness  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
-from encircle_world.harness import run_harness  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -148,7 +148,7 @@ def _launch(ns: Namespaces, role: str, scenario_path: Path, out: Path, *part: st
         "ROS_STATIC_PEERS": peers,
         "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",  # no shared memory: the namespaces share /dev/shm
     })
-    command = ["ip", "netns", "exec", ns.names[role], sys.executable, "-m", "encircle_world.cli", "run",
+    command = ["ip", "netns", "exec", ns.names[role], sys.executable, "-m", "encircle_lab.cli", "run",
                "--mode", "ros", "--scenario", str(scenario_path), "--out", str(out), "--quiet", *part]
     log = open(out.parent / f"{role}.out", "w")  # noqa: SIM115 — closed with the process
     return subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,

@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from rosdep_keys import NO_ROSDEP_KEY, PYTHON_KEYS, ROS_PACKAGES, TEST_KEYS, rosdep_key  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("encircle_msgs_py", "encircle_agent", "encircle_world")
+PACKAGES = ("encircle_msgs_py", "encircle_agent", "encircle_world", "encircle_lab")
 
 
 def imports(package: str) -> dict[str, set[str]]:
@@ -66,6 +66,6 @@ def test_every_declared_key_is_a_known_rosdep_key(package):
 
 
 def test_the_scan_sees_imports_inside_functions_and_the_launch_file():
-    world = imports("encircle_world")
-    assert "src/encircle_world/launch/encircle.launch.py" in world["launch_ros"]
-    assert "rosbags" in world and "matplotlib" in world  # imported inside functions
+    lab = imports("encircle_lab")
+    assert "src/encircle_lab/launch/encircle.launch.py" in lab["launch_ros"]
+    assert "rosbags" in lab and "matplotlib" in lab  # imported inside functions

@@ -30,7 +30,7 @@ def _seeds(name: str) -> range:
 
 
 def _run(args: tuple[str, int]) -> dict:
-    from encircle_world.harness import run_harness
+    from encircle_lab.harness import run_harness
 
     name, seed = args
     scenario = load_scenario(name, seed=seed)

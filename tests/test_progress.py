@@ -8,7 +8,7 @@ import pytest
 from encircle_msgs_py.scenario import load_scenario
 from encircle_world.target import TargetPath
 
-from encircle_world import progress
+from encircle_lab import progress
 
 
 class FakeClock:

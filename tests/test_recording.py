@@ -16,17 +16,12 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("rosbags")
 
+from encircle_lab.harness import run_harness  # noqa: E402
+from encircle_lab.harness_recording import HarnessRecording, run_recorded  # noqa: E402
+from encircle_lab.recording_reader import message_counts, read_recording  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
-from encircle_world.harness import run_harness  # noqa: E402
-from encircle_world.recording import (  # noqa: E402
-    RECORDING_DIR,
-    HarnessRecording,
-    message_counts,
-    read_recording,
-    recorded_topics,
-    run_recorded,
-)
+from encircle_world.recording import RECORDING_DIR, recorded_topics  # noqa: E402
 from shapely.geometry import box  # noqa: E402
 
 from encircle_msgs_py import codecs, topics  # noqa: E402
@@ -151,7 +146,7 @@ def test_run_recorded_writes_the_whole_run_folder(tmp_path):
 
 def test_ctrl_c_in_harness_mode_leaves_a_complete_recording(tmp_path):
     out = tmp_path / "run"
-    command = [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "harness", "--duration", "120",
+    command = [sys.executable, "-m", "encircle_lab.cli", "run", "--mode", "harness", "--duration", "120",
                "--out", str(out), "--quiet"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -184,7 +179,7 @@ def test_a_ros_run_records_the_same_topics_and_estimates_as_the_harness(tmp_path
     out = tmp_path / "ros"
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}  # the launcher picks a private domain
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    command = [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--scenario", str(path),
+    command = [sys.executable, "-m", "encircle_lab.cli", "run", "--mode", "ros", "--scenario", str(path),
                "--out", str(out), "--quiet"]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stderr[-3000:]

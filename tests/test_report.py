@@ -10,9 +10,8 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("matplotlib")
 
-from encircle_msgs_py.scenario import load_scenario  # noqa: E402
-from encircle_world.recording import RECORDING_DIR, run_recorded  # noqa: E402
-from encircle_world.report import (  # noqa: E402
+from encircle_lab.harness_recording import run_recorded  # noqa: E402
+from encircle_lab.report import (  # noqa: E402
     DEFAULT_DPI,
     IMAGE_SIZES,
     REPORT_DIR,
@@ -28,12 +27,14 @@ from encircle_world.report import (  # noqa: E402
     steady_limit,
     target_error_figure,
 )
+from encircle_msgs_py.scenario import load_scenario  # noqa: E402
+from encircle_world.recording import RECORDING_DIR  # noqa: E402
 from matplotlib import image as mpimg  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from encircle_world import cli  # noqa: E402
-from encircle_world import recording as recording_module  # noqa: E402
-from encircle_world import report as report_module  # noqa: E402
+from encircle_lab import cli  # noqa: E402
+from encircle_lab import recording_reader as recording_module  # noqa: E402
+from encircle_lab import report as report_module  # noqa: E402
 
 SHORT = {"end": {"kind": "duration", "duration_s": 3.0}, "consensus": {"rounds": 3}}
 PLOTS = ["scene.png", "localisation_R3.png", "target_error.png", "cell_construction.png", "formation_errors.png"]

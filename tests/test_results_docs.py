@@ -9,7 +9,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from encircle_world.results_docs import (
+from encircle_lab.results_docs import (
     BLOCK_SOURCES,
     BLOCKS,
     RESULT_FILES,
@@ -21,7 +21,7 @@ from encircle_world.results_docs import (
     stale_results,
 )
 
-from encircle_world import cli
+from encircle_lab import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "results"
@@ -102,9 +102,9 @@ def test_results_older_than_their_code_are_listed(tmp_path):
 def test_each_experiment_depends_on_the_modules_its_runs_call():
     fig7 = dependency_paths("fig7", ROOT)
     table2 = dependency_paths("table2", ROOT)
-    assert "src/encircle_agent/encircle_agent/control.py" in fig7 and "src/encircle_world/encircle_world/harness.py" not in fig7
-    assert {"src/encircle_world/encircle_world/harness.py", "src/encircle_agent/encircle_agent/cell.py",
+    assert "src/encircle_agent/encircle_agent/control.py" in fig7 and "src/encircle_lab/encircle_lab/harness.py" not in fig7
+    assert {"src/encircle_lab/encircle_lab/harness.py", "src/encircle_agent/encircle_agent/cell.py",
             "src/encircle_msgs_py/encircle_msgs_py/scenarios"} <= set(table2)
-    assert "src/encircle_world/encircle_world/safety.py" in dependency_paths("safety", ROOT)
+    assert "src/encircle_lab/encircle_lab/safety.py" in dependency_paths("safety", ROOT)
     for name in RESULT_FILES:
         assert all((ROOT / p).exists() for p in dependency_paths(name, ROOT))

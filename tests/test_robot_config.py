@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import yaml
 from encircle_agent.agent import Agent
+from encircle_lab.cli import main as encircle_main
+from encircle_lab.harness import run_harness
 from encircle_msgs_py.records import Detection, Detections, GpsFix
 from encircle_msgs_py.robot_config import (
     RobotConfig,
@@ -20,10 +22,8 @@ from encircle_msgs_py.robot_config import (
 from encircle_msgs_py.scenario import ScenarioError, load_scenario, resolved_yaml
 from encircle_msgs_py.scenario import cli as scenario_cli
 from encircle_msgs_py.scenario.loader import load_scenario_text, with_robot_count
-from encircle_world.cli import main as encircle_main
 from encircle_world.envelope import design_envelope
-from encircle_world.harness import run_harness
-from encircle_world.run_folder import metrics_table
+from encircle_world.run_files import metrics_table
 
 SHORT = {"consensus": {"rounds": 5, "warmup_rounds": 2}, "end": {"kind": "duration", "duration_s": 3.0}}
 

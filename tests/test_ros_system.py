@@ -20,12 +20,12 @@ rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from encircle_agent.robot_node import ConsensusInbox, RobotNode  # noqa: E402
+from encircle_lab.harness import run_harness  # noqa: E402
 from encircle_msgs_py.node_runtime import make_executor, spin_until  # noqa: E402
 from encircle_msgs_py.records import Reception  # noqa: E402
 from encircle_msgs_py.robot_config import RobotConfig, robot_config  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario  # noqa: E402
 from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
-from encircle_world.harness import run_harness  # noqa: E402
 from encircle_world.world_node import WorldNode  # noqa: E402
 from geometry_msgs.msg import (  # noqa: E402
     PointStamped,

@@ -12,7 +12,7 @@ import yaml
 from encircle_msgs_py.scenario import resolved_yaml
 from test_launcher import tiny_scenario
 
-from encircle_world import cli
+from encircle_lab import cli
 
 RUN_TIMEOUT_S = 120
 

@@ -11,11 +11,11 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
+from encircle_lab.safety import CLASSES, CONVENTIONS, HIST_EDGES_M  # noqa: E402
 from encircle_msgs_py.scenario import available_scenarios, load_scenario  # noqa: E402
-from encircle_world.safety import CLASSES, CONVENTIONS, HIST_EDGES_M  # noqa: E402
 from matplotlib import image as mpimg  # noqa: E402
 
-from encircle_world import cli  # noqa: E402
+from encircle_lab import cli  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_the_summary_and_the_figure_report_the_numbers(folder):
 
 
 def test_a_resumed_experiment_reuses_the_written_runs(folder):
-    from encircle_world.safety import experiment_safety
+    from encircle_lab.safety import experiment_safety
 
     before = json.loads((folder / "safety.json").read_text())
     experiment_safety(seeds=2, jobs=1, out=folder.parent, tiny=True, progress=False, resume=True)
@@ -88,7 +88,7 @@ def test_a_resumed_experiment_reuses_the_written_runs(folder):
 
 
 def test_the_detection_bound_option_reaches_every_run_and_the_summary(folder, tmp_path):
-    from encircle_world.safety import experiment_safety
+    from encircle_lab.safety import experiment_safety
 
     data = json.loads((folder / "safety.json").read_text())
     assert data["config"]["detection_bound"] is True

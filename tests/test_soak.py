@@ -6,9 +6,11 @@ import subprocess
 import sys
 
 import pytest
-from encircle_world.recording import RECORDING_DIR, message_counts, run_recorded
-from encircle_world.recording_recovery import mcap_file
-from encircle_world.soak import MessageTally, Sample, judge, processes, rss_mb
+from encircle_lab.harness_recording import run_recorded
+from encircle_lab.recording_reader import message_counts
+from encircle_lab.recording_recovery import mcap_file
+from encircle_lab.soak import MessageTally, Sample, judge, processes, rss_mb
+from encircle_world.recording import RECORDING_DIR
 from test_launcher import launcher_env, tiny_scenario
 
 from encircle_msgs_py import topics
@@ -57,7 +59,7 @@ def test_the_process_table_names_the_launcher_and_its_nodes():
 @pytest.mark.slow
 def test_a_short_soak_samples_every_process_and_writes_its_verdict(tmp_path):
     out = tmp_path / "soak"
-    command = [sys.executable, "-m", "encircle_world.cli", "soak", "--minutes", "0.4", "--sample-s", "4",
+    command = [sys.executable, "-m", "encircle_lab.cli", "soak", "--minutes", "0.4", "--sample-s", "4",
                "--warmup-minutes", "0", "--robots", "3", "--out", str(out)]
     done = subprocess.run(command, env=launcher_env(), capture_output=True, text=True, timeout=180)
     assert done.returncode in (0, 1), done.stderr[-3000:]  # 4 s windows on a shared machine: either verdict

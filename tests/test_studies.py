@@ -13,13 +13,13 @@ import pytest
 pytest.importorskip("matplotlib")
 distributed = pytest.importorskip("distributed")
 
+from encircle_lab.experiments import _table_task, scenario_run  # noqa: E402
+from encircle_lab.provenance import code_version, library_version  # noqa: E402
+from encircle_lab.run_records import RunSpec, RunStore  # noqa: E402
+from encircle_lab.study import RunsFailed, Study  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario  # noqa: E402
-from encircle_world.experiments import _table_task, scenario_run  # noqa: E402
-from encircle_world.provenance import code_version, library_version  # noqa: E402
-from encircle_world.run_records import RunSpec, RunStore  # noqa: E402
-from encircle_world.study import RunsFailed, Study  # noqa: E402
 
-from encircle_world import cli  # noqa: E402
+from encircle_lab import cli  # noqa: E402
 
 TINY = ["--tiny", "--quiet"]
 

@@ -1,4 +1,4 @@
-"""The colcon workspace builds the three ament_python packages and an entry point runs."""
+"""The colcon workspace builds the four ament_python packages and an entry point runs."""
 
 import os
 import shutil
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("encircle_msgs_py", "encircle_agent", "encircle_world")
+PACKAGES = ("encircle_msgs_py", "encircle_agent", "encircle_world", "encircle_lab")
 
 
 def test_every_package_is_a_format3_ament_python_package():
@@ -45,9 +45,10 @@ def test_colcon_builds_the_workspace_and_an_installed_entry_point_runs(tmp_path)
             / "default.yaml").exists()
     assert (tmp_path / "install" / "encircle_world" / "share" / "encircle_world" / "rviz"
             / "encircle.rviz").exists()
-    assert (tmp_path / "install" / "encircle_world" / "share" / "encircle_world" / "launch"
+    assert (tmp_path / "install" / "encircle_lab" / "share" / "encircle_lab" / "launch"
             / "encircle.launch.py").exists()
-    for package, script in (("encircle_agent", "robot_node"), ("encircle_world", "world_node")):
+    for package, script in (("encircle_agent", "robot_node"), ("encircle_world", "world_node"),
+                            ("encircle_lab", "encircle")):
         assert (tmp_path / "install" / package / "lib" / package / script).exists(), script
     # Source the workspace and run an installed console script from a neutral directory, the
     # way `ros2 run encircle_msgs_py check_scenario` would (scripts live in lib/<package>/), as

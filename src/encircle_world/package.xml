@@ -3,12 +3,11 @@
 <package format="3">
   <name>encircle_world</name>
   <version>0.1.0</version>
-  <description>The encircle world: true dynamics, sensors, radio, collisions, metrics, the in-process harness, the world node and the launcher.</description>
+  <description>The encircle world: true dynamics, sensors, radio, collisions, metrics, and the world node that serves them over ROS 2 topics.</description>
   <maintainer email="encircle@example.org">encircle developers</maintainer>
   <license>MIT</license>
 
   <exec_depend>encircle_msgs_py</exec_depend>
-  <exec_depend>encircle_agent</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -16,14 +15,9 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-shapely</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>launch</exec_depend>
-  <exec_depend>launch_ros</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,1 +1,1 @@
-"""The truth: bodies and dynamics, sensors, radio, collisions, metrics, the harness and the world node."""
+"""The truth: bodies and dynamics, sensors, radio, collisions, metrics, and the world node that serves them."""

@@ -1,4 +1,4 @@
-"""A run's rosbag2 recording in MCAP, written with rosbags and read back with it.
+"""A run's rosbag2 recording in MCAP, written with rosbags: the writer and the messages it records.
 
 The recording is a folder ``<run>/recording/`` (``metadata.yaml`` plus one ``.mcap`` file)
 that opens in Foxglove, PlotJuggler and ``ros2 bag``. Messages are the same standard ROS 2
@@ -12,41 +12,33 @@ Recorded topics (``recorded_topics``), every message stamped with its step's sim
 ``goal``, ``mode`` and ``cmd_vel`` (t_k, one per step) and ``cell_stages`` (t_k, every
 ``CELL_STAGE_STEPS`` steps, Fig. 6). The world node records what it publishes and what it
 receives from the robots; the harness records the same messages built with the same codecs
-(``HarnessRecording``, ``run_recorded``). A recorder is closed on Ctrl-C too, so an
+(``encircle_lab.harness_recording``). A recorder is closed on Ctrl-C too, so an
 interrupted run's recording is complete up to its last step.
 
-A writer that dies cannot close its file: ``metadata.yaml`` is therefore written at the start,
-the MCAP chunk is flushed at every step's end, and a recording without its footer is read
-with recovery (``recording_recovery``) and made whole by ``repair`` (docs/recordings.md).
+A writer that dies cannot close its file: ``metadata.yaml`` is therefore written at the start
+and the MCAP chunk is flushed at every step's end; reading a recording, with recovery when it
+has no footer, and ``repair`` are the lab's (``encircle_lab.recording_reader``, docs/recordings.md).
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import shutil
 from collections import Counter
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from encircle_agent.agent import Agent
-from encircle_msgs_py.codecs import CELL_STAGE_STEPS, encode_cell_stages, encode_command, encode_report
-from encircle_msgs_py.records import AgentReport, Command
-from encircle_msgs_py.scenario import Scenario
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 
 from encircle_msgs_py import codecs, qos, topics
 
 from . import markers
-from . import recording_recovery as recovery
-from .harness import HarnessObserver, HarnessResult, run_harness
 from .metrics import json_ready
-from .run_folder import RunFolderWriteError, claim_run_dir, write_metrics, write_scenario, write_trajectories
 from .world import World
 
 RECORDING_DIR = "recording"
@@ -185,100 +177,6 @@ class Recorder:
         self.close()
 
 
-def _bag_dir(run_dir: Path) -> Path:
-    path = Path(run_dir)
-    return path / RECORDING_DIR if (path / RECORDING_DIR).exists() else path
-
-
-def is_cut_short(run_dir: Path) -> bool:
-    """Return whether a run's recording was never finished by its writer (no MCAP footer)."""
-    return not recovery.is_complete(recovery.mcap_file(_bag_dir(run_dir)))
-
-
-def read_recording(run_dir: Path, topics: set[str] | None = None) -> Iterator[tuple[str, int, Any]]:
-    """Yield (topic, stamp_ns, message) from a run's recording, deserialised with rosbags.
-
-    A recording cut short (its writer died) is read with recovery instead: every complete
-    message up to the crash, in file order (``recording_recovery``).
-    """
-    path = _bag_dir(run_dir)
-    if is_cut_short(path):
-        for channel, schema, message in recovery.recover_messages(path):
-            if topics is None or channel.topic in topics:
-                msgtype = schema.name if schema is not None else ""
-                yield channel.topic, message.log_time, _TYPESTORE.deserialize_cdr(message.data, msgtype)
-        return
-    with Reader(path) as reader:
-        conns = [c for c in reader.connections if topics is None or c.topic in topics]
-        for conn, stamp, raw in reader.messages(connections=conns):
-            yield conn.topic, stamp, _TYPESTORE.deserialize_cdr(raw, conn.msgtype)
-
-
-def message_counts(run_dir: Path) -> dict[str, int]:
-    """Return how many messages each topic of a recording holds (from its metadata; counted if cut short)."""
-    path = _bag_dir(run_dir)
-    if is_cut_short(path):
-        return dict(recovery.scan(path).counts)
-    with Reader(path) as reader:
-        return {c.topic: c.msgcount for c in reader.connections}
-
-
-def cut_short_note(run_dir: Path) -> str:
-    """Return '' for a finished recording, else where a cut-short one ends and what it keeps."""
-    path = _bag_dir(run_dir)
-    if not is_cut_short(path):
-        return ""
-    found = recovery.scan(path)
-    end = "no message" if found.last_stamp_ns is None else f"t = {found.last_stamp_ns / 1e9:.2f} s"
-    return (f"the recording was cut short (its writer died before closing it): its last complete message is "
-            f"at {end}, after {found.counts.get(topics.WORLD_TRUTH, 0)} steps of {topics.WORLD_TRUTH}; "
-            + (f"{found.dropped_bytes} bytes of a torn last record are left out" if found.dropped_bytes
-               else "no record was torn"))
-
-
-def repair(run_dir: Path) -> recovery.Repair:
-    """Rewrite a run's recording cut short by a crash, in place, into one every reader opens.
-
-    Like ``mcap recover``: every complete message is kept (``recording_recovery``), the torn
-    tail dropped, and a fresh summary, footer and ``metadata.yaml`` written, by rosbags'
-    writer into ``recording.repairing/`` beside it; then renames swap the two folders (the old
-    one is ``recording.torn/`` until the new one is in place) and the old one is removed. A
-    whole recording is left as it is.
-    """
-    bag = _bag_dir(run_dir)
-    source = recovery.mcap_file(bag)
-    if recovery.is_complete(source):
-        found = recovery.scan(source)
-        return recovery.Repair(bag, True, sum(found.counts.values()), 0, found.last_stamp_ns)
-    staging, aside = recovery.staging_paths(bag)
-    for leftover in (staging, aside):
-        if leftover.exists():
-            shutil.rmtree(leftover)
-    new_bag = staging / bag.name  # rosbags names the .mcap after its folder: recording.mcap again
-    found = recovery.Recovered(source, False, source.stat().st_size, recovery.complete_records_end(source))
-    writer = Writer(new_bag, version=9, storage_plugin=StoragePlugin.MCAP)
-    writer.open()
-    connections: dict[int, Any] = {}
-    try:
-        for channel, schema, message in recovery.recover_messages(source, found):
-            conn = connections.get(channel.id)
-            if conn is None:
-                msgtype = schema.name if schema is not None else ""
-                conn = writer.add_connection(channel.topic, msgtype, typestore=_TYPESTORE,
-                                             offered_qos_profiles=(offered_qos(channel.topic),))
-                connections[channel.id] = conn
-            writer.write(conn, message.log_time, message.data)
-        writer.close()
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    bag.rename(aside)
-    new_bag.rename(bag)
-    shutil.rmtree(aside)
-    shutil.rmtree(staging)
-    return recovery.Repair(bag, False, sum(found.counts.values()), found.dropped_bytes, found.last_stamp_ns)
-
-
 def recorded_topics(robot_ids: tuple[int, ...]) -> list[str]:
     """Return every topic a run records (``cell_stages`` included, ``/world/summary`` last)."""
     per_robot = [getattr(topics, name)(i) for i in robot_ids for name in (*ROBOT_OUTPUTS, "cell_stages")]
@@ -331,105 +229,3 @@ def summary_message(summary: Mapping) -> Any:
 def wants_cell_stages(step: int, every_steps: int) -> bool:
     """Return whether step k records the cell stages (every ``every_steps`` steps; 0: never)."""
     return every_steps > 0 and step % every_steps == 0
-
-
-class HarnessRecording(HarnessObserver):
-    """Record a harness run as the world node records a ROS run (pass as ``run_harness(observer=)``)."""
-
-    def __init__(self, run_dir: Path, scenario: Scenario, cell_stage_steps: int = CELL_STAGE_STEPS) -> None:
-        self.recorder = Recorder(run_dir)
-        self.scenario = scenario
-        self.cell_stage_steps = int(cell_stage_steps)
-        self._radii = {r.id: r.radius_m for r in scenario.robots}
-        self._dynamics = {r.id: r.dynamics for r in scenario.robots}
-        self._extended = {o.id: np.asarray(o.polygon_m, dtype=float) for o in scenario.extended_obstacles}
-        self.world: World | None = None
-        self._agents: Mapping[int, Agent] = {}
-
-    def start(self, world: World, agents: Mapping[int, Agent]) -> None:
-        self.world, self._agents = world, agents
-
-    def consensus_started(self, world: World, agents: Mapping[int, Agent]) -> None:
-        stages = wants_cell_stages(world.step, self.cell_stage_steps)
-        for agent in agents.values():
-            agent.keep_cell_diagnostics = stages  # the raw and body-only cells cost two extra builds
-
-    def step_done(self, world: World, reports: Mapping[int, AgentReport], commands: Mapping[int, Command]) -> None:
-        write = self.recorder.write
-        for i in sorted(reports):
-            watch = encode_report(reports[i])
-            stamp = stamp_ns_of(watch.estimate)
-            write(topics.cmd_vel(i), encode_command(commands[i], self._dynamics[i]), stamp)
-            write(topics.estimate(i), watch.estimate, stamp)
-            write(topics.target_estimate(i), watch.target, stamp)
-            write(topics.goal(i), watch.goal, stamp)
-            write(topics.cell(i), watch.cell, stamp)
-            write(topics.mode(i), watch.mode, stamp)
-            diagnostics = self._agents[i].diagnostics if i in self._agents else None
-            if self._agents[i].keep_cell_diagnostics and diagnostics is not None:
-                cell = diagnostics.cell
-                e = reports[i].estimate
-                write(topics.cell_stages(i), encode_cell_stages(i, e.step, e.stamp_s, raw=cell.raw,
-                                                                encumbrance=cell.after_encumbrance,
-                                                                final=cell.polygon), stamp)
-        modes = Counter(reports[i].mode if i in reports else "failed" for i in world.robot_ids)
-        cells = {i: r.cell_m for i, r in reports.items()}
-        goals = {i: r.goal_m for i, r in reports.items()}
-        stamp = step_stamp_ns(world.step, world.dt_s)
-        for topic, msg in world_watch(world, self._radii, self.scenario.formation.radius_m, cells, goals, modes,
-                                      self._extended).items():
-            write(topic, msg, stamp)
-        self.recorder.flush()
-        if self.recorder.error is not None:
-            raise RunFolderWriteError(f"{self.recorder.path}: {self.recorder.error.strerror or self.recorder.error}"
-                                      f" at step {world.step}; the recording keeps the steps before")
-
-    def finish(self, summary: Mapping) -> None:
-        """Record ``/world/summary`` at the last step's stamp and close the recording."""
-        if self.world is not None and not self.recorder.closed:
-            stamp = step_stamp_ns(self.world.step, self.world.dt_s)
-            self.recorder.write(topics.WORLD_SUMMARY, summary_message(summary), stamp)
-        self.recorder.close()
-
-
-def run_recorded(scenario: Scenario, run_dir: Path, progress: Callable[[World, Mapping[int, str]], None] | None = None,
-                 cell_stage_steps: int = CELL_STAGE_STEPS, force: bool = False) -> HarnessResult:
-    """Run ``scenario`` in the harness and write its whole run folder, recording included.
-
-    ``run_dir`` must be new or empty (``RunFolderError`` before anything is written), unless
-    ``force``: then an earlier run's contents are deleted first (``run_folder.claim_run_dir``).
-
-    Interrupted (``KeyboardInterrupt``), it still closes the recording and writes
-    ``metrics.json`` with ``"interrupted": true``, then re-raises.
-    """
-    run_dir = claim_run_dir(Path(run_dir), force)
-    write_scenario(run_dir, scenario)
-    recording = HarnessRecording(run_dir, scenario, cell_stage_steps)
-    try:
-        result = run_harness(scenario, progress=progress, observer=recording)
-    except BaseException as exc:
-        summary = recording.world.metrics.summary() if recording.world is not None else {}
-        summary["interrupted"] = True
-        if recording.world is not None:
-            summary["last_completed_step"] = recording.world.step
-        recording.finish(summary)
-        if isinstance(exc, KeyboardInterrupt):
-            write_metrics(run_dir, summary)
-        elif isinstance(exc, RunFolderWriteError):
-            with contextlib.suppress(OSError):  # atomic: the whole file or none
-                write_metrics(run_dir, summary)
-        raise
-    recording.finish(result.metrics)
-    error = recording.recorder.error
-    try:
-        if error is not None:
-            raise error
-        write_metrics(run_dir, result.metrics)
-        write_trajectories(run_dir, times_s=result.times_s, positions_m=result.positions_m,
-                           headings_rad=result.headings_rad, target_m=result.target_m,
-                           estimates_m=result.estimates_m, target_estimates_m=result.target_estimates_m,
-                           goals_m=result.goals_m, commands=result.commands,
-                           min_clearance_m=result.min_clearance_m)
-    except OSError as err:
-        raise RunFolderWriteError(f"{run_dir}: {err.strerror or err} (writing the run's final files)") from None
-    return result

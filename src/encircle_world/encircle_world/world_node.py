@@ -76,10 +76,10 @@ from visualization_msgs.msg import MarkerArray
 from encircle_msgs_py import codecs, qos, topics
 
 from .checkpoint import CHECKPOINT_STEPS, CheckpointSchedule
-from .launcher import format_progress, format_stopped
 from .metrics import json_ready
 from .recording import RECORDING_DIR, Recorder, step_stamp_ns, summary_message, wants_cell_stages, world_watch
-from .run_folder import default_run_dir, write_metrics, write_scenario, write_trajectories
+from .run_files import default_run_dir, write_metrics, write_scenario, write_trajectories
+from .status_lines import format_progress, format_stopped
 from .world import World
 
 COMMAND_TIMEOUT_S = 10.0

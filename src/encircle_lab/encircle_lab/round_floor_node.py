@@ -10,7 +10,7 @@ on the same machine and process layout. ``plain``: typed messages, as plain rclp
 
 Run (hosting nodes 1..3 of a team of 15, results to a JSON file)::
 
-    python -m encircle_world.round_floor --team 15 --ids 1,2,3 --rounds 200 --doubles 127 --out f.json
+    python -m encircle_lab.round_floor_node --team 15 --ids 1,2,3 --rounds 200 --doubles 127 --out f.json
 """
 
 from __future__ import annotations

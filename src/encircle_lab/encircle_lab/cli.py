@@ -26,10 +26,10 @@ from pathlib import Path
 
 from encircle_msgs_py.scenario import ScenarioError, load_scenario
 from encircle_msgs_py.scenario import cli as scenario_cli
+from encircle_world.envelope import design_envelope, envelope_warning
+from encircle_world.run_files import RunFolderError, RunFolderWriteError, default_run_dir, metrics_table
 
 from . import progress as progress_bar
-from .envelope import design_envelope, envelope_warning
-from .run_folder import RunFolderError, RunFolderWriteError, default_run_dir, metrics_table
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -267,7 +267,7 @@ def _run_in(args: argparse.Namespace, scenario, run_dir: Path) -> int:
         if args.report and code != 130:
             code = max(code, _report(Path(run_dir).resolve(), None, True))
         return code
-    from .recording import run_recorded
+    from .harness_recording import run_recorded
 
     bar = None if args.quiet else progress_bar.ProgressBar(scenario)
     stop = _StepInterrupt()
@@ -341,7 +341,7 @@ class _StepInterrupt:
 
 def _report(run_dir: Path, robot: int | None, animation: bool, fmt: str = "png", dpi: float = 200,
             quiet: bool = False) -> int:
-    from .recording import cut_short_note
+    from .recording_reader import cut_short_note
     from .report import make_report
 
     task = None if quiet else progress_bar.TaskProgress()
@@ -382,7 +382,9 @@ def _soak(args: argparse.Namespace) -> int:
 
 
 def _repair(run_dir: Path) -> int:
-    from .recording import RECORDING_DIR, repair
+    from encircle_world.recording import RECORDING_DIR
+
+    from .recording_reader import repair
 
     if not (run_dir / RECORDING_DIR).is_dir():
         print(f"encircle repair: {run_dir}: no {RECORDING_DIR}/ folder to repair", file=sys.stderr)

@@ -156,8 +156,7 @@ def run_soak(minutes: float, sample_s: float = 60.0, warmup_min: float = WARMUP_
              robots: int | None = None, out: Path | None = None) -> int:
     """Run the soak (module docstring); return 0 if it passed, 1 if it failed, 3 if the run never started."""
     from encircle_msgs_py.scenario import load_scenario, resolved_yaml
-
-    from .run_folder import default_run_dir
+    from encircle_world.run_files import default_run_dir
 
     overrides = {"target": {"path": {"loop": True}}, "end": {"kind": "duration", "duration_s": LOOP_DURATION_S}}
     loaded = load_scenario(scenario, overrides=overrides)
@@ -166,7 +165,7 @@ def run_soak(minutes: float, sample_s: float = 60.0, warmup_min: float = WARMUP_
     with tempfile.TemporaryDirectory(prefix="encircle-soak-") as folder:
         path = Path(folder) / "soak.yaml"
         path.write_text(resolved_yaml(loaded))
-        command = [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--quiet",
+        command = [sys.executable, "-m", "encircle_lab.cli", "run", "--mode", "ros", "--quiet",
                    "--scenario", str(path), "--out", str(out)]
         if robots is not None:
             command += ["--robots", str(robots)]

@@ -1,7 +1,7 @@
 """Where a result came from: the code version, the commit, the machine, the libraries, the command.
 
 ``code_version()`` keys the run records (``run_records.py``): a SHA-256 over the source files of
-the three packages (every ``.py`` and packaged ``.yaml``, by path relative to its package) and
+the four packages (every ``.py`` and packaged ``.yaml``, by path relative to its package) and
 the versions of the libraries whose arithmetic reaches the numbers (Python, numpy, shapely,
 filterpy, scipy). It is taken from the files, not from git, because a Dask worker runs an
 installed copy that may have no ``.git`` and because a dirty tree's changes must change the key
@@ -23,7 +23,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-PACKAGES = ("encircle_msgs_py", "encircle_agent", "encircle_world")
+PACKAGES = ("encircle_msgs_py", "encircle_agent", "encircle_world", "encircle_lab")
 SOURCE_SUFFIXES = (".py", ".yaml")
 VERSIONED = ("numpy", "shapely", "filterpy", "scipy")
 """Libraries in the code version: their arithmetic reaches the numbers."""
@@ -115,7 +115,7 @@ def worker_info() -> dict:
 def repo_root() -> Path | None:
     """Return the git work tree holding this source, or None (an installed copy)."""
     try:
-        out = subprocess.run(["git", "-C", str(package_dir("encircle_world")), "rev-parse", "--show-toplevel"],
+        out = subprocess.run(["git", "-C", str(package_dir("encircle_lab")), "rev-parse", "--show-toplevel"],
                              capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.TimeoutExpired):
         return None

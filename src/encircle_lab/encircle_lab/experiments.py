@@ -39,12 +39,12 @@ from encircle_msgs_py.records import TARGET_ID, Detection, LinkTable
 from encircle_msgs_py.scenario import load_scenario
 from encircle_msgs_py.scenario.loader import load_scenario_text, resolved_yaml, with_robot_count
 from encircle_msgs_py.scenario.model import ConsensusSpec
+from encircle_world.dynamics import step_linear, step_unicycle
+from encircle_world.metrics import json_ready
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .dynamics import step_linear, step_unicycle
 from .harness import HarnessObserver, InMemoryRadio, run_harness
-from .metrics import json_ready
 from .provenance import command_line, provenance_lines
 from .run_records import RunSpec
 from .study import Study
@@ -52,16 +52,16 @@ from .task_pool import TaskProgress, run_tasks  # noqa: F401 - the experiments' 
 
 EXPERIMENTS = ("fig5", "table1", "table2", "table3", "fig7", "loss")
 DEFAULT_SEEDS = {"fig5": 20, "table1": 20, "table2": 10, "table3": 10, "fig7": 1, "loss": 10}
-_HARNESS = ("encircle_world.harness",)
+_HARNESS = ("encircle_lab.harness",)
 SOURCES = {  # name: (modules its runs call, the module defining it, whether it loads packaged scenarios)
-    "fig5": (("encircle_agent.consensus", "encircle_agent.relative", "encircle_world.harness"),
-             "encircle_world.experiments", False),
-    "table1": (_HARNESS, "encircle_world.experiments", True),
-    "table2": (_HARNESS, "encircle_world.experiments", True),
-    "table3": (_HARNESS, "encircle_world.experiments", True),
-    "fig7": (("encircle_agent.control", "encircle_world.dynamics"), "encircle_world.experiments", False),
-    "loss": (_HARNESS, "encircle_world.experiments", True),
-    "safety": (_HARNESS + ("encircle_world.collisions",), "encircle_world.safety", True),
+    "fig5": (("encircle_agent.consensus", "encircle_agent.relative", "encircle_lab.harness"),
+             "encircle_lab.experiments", False),
+    "table1": (_HARNESS, "encircle_lab.experiments", True),
+    "table2": (_HARNESS, "encircle_lab.experiments", True),
+    "table3": (_HARNESS, "encircle_lab.experiments", True),
+    "fig7": (("encircle_agent.control", "encircle_world.dynamics"), "encircle_lab.experiments", False),
+    "loss": (_HARNESS, "encircle_lab.experiments", True),
+    "safety": (_HARNESS + ("encircle_world.collisions",), "encircle_lab.safety", True),
 }
 """What each experiment's results depend on, for ``encircle results check`` (``results_docs.py``)."""
 LOSS_LEVELS = (0.0, 0.1, 0.3, 0.5)

@@ -7,7 +7,7 @@ read as ``mcap recover`` (the mcap CLI) reads it: records in file order with the
 package's ``StreamReader``, stopping before the first record whose bytes are not all there,
 so every complete message up to the crash is kept and the torn tail is dropped.
 
-``recording.repair`` writes those messages into a fresh rosbag2 folder with rosbags' writer
+``recording_reader.repair`` writes those messages into a fresh rosbag2 folder with rosbags' writer
 (``staging_paths`` names the folders it uses on the way).
 """
 

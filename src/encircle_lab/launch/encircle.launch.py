@@ -1,8 +1,8 @@
-"""``ros2 launch encircle_world encircle.launch.py``: the world and one robot node per robot of a scenario.
+"""``ros2 launch encircle_lab encircle.launch.py``: the world and one robot node per robot of a scenario.
 
 Arguments as ``encircle run``'s options: ``scenario`` (a shipped name or a path, default
 ``default``), ``seed``, ``robots`` (keep the first N), ``out`` (the run folder, default
-``runs/<time>-<scenario>-s<seed>``), ``namespace`` (the team namespace, default ``/``). The nodes are ``encircle_world.launcher.node_specs``, the
+``runs/<time>-<scenario>-s<seed>``), ``namespace`` (the team namespace, default ``/``). The nodes are ``encircle_lab.launcher.node_specs``, the
 list ``encircle run --mode ros`` starts too. Unlike ``encircle run`` this leaves
 ``ROS_DOMAIN_ID`` and the discovery range as the shell has them, shows no progress bar and
 prints no metrics table: the run folder holds them.
@@ -10,7 +10,7 @@ prints no metrics table: the run folder holds them.
 
 from __future__ import annotations
 
-from encircle_world.launcher import NodeSpec, launch_plan
+from encircle_lab.launcher import NodeSpec, launch_plan
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 from encircle_msgs_py.codecs import yaw_variance_unknown
+from encircle_world.metrics import spacing_errors
+from encircle_world.recording import RECORDING_DIR
 from matplotlib import animation
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import Collection
@@ -42,8 +44,7 @@ from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
 
 from encircle_msgs_py import topics
 
-from .metrics import spacing_errors
-from .recording import RECORDING_DIR, is_cut_short, read_recording
+from .recording_reader import is_cut_short, read_recording
 
 Progress = Callable[[str, int, int], None]  # (what, done, total)
 

@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 from encircle_msgs_py.scenario import load_scenario
 from encircle_msgs_py.scenario.loader import available_scenarios, load_scenario_text, resolved_yaml
+from encircle_world.metrics import json_ready
 
 from .harness import HarnessObserver, run_harness
-from .metrics import json_ready
 from .provenance import provenance_lines
 from .run_records import RunSpec
 from .study import Study

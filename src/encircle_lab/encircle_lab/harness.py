@@ -16,8 +16,7 @@ from encircle_agent.agent import Agent, run_team_consensus
 from encircle_msgs_py.records import AgentReport, Command, ConsensusPacket, LinkTable
 from encircle_msgs_py.robot_config import robot_config
 from encircle_msgs_py.scenario import Scenario
-
-from .world import World
+from encircle_world.world import World
 
 
 class InMemoryRadio:

@@ -31,7 +31,7 @@ BLOCK = re.compile(r"(<!-- results:(?P<name>[a-z0-9-]+) -->)(?P<body>.*?)(<!-- /
 RESULT_FILES = {"fig5": "fig5/fig5.json", "table1": "table1/table1.json", "table2": "table2/table2.json",
                 "table3": "table3/table3.json", "fig7": "fig7/fig7.json", "loss": "loss/loss.json",
                 "safety": "safety/safety.json", "bench": "bench/bench.json"}
-OWN_SOURCES = {"bench": (("encircle_world.bench",), "encircle_world.bench", True)}
+OWN_SOURCES = {"bench": (("encircle_lab.bench",), "encircle_lab.bench", True)}
 """Results made by a command other than ``experiment`` (``bench --json results/bench/bench.json``)."""
 DOC_FILES = ("README.md", "docs/*.md")
 

@@ -50,11 +50,11 @@ from encircle_msgs_py.robot_config import CONFIG_FOLDER, write_robot_configs
 from encircle_msgs_py.scenario import Scenario, load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
 from encircle_msgs_py.step_profile import PROFILE_ENV, peak_memory_mb
+from encircle_world.run_files import write_scenario
+from encircle_world.world import World
 
 from .harness import HarnessObserver, run_harness
 from .launcher import Child, robot_command, ros_environment, stop, world_command
-from .run_folder import write_scenario
-from .world import World
 
 SCENARIO = "crowded"
 LAYOUTS = ("harness", "ros_one", "ros_procs")
@@ -307,7 +307,7 @@ def run_floor(robots: int, layout: str, doubles: int, folder: Path, rounds: int 
     env.setdefault("ROS_LOG_DIR", str(run_dir / "ros"))
     children = []
     for k, g in enumerate(groups):
-        command = [sys.executable, "-m", "encircle_world.round_floor_node", "--team", str(robots),
+        command = [sys.executable, "-m", "encircle_lab.round_floor_node", "--team", str(robots),
                    "--ids", ",".join(map(str, g)), "--rounds", str(rounds), "--doubles", str(doubles),
                    "--out", str(run_dir / f"floor_{k}.json"), *(["--raw"] if raw else [])]
         children.append(_spawn(f"floor_{k}", command, env, run_dir))

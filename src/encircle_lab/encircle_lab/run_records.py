@@ -19,7 +19,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .metrics import json_ready
+from encircle_world.metrics import json_ready
+
 from .provenance import code_version
 
 

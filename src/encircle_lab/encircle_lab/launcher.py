@@ -57,14 +57,15 @@ from typing import IO
 
 from encircle_msgs_py.robot_config import CONFIG_FOLDER, config_path, write_robot_configs
 from encircle_msgs_py.scenario import Scenario
+from encircle_world.metrics import MetricsRecorder
+from encircle_world.run_files import metrics_table, write_metrics, write_scenario
+from encircle_world.status_lines import STOPPED_PREFIX, parse_progress
 
 from encircle_msgs_py import topics
 
 from . import progress as progress_bar
-from .metrics import MetricsRecorder
-from .run_folder import claim_run_dir, metrics_table, write_metrics, write_scenario
+from .run_folder import claim_run_dir
 
-PROGRESS_PREFIX = "ENCIRCLE_PROGRESS"
 DOMAIN_RANGE = (100, 199)
 INTERRUPT_GRACE_S = 5.0  # after SIGINT, before SIGTERM
 TERMINATE_GRACE_S = 3.0  # after SIGTERM, before SIGKILL
@@ -73,38 +74,6 @@ POLL_S = 0.1
 MAX_RESPAWNS = 3  # per robot, with respawn
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_STARTED, EXIT_DEGRADED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
-
-
-def format_progress(t_s: float, modes: Mapping[str, int], clearance_m: float) -> str:
-    """Return the world's progress line: ``ENCIRCLE_PROGRESS t_s=1.2 clearance_m=0.53 modes=keep:2``."""
-    mode_text = ",".join(f"{m}:{n}" for m, n in sorted(modes.items()))
-    return f"{PROGRESS_PREFIX} t_s={t_s!r} clearance_m={clearance_m!r} modes={mode_text}"
-
-
-STOPPED_PREFIX = "ENCIRCLE_STOPPED"
-
-
-def format_stopped(why: str) -> str:
-    """Return the world's line saying why it stopped the run early (the launcher shows it on stderr).
-
-    It goes through the world's stdout pipe, not its log: a full disk may take the log too.
-    """
-    return f"{STOPPED_PREFIX} {why}"
-
-
-def parse_progress(line: str) -> tuple[float, dict[str, int], float] | None:
-    """Return (t_s, modes, clearance_m) of a progress line, or None for any other line."""
-    if not line.startswith(PROGRESS_PREFIX + " "):
-        return None
-    try:
-        fields = dict(part.split("=", 1) for part in line.split()[1:])
-        modes = {}
-        for item in filter(None, fields.get("modes", "").split(",")):
-            name, count = item.split(":")
-            modes[name] = int(count)
-        return float(fields["t_s"]), modes, float(fields["clearance_m"])
-    except (KeyError, ValueError):
-        return None
 
 
 def ros_environment(base: Mapping[str, str] | None = None, rng: random.Random | None = None) -> dict[str, str]:
@@ -231,8 +200,7 @@ def launch_plan(scenario: str = "default", seed: int | None = None, robots: int 
     """
     from encircle_msgs_py.scenario import ScenarioError, load_scenario
     from encircle_msgs_py.scenario.loader import with_robot_count
-
-    from .run_folder import default_run_dir
+    from encircle_world.run_files import default_run_dir
 
     resolved = load_scenario(scenario, seed=seed)
     if robots is not None:
@@ -523,7 +491,9 @@ def run_ros(scenario: Scenario, run_dir: Path, *, robots_in_one_process: bool = 
 
 def _say_if_cut_short(run_dir: Path) -> None:
     """Tell the user a world that died left its recording unfinished, and what to do with it."""
-    from .recording import RECORDING_DIR, cut_short_note
+    from encircle_world.recording import RECORDING_DIR
+
+    from .recording_reader import cut_short_note
 
     try:
         note = cut_short_note(run_dir) if (run_dir / RECORDING_DIR).is_dir() else ""

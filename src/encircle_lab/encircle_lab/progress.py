@@ -18,7 +18,7 @@ def expected_duration_s(scenario: Scenario) -> float | None:
 
     None when it cannot be known up front (a looping path without ``end.duration_s``).
     """
-    from .target import TargetPath
+    from encircle_world.target import TargetPath
 
     end = scenario.end
     if end.kind == "duration":

@@ -17,7 +17,8 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
-from .metrics import json_ready
+from encircle_world.metrics import json_ready
+
 from .provenance import code_version, provenance
 from .run_records import RunSpec, RunStore
 from .task_pool import DaskPool, LocalPool, TaskProgress

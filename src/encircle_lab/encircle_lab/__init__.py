@@ -1,0 +1,1 @@
+"""The lab: what drives runs and studies them (harness, launcher, CLI, recordings, report, experiments, benchmark)."""
