@@ -1,14 +1,46 @@
-"""The shape docs/architecture.md asks for: pure cores, thin nodes, robots blind to the truth."""
+"""The shape docs/architecture.md asks for: four rooms, pure cores, thin adapters, robots blind to the truth.
+
+Rooms: ``encircle_msgs_py`` (the contract) imports no other encircle package; ``encircle_agent``
+(one robot's mind) and ``encircle_world`` (the truth and its node) import only the contract,
+never each other; ``encircle_lab`` (what drives runs and studies them) may import all three.
+
+Which modules may import ROS (rclpy, message packages, rosbags) follows from what a module is,
+not from a list of exceptions: a module is a ROS adapter when
+
+1. it is a node: its file is ``<name>_node.py``, a process that spins rclpy;
+2. it is a codec: a module of the package ``encircle_msgs_py.codecs``, which converts between
+   records and ROS messages;
+3. it is named for the one ROS thing it adapts (``ROS_THINGS``): the node runtime every node
+   shares, the QoS profiles, TF, the topic tool, RViz markers, the rosbag2 recording and
+   its reader. Each must really import ROS, so the names cannot go stale.
+
+Every other module is core and imports no ROS, and the cores of the robot and the world do not
+import an adapter either.
+"""
 
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent / "src"
-NODE_MODULES = {"robot_node.py", "world_node.py", "launcher.py", "markers.py", "topic_tool.py", "recording.py",
-                "round_floor_node.py",
-                "codecs.py", "qos.py", "transforms.py", "node_runtime.py"}
+PACKAGES = ("encircle_msgs_py", "encircle_agent", "encircle_world", "encircle_lab")
+MAY_IMPORT = {  # package → the encircle packages it may import (besides itself)
+    "encircle_msgs_py": set(),
+    "encircle_agent": {"encircle_msgs_py"},
+    "encircle_world": {"encircle_msgs_py"},
+    "encircle_lab": {"encircle_msgs_py", "encircle_agent", "encircle_world"},
+}
 ROS_PACKAGES = {"rclpy", "std_msgs", "geometry_msgs", "sensor_msgs", "visualization_msgs",
-                "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces", "nav_msgs", "rosbags", "tf2_msgs"}
+                "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces", "nav_msgs", "rosbags", "tf2_msgs",
+                "rcl_interfaces", "rosidl_runtime_py"}
+ROS_THINGS = {  # module name → the ROS thing it adapts (rule 3)
+    "node_runtime": "executors, the spin loop, signals and parameters of every node",
+    "qos": "QoS profiles",
+    "transforms": "TF messages",
+    "topic_tool": "watching topics from the command line",
+    "markers": "RViz markers and diagnostics of the truth",
+    "recording": "writing the rosbag2 recording",
+    "recording_reader": "reading and repairing the rosbag2 recording",
+}
 
 
 def _imports(path: Path) -> set[str]:
@@ -26,18 +58,95 @@ def _modules(package: str):
     return sorted((ROOT / package / package).rglob("*.py"))
 
 
-def test_core_modules_import_no_ros():
-    for package in ("encircle_msgs_py", "encircle_agent", "encircle_world"):
+def is_adapter(path: Path) -> bool:
+    """Return whether a module is a ROS adapter by the rules of the module docstring."""
+    return path.name.endswith("_node.py") or "codecs" in path.parent.parts or path.stem in ROS_THINGS
+
+
+def _project_imports(path: Path, package: str) -> set[str]:
+    """Return the dotted encircle modules a module imports (relative imports resolved, names included)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    here = list(path.relative_to(ROOT / package).with_suffix("").parts)
+    if here[-1] == "__init__":
+        here = here[:-1]
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = here[: len(here) - node.level] if path.name != "__init__.py" else here[: len(here) - node.level + 1]
+                base = ".".join(anchor + ([node.module] if node.module else []))
+            found.add(base)
+            found |= {f"{base}.{a.name}" for a in node.names}
+    return {name for name in found if name.split(".")[0] in PACKAGES}
+
+
+def _module_path(dotted: str) -> Path | None:
+    top = dotted.split(".")[0]
+    base = ROOT / top / Path(*dotted.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def test_every_package_imports_only_the_packages_below_it():
+    for package in PACKAGES:
         for path in _modules(package):
-            if path.name in NODE_MODULES:
-                continue
-            ros = _imports(path) & ROS_PACKAGES
-            assert not ros, f"{path.relative_to(ROOT)} is core but imports {ros}"
+            others = (_imports(path) & set(PACKAGES)) - {package}
+            assert others <= MAY_IMPORT[package], f"{path.relative_to(ROOT)} imports {others - MAY_IMPORT[package]}"
 
 
 def test_the_robot_package_never_imports_the_world_package():
     for path in _modules("encircle_agent"):
         assert "encircle_world" not in _imports(path), f"{path.relative_to(ROOT)} imports the truth"
+
+
+def test_the_world_package_never_imports_the_robot_package():
+    for path in _modules("encircle_world"):
+        assert "encircle_agent" not in _imports(path), f"{path.relative_to(ROOT)} imports a robot's mind"
+        assert "encircle_lab" not in _imports(path), f"{path.relative_to(ROOT)} imports the lab"
+
+
+def test_core_modules_import_no_ros():
+    for package in PACKAGES:
+        for path in _modules(package):
+            if is_adapter(path):
+                continue
+            ros = _imports(path) & ROS_PACKAGES
+            assert not ros, f"{path.relative_to(ROOT)} is core but imports {ros}"
+
+
+def test_every_module_named_for_a_ros_thing_is_one_and_exists():
+    found = {path.stem: path for package in PACKAGES for path in _modules(package) if path.stem in ROS_THINGS}
+    assert set(found) == set(ROS_THINGS), f"no module for {set(ROS_THINGS) - set(found)}"
+    for name, path in found.items():
+        assert _imports(path) & ROS_PACKAGES, f"{path.relative_to(ROOT)} imports no ROS: not an adapter of {name}"
+    nodes = [path for package in PACKAGES for path in _modules(package) if path.name.endswith("_node.py")]
+    for path in nodes:
+        assert "rclpy" in _imports(path), f"{path.relative_to(ROOT)} is named a node but runs no rclpy"
+
+
+def test_the_cores_of_the_robot_and_the_world_import_no_adapter():
+    for package in ("encircle_agent", "encircle_world"):
+        for path in _modules(package):
+            if is_adapter(path):
+                continue
+            for dotted in _project_imports(path, package):
+                target = _module_path(dotted)
+                assert target is None or not is_adapter(target), f"{path.relative_to(ROOT)} imports the adapter {dotted}"
+
+
+def test_the_rules_see_a_violation(tmp_path):
+    """The checks above would catch a core module importing ROS, and a world module importing a robot's mind."""
+    bad = tmp_path / "planner_extra.py"
+    bad.write_text("import rclpy\nfrom encircle_agent.agent import Agent\n")
+    assert not is_adapter(bad) and _imports(bad) & ROS_PACKAGES
+    assert "encircle_agent" in _imports(bad) and "encircle_agent" not in MAY_IMPORT["encircle_world"]
+    assert is_adapter(tmp_path / "camera_node.py") and is_adapter(ROOT / "encircle_msgs_py" / "encircle_msgs_py"
+                                                                  / "codecs" / "poses.py")
 
 
 def test_no_robot_module_names_a_world_topic():

@@ -510,7 +510,7 @@ def write_placeholder(run_dir: Path, scenario: Scenario, why: str) -> None:
     ``metrics.json`` then holds zero steps, ``"interrupted": true`` and ``"world_error": why``;
     ``recording/`` is an empty MCAP rosbag2 (it still opens with rosbags and ``ros2 bag``).
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer  # pure Python, no ROS
+    from .recording_reader import write_empty_recording
 
     if not (run_dir / "metrics.json").exists():
         summary = MetricsRecorder(scenario).summary()
@@ -518,9 +518,7 @@ def write_placeholder(run_dir: Path, scenario: Scenario, why: str) -> None:
         write_metrics(run_dir, summary)
     recording = run_dir / "recording"
     if not recording.exists():
-        writer = Writer(recording, version=9, storage_plugin=StoragePlugin.MCAP)
-        writer.open()
-        writer.close()
+        write_empty_recording(recording)
 
 
 def _outcome(run_dir: Path, world: Child | None, robots: list[Child], interrupted: bool,

@@ -1,4 +1,4 @@
-"""Reading a run's recording back, with recovery when its writer died, and repairing it.
+"""Reading a run's recording back, with recovery when its writer died, repairing it, and an empty one.
 
 The recording (``encircle_world.recording``) is read with rosbags; one without its MCAP footer
 (the writer was killed) is read with recovery instead (``recording_recovery``): every complete
@@ -113,3 +113,10 @@ def repair(run_dir: Path) -> recovery.Repair:
     shutil.rmtree(aside)
     shutil.rmtree(staging)
     return recovery.Repair(bag, False, sum(found.counts.values()), found.dropped_bytes, found.last_stamp_ns)
+
+
+def write_empty_recording(recording: Path) -> None:
+    """Write an empty MCAP rosbag2 folder (it still opens with rosbags and ``ros2 bag``)."""
+    writer = Writer(recording, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    writer.close()
