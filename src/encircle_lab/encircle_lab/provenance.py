@@ -40,7 +40,7 @@ def package_dir(name: str) -> Path:
 
 
 def source_files() -> list[tuple[str, Path]]:
-    """Return ``(package/relative path, file)`` of every source file of the three packages, sorted."""
+    """Return ``(package/relative path, file)`` of every source file of the four packages, sorted."""
     files = []
     for name in PACKAGES:
         root = package_dir(name)

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from encircle_world.recording import _TYPESTORE, RECORDING_DIR, offered_qos
+from encircle_world.recording import RECORDING_DIR, TYPESTORE, offered_qos
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from encircle_msgs_py import topics
@@ -42,12 +42,12 @@ def read_recording(run_dir: Path, topics: set[str] | None = None) -> Iterator[tu
         for channel, schema, message in recovery.recover_messages(path):
             if topics is None or channel.topic in topics:
                 msgtype = schema.name if schema is not None else ""
-                yield channel.topic, message.log_time, _TYPESTORE.deserialize_cdr(message.data, msgtype)
+                yield channel.topic, message.log_time, TYPESTORE.deserialize_cdr(message.data, msgtype)
         return
     with Reader(path) as reader:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         for conn, stamp, raw in reader.messages(connections=conns):
-            yield conn.topic, stamp, _TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+            yield conn.topic, stamp, TYPESTORE.deserialize_cdr(raw, conn.msgtype)
 
 
 def message_counts(run_dir: Path) -> dict[str, int]:
@@ -100,7 +100,7 @@ def repair(run_dir: Path) -> recovery.Repair:
             conn = connections.get(channel.id)
             if conn is None:
                 msgtype = schema.name if schema is not None else ""
-                conn = writer.add_connection(channel.topic, msgtype, typestore=_TYPESTORE,
+                conn = writer.add_connection(channel.topic, msgtype, typestore=TYPESTORE,
                                              offered_qos_profiles=(offered_qos(channel.topic),))
                 connections[channel.id] = conn
             writer.write(conn, message.log_time, message.data)

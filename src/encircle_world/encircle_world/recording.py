@@ -44,7 +44,7 @@ from .world import World
 RECORDING_DIR = "recording"
 ROBOT_OUTPUTS = ("estimate", "target_estimate", "cell", "goal", "mode", "cmd_vel")
 WORLD_TOPICS = (topics.WORLD_TRUTH, topics.WORLD_MARKERS, topics.WORLD_METRICS)
-_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 def offered_qos(topic: str) -> Qos:
@@ -152,7 +152,7 @@ class Recorder:
             return
         conn = self._connections.get(topic)
         if conn is None:
-            conn = self._writer.add_connection(topic, ros_type_name(msg), typestore=_TYPESTORE,
+            conn = self._writer.add_connection(topic, ros_type_name(msg), typestore=TYPESTORE,
                                                offered_qos_profiles=(offered_qos(topic),))
             self._connections[topic] = conn
         self._guarded(lambda: self._writer.write(conn, int(stamp_ns), codecs.serialize(msg)))
