@@ -198,3 +198,26 @@ def test_no_robot_module_sees_the_link_table():
         text = path.read_text()
         for name in ("LinkTable", "senders_to", "receivers_of", "RADIO_LINKS", "link_table"):
             assert name not in text, (path.name, name)
+
+
+def test_no_two_modules_import_each_other():
+    """The module import graph (imports inside functions included) has no cycle, so each room reads bottom-up."""
+    graph: dict[Path, set[Path]] = {}
+    for package in PACKAGES:
+        for path in _modules(package):
+            targets = {_module_path(dotted) for dotted in _project_imports(path, package)}
+            graph[path] = {t for t in targets if t is not None and t != path and t.name != "__init__.py"}
+    done: set[Path] = set()
+
+    def visit(path: Path, stack: list[Path]) -> None:
+        if path in stack:
+            cycle = stack[stack.index(path):] + [path]
+            raise AssertionError("import cycle: " + " → ".join(str(p.relative_to(ROOT)) for p in cycle))
+        if path in done:
+            return
+        for target in graph.get(path, ()):
+            visit(target, [*stack, path])
+        done.add(path)
+
+    for path in graph:
+        visit(path, [])

@@ -41,9 +41,9 @@ from encircle_msgs_py.scenario.loader import load_scenario_text, resolved_yaml, 
 from encircle_msgs_py.scenario.model import ConsensusSpec
 from encircle_world.dynamics import step_linear, step_unicycle
 from encircle_world.metrics import json_ready
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from .figures import DPI, new_figure
 from .harness import HarnessObserver, InMemoryRadio, run_harness
 from .provenance import command_line, provenance_lines
 from .run_records import RunSpec
@@ -66,7 +66,6 @@ SOURCES = {  # name: (modules its runs call, the module defining it, whether it 
 """What each experiment's results depend on, for ``encircle results check`` (``results_docs.py``)."""
 LOSS_LEVELS = (0.0, 0.1, 0.3, 0.5)
 LOSS_SCENARIO = "default"
-DPI = 100
 
 # -- the paper's numbers (docs/original_implementation.md §12) ----------------------------------------------------------
 
@@ -141,12 +140,6 @@ def _stats(values: Sequence[float]) -> tuple[float, float]:
 
 def _pm(mean: float, std: float, fmt: str = "{:.3f}") -> str:
     return "–" if not math.isfinite(mean) else f"{fmt.format(mean)} ± {std:.3f}"
-
-
-def _figure(width_px: int, height_px: int) -> Figure:
-    fig = Figure(figsize=(width_px / DPI, height_px / DPI), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
 
 
 def _write(folder: Path, name: str, fig: Figure, table: str, data: dict, provenance: dict) -> Path:
@@ -231,7 +224,7 @@ def experiment_fig5(seeds: int, tiny: bool, study: Study) -> tuple[Figure, str, 
             "min_m": per_seed.min(axis=0).tolist(), "max_m": per_seed.max(axis=0).tolist(),
             "theory_m": (sigma * math.sqrt(math.pi / 2.0) / np.sqrt(ns)).tolist(),
         }
-    fig = _figure(1300, 550)
+    fig = new_figure(1300, 550)
     left, right = fig.subplots(1, 2)
     series = runs[0]["series"]
     t = np.arange(steps) * 0.1
@@ -366,7 +359,7 @@ def experiment_table1(seeds: int, tiny: bool, study: Study) -> tuple[Figure, str
         "Table I was made with); `corrected`: ours, scaled by the component size. Noise convention: "
         f"`{runs[0]['noise_convention']}` (the original code's random covariances). The paper's row is one step.",
     ])
-    fig = _figure(1200, 500)
+    fig = new_figure(1200, 500)
     axes = fig.subplots(1, 2, sharey=True)
     x = np.arange(len(labels))
     for ax, axis_name, axis in zip(axes, ("σ_x", "σ_y"), (0, 1), strict=True):
@@ -437,7 +430,7 @@ def experiment_table(name: str, seeds: int, tiny: bool, study: Study) -> tuple[F
         f"- collisions over all runs: {safety['collisions_total']}; minimum clearance {_pm(*clearance)} m; "
         f"time to encircle {_pm(*tte, fmt='{:.1f}')} s (reached in {100 * safety['encircled_share']:.0f} % of runs)",
     ])
-    fig = _figure(1200, 800)
+    fig = new_figure(1200, 800)
     axes = fig.subplots(2, 2).ravel()
     x = np.arange(len(ids))
     for ax, key in zip(axes, METRIC_KEYS, strict=True):
@@ -514,7 +507,7 @@ def experiment_fig7(seeds: int, tiny: bool, study: Study) -> tuple[Figure, str, 
         "(paper −5.14 m). Deterministic: "
         "no noise reaches these paths, so seeds do not apply (one run, std 0). Noise convention: none.",
     ])
-    fig = _figure(1200, 600)
+    fig = new_figure(1200, 600)
     left, right = fig.subplots(1, 2)
     colours = {"7a blue (unicycle)": "tab:blue", "7a black (unicycle)": "black", "7a red (linear)": "tab:red",
                "7b unweighted (unicycle)": "tab:purple", "7b weighted (unicycle)": "tab:green"}
@@ -607,7 +600,7 @@ def experiment_loss(seeds: int, tiny: bool, study: Study) -> tuple[Figure, str, 
         "‖T̂ − T‖ over every robot-step. No paper values: the paper has no packet loss. "
         f"Noise convention: `{runs[0]['noise_convention']}`.",
     ])
-    fig = _figure(1200, 800)
+    fig = new_figure(1200, 800)
     axes = fig.subplots(2, 3).ravel()
     x = 100 * np.array(LOSS_LEVELS)
     for ax, (key, label, _) in zip(axes, [c for c in LOSS_COLUMNS if c[0] != "target_error_p95_m"], strict=True):

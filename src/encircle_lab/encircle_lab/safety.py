@@ -197,10 +197,10 @@ def summary_table(data: dict) -> str:
 
 def safety_figure(data: dict):
     """Return the figure: per-class histograms of the per-step minima, and every run's minimum."""
-    from .experiments import _figure
+    from .figures import new_figure
 
     s = data["summary"]
-    fig = _figure(1400, 800)
+    fig = new_figure(1400, 800)
     axes = fig.subplots(2, 2).ravel()
     centres = 0.5 * (HIST_EDGES_M[1:] + HIST_EDGES_M[:-1])
     colours = {"reference": "tab:blue", "paper": "tab:orange"}
@@ -261,7 +261,7 @@ def experiment_safety(seeds: int | None = None, jobs: int | None = None, out: Pa
     ``cell.detection_bound`` (on, the default; off: the paper's cell). ``study``: the pool and
     records to use (default: a local one of ``jobs`` processes, 2 at most by default).
     """
-    from .experiments import DPI
+    from .figures import DPI
 
     n_seeds = seeds if seeds is not None else (2 if tiny else DEFAULT_SEEDS)
     if n_seeds < 1:
