@@ -1,6 +1,6 @@
 """A run's report, made from its recording alone: the paper's figures as PNGs and an animation.
 
-``make_report(run_dir)`` reads ``<run>/recording/`` (``recording.py``) and writes into
+``make_report(run_dir)`` reads ``<run>/recording/`` (``recording_reader.py``) and writes into
 ``<run>/report/`` (the plots as PNG, PDF or SVG, ``fmt``, at ``dpi``; ``.png`` below):
 
 | file | what | paper |
