@@ -461,7 +461,7 @@ def _assert_clear(problems: list[str], label: str) -> None:
 
 
 def test_the_shipped_scenarios_are_fuzzed():
-    assert {"default", "crowded", "table2_linear", "table3_mixed", "sweep_n"} <= set(SHIPPED_IDS)
+    assert {"default", "crowded", "table2_linear", "table3_mixed", "table3_script", "sweep_n"} <= set(SHIPPED_IDS)
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=SHIPPED_IDS)

@@ -18,7 +18,7 @@ from encircle_msgs_py.scenario.model import TARGET_SPEED_MPS
 from encircle_msgs_py.scenario.validation import path_points_m, target_start_m, validate_scenario
 from shapely.geometry import LineString, Point, Polygon
 
-SHIPPED = ["crowded", "default", "sweep_n", "table2_linear", "table3_mixed"]
+SHIPPED = ["crowded", "default", "sweep_n", "table2_linear", "table3_mixed", "table3_script"]
 
 GENERATOR_YAML = """
 name: gen
@@ -104,12 +104,20 @@ def test_table2_is_all_linear_with_spread_speed_ratios():
     assert min(ratios) >= 1.2 - 1e-3 and max(ratios) <= 2.5 and max(ratios) - min(ratios) > 1.0
 
 
-def test_table3_matches_the_script_r3_to_r5_unicycles_and_a_slow_r3():
+def test_table3_follows_the_papers_text_r4_r5_unicycles_and_a_slow_linear_r3():
     t2, t3 = load_scenario("table2_linear"), load_scenario("table3_mixed")
-    assert [r.dynamics for r in t3.robots] == ["linear", "linear", "unicycle", "unicycle", "unicycle"]
+    assert [r.dynamics for r in t3.robots] == ["linear", "linear", "linear", "unicycle", "unicycle"]
     assert [r.position_m for r in t3.robots] == [r.position_m for r in t2.robots]
     assert t3.target.path == t2.target.path
     assert t3.robot(3).max_speed_mps / t3.target.speed_mps == pytest.approx(1.05, abs=0.01)
+
+
+def test_table3_script_matches_the_script_r3_to_r5_unicycles_and_a_slow_r3():
+    t3, script = load_scenario("table3_mixed"), load_scenario("table3_script")
+    assert [r.dynamics for r in script.robots] == ["linear", "linear", "unicycle", "unicycle", "unicycle"]
+    assert [r.position_m for r in script.robots] == [r.position_m for r in t3.robots]
+    assert script.target.path == t3.target.path
+    assert script.robot(3).max_speed_mps / script.target.speed_mps == pytest.approx(1.05, abs=0.01)
 
 
 def test_sweep_n_has_fifteen_linear_robots_on_a_complete_graph():

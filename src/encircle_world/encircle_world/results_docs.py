@@ -151,9 +151,17 @@ def block_table2(results: Path) -> str:
 
 def block_table3(results: Path) -> str:
     d = load(results, "table3")
-    head = (f"**Table III** — R1, R2 linear; R3–R5 unicycles, {d['config']['seeds']} seeds:\n"
+    robots = d["runs"][0]["metrics"]["robots"]  # the team as run: table3_mixed changed R3 to linear
+    kinds = {k: [f"R{i}" for i in sorted(robots, key=int) if robots[i]["dynamics"] == k] for k in ("linear", "unicycle")}
+    team = "; ".join(f"{_span(names)} {kind}{'s' if kind == 'unicycle' else ''}" for kind, names in kinds.items() if names)
+    head = (f"**Table III** — {team}, {d['config']['seeds']} seeds:\n"
             "![](../results/table3/table3.png)\n")
     return head + "\n" + "\n".join(_metric_rows(d, ("mu_distance", "sigma_angle"), "{:.2f}", "{:.2f}"))
+
+
+def _span(names: list[str]) -> str:
+    """Return "R1, R2" for two names, "R3–R5" for three or more consecutive ones."""
+    return f"{names[0]}–{names[-1]}" if len(names) >= 3 else ", ".join(names)
 
 
 def block_tables_safety(results: Path) -> str:
