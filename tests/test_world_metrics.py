@@ -193,8 +193,26 @@ def test_metrics_json_has_the_schema_and_null_for_nan(tmp_path):
     assert set(data["robots"]) == {"1", "2"}
     r1 = data["robots"]["1"]
     assert set(r1) == {"dynamics", "mu_distance", "sigma_distance", "mu_angle", "sigma_angle",
-                       "steps_in_range", "steps_on_circle"}
+                       "steps_in_range", "steps_on_circle", "turn_rate_saturation_share", "turn_sign_changes_per_s",
+                       "mode_switches_per_10s"}
     assert r1["dynamics"] == "linear"
     assert r1["mu_angle"] is None and r1["sigma_angle"] is None
     assert r1["mu_distance"] == pytest.approx(7.0) and r1["sigma_distance"] == pytest.approx(0.0)
     assert text == json.dumps(data, sort_keys=True, indent=2) + "\n"
+
+
+def test_smoothness_counts_saturated_turns_sign_changes_and_keep_reach_switches():
+    from encircle_world.smoothness import SmoothnessRecorder
+
+    rec = SmoothnessRecorder({1: "unicycle", 2: "linear"}, {1: 1.0, 2: 1.0}, 0.1)
+    for w in (1.0, -1.0, 0.5, 0.0, -0.5, -0.2, 1.0, 0.001, 1.0, -0.3):  # 4 at the limit; sign flips: 5
+        rec.record_turn(1, w)
+        rec.record_turn(2, 0.0)
+    for mode in ("reach", "keep", "keep", "search", "reach", "reach", "keep"):  # keep/reach switches: 3
+        rec.record_mode(1, mode)
+    out = rec.summary(duration_s=5.0)
+    assert out["1"]["turn_rate_saturation_share"] == pytest.approx(0.4)
+    assert out["1"]["turn_sign_changes_per_s"] == pytest.approx(5 / 1.0)
+    assert out["1"]["mode_switches_per_10s"] == pytest.approx(6.0)
+    assert out["2"]["turn_rate_saturation_share"] is None and out["2"]["turn_sign_changes_per_s"] is None
+    assert out["2"]["mode_switches_per_10s"] == 0.0

@@ -152,6 +152,8 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
         for i in live:
             commands[i], reports[i] = agents[i].finish_step()
         rec.before_apply(reports, commands)
+        for i, r in reports.items():
+            world.metrics.smoothness.record_mode(i, r.mode)
         if keep_reports:
             rec.reports.append(reports)
         world.apply(commands)

@@ -40,6 +40,7 @@ from encircle_msgs_py.scenario.model import Scenario
 
 from .collisions import Clearance
 from .envelope import design_envelope
+from .smoothness import SmoothnessRecorder
 
 SCHEMA_VERSION = 1
 _TWO_PI = 2.0 * math.pi
@@ -114,6 +115,9 @@ class MetricsRecorder:
         self._failed: list[dict] = []
         self._rejoined: list[dict] = []
         self._live_at_end: set[int] = set(self.robot_ids)
+        self.smoothness = SmoothnessRecorder({i: self._specs[i].dynamics for i in self.robot_ids},
+                                             {i: self._specs[i].max_turn_rate_radps for i in self.robot_ids},
+                                             scenario.dt_s)
 
     def mark_failed(self, robot_id: int, step: int) -> None:
         """Note that ``robot_id`` failed at ``step`` (listed in ``failed_robots``)."""
@@ -185,6 +189,8 @@ class MetricsRecorder:
             }
             for i in self.robot_ids
         }
+        for i, figures in self.smoothness.summary(self._last_t_s).items():  # smoothness.py
+            robots[i].update(figures)
         return {
             "schema_version": SCHEMA_VERSION,
             "scenario": s.name,

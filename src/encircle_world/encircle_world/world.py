@@ -188,6 +188,8 @@ class World:
             linear = np.zeros(2) if cmd is None else cmd.linear_mps
             angular = 0.0 if cmd is None else cmd.angular_radps
             v, w = saturate_command(spec, linear, angular)
+            if cmd is not None:
+                self.metrics.smoothness.record_turn(i, w)
             noise = None  # process_noise_on "estimate": the robot's EKF draws it (docs/original_implementation.md §4.2)
             if self._noise_on_truth:
                 noise = sample_gaussian(self._motion_rng[i], self._noise[i].process)  # docs/original_implementation.md §11.1: on the truth

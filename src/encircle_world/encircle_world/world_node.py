@@ -530,6 +530,7 @@ class WorldNode(Node):
         status = codecs.decode_mode(msg)
         if not self._rejected(status, f"mode of robot {robot_id}"):
             self._modes[robot_id] = status.mode
+            self.world.metrics.smoothness.record_mode(robot_id, status.mode)  # mode_switches_per_10s
             # A mode is unstamped: in lockstep the n-th mode answers step n − 1; in real time
             # (a late robot skips steps) it follows the robot's last estimate.
             self._mode_counts[robot_id] += 1
