@@ -87,9 +87,11 @@ def test_the_metric_tables_hold_every_robot_and_no_collision(results, name):
     _, table, data = load(results, name)
     assert sorted(data["summary"]["mu_distance"], key=int) == ["1", "2", "3", "4", "5"]
     assert data["safety"]["collisions_total"] == 0
-    assert table.count("| ours |") == 4 and table.count("paper |") == 4
-    dynamics = [run["metrics"]["robots"]["3"]["dynamics"] for run in data["runs"]]
+    assert table.count("| ours |") == 4 + 3 and table.count("paper |") == 4  # 4 metrics, 3 smoothness figures
+    assert table.count("| goal met |") == 3 and set(data["goals"]) == {"1", "2", "3", "4", "5"}
+    dynamics = [run["metrics"]["robots"]["5"]["dynamics"] for run in data["runs"]]
     assert dynamics == (["linear"] * 2 if name == "table2" else ["unicycle"] * 2)
+    assert {run["metrics"]["robots"]["3"]["dynamics"] for run in data["runs"]} == {"linear"}  # the paper's R3
 
 
 def test_fig7_reproduces_the_reference_paths(results):

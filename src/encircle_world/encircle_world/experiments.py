@@ -87,6 +87,25 @@ TABLE_PAPER = {  # docs/original_implementation.md §12.4, R1..R5
                "mu_angle": (0.008, 0.026, -0.076, 0.025, -0.025), "sigma_angle": (0.481, 0.454, 0.759, 0.466, 0.635)},
 }
 TABLE_SCENARIOS = {"table2": "table2_linear", "table3": "table3_mixed"}
+GOAL_FLOOR = {"mu_distance": 0.05, "mu_angle": 0.03}
+"""The goal per robot: mean |μ| ≤ max(the paper's |μ|, this floor); mean σ_angle ≤ the paper's."""
+SMOOTHNESS_KEYS = ("turn_rate_saturation_share", "turn_sign_changes_per_s", "mode_switches_per_10s")
+SMOOTHNESS_GOALS = {"turn_rate_saturation_share": 0.20, "turn_sign_changes_per_s": 1.0, "mode_switches_per_10s": 2.0}
+"""Upper bounds on the smoothness figures (``smoothness.py``); the first two for unicycles only."""
+
+
+def table_goals(paper: dict, summary: dict, ids: Sequence[str]) -> dict[str, dict[str, bool | None]]:
+    """Return per robot whether its mean μ_distance, μ_angle and σ_angle meet the goal against the paper's row."""
+    out = {}
+    for n, i in enumerate(ids):
+        row = {}
+        for key, floor in GOAL_FLOOR.items():
+            mean = summary[key][i][0]
+            row[key] = None if not math.isfinite(mean) else bool(abs(mean) <= max(abs(paper[key][n]), floor))
+        mean = summary["sigma_angle"][i][0]
+        row["sigma_angle"] = None if not math.isfinite(mean) else bool(mean <= paper["sigma_angle"][n])
+        out[i] = row
+    return out
 
 
 @dataclass(frozen=True)
@@ -415,6 +434,9 @@ def experiment_table(name: str, seeds: int, tiny: bool, study: Study) -> tuple[F
         "encircled_share": float(np.mean([r["metrics"]["time_to_encircle_s"] is not None for r in runs])),
     }
     paper = TABLE_PAPER[name]
+    goals = table_goals(paper, summary, ids)
+    smooth = {key: {i: _stats([r["metrics"]["robots"][i].get(key) for r in runs]) for i in ids}
+              for key in SMOOTHNESS_KEYS}
     dynamics = [first["robots"][i]["dynamics"] for i in ids]
     rows = ["| | | " + " | ".join(f"R{i} ({d})" for i, d in zip(ids, dynamics, strict=True)) + " |",
             "|---|---|" + "---|" * len(ids)]
@@ -423,6 +445,12 @@ def experiment_table(name: str, seeds: int, tiny: bool, study: Study) -> tuple[F
                                                                  for v in paper[key]) + " |")
         fmt = "{:+.3f}" if key.startswith("mu") else "{:.3f}"
         rows.append("| | ours | " + " | ".join(_pm(*summary[key][i], fmt=fmt) for i in ids) + " |")
+        if key in goals[ids[0]]:
+            rows.append("| | goal met | " + " | ".join({True: "yes", False: "**no**", None: "–"}[goals[i][key]]
+                                                        for i in ids) + " |")
+    for key in SMOOTHNESS_KEYS:
+        rows.append(f"| {key} (≤ {SMOOTHNESS_GOALS[key]:g}) | ours | "
+                    + " | ".join(_pm(*smooth[key][i]) for i in ids) + " |")
     tte = safety["time_to_encircle_s"]
     clearance = safety["min_clearance_m"]
     table = "\n".join([
@@ -434,6 +462,9 @@ def experiment_table(name: str, seeds: int, tiny: bool, study: Study) -> tuple[F
         f"- noise convention `{first['noise_convention']}`; metrics as the paper's tables: pairing "
         f"`{first['pairing']}`, distance over `{first['distance_filter']}` steps; spacing error with "
         "counter-clockwise gaps (eq. 23), not the original's shortest arcs",
+        "- goal met: mean |μ_distance| ≤ max(paper's |μ_distance|, 0.05 m), mean |μ_angle| ≤ max(paper's "
+        "|μ_angle|, 0.03 rad), mean σ_angle ≤ paper's σ_angle; smoothness figures (docs/metrics.md) against "
+        "their bounds, the turn-rate ones for unicycles only",
         f"- collisions over all runs: {safety['collisions_total']}; minimum clearance {_pm(*clearance)} m; "
         f"time to encircle {_pm(*tte, fmt='{:.1f}')} s (reached in {100 * safety['encircled_share']:.0f} % of runs)",
     ])
@@ -456,7 +487,7 @@ def experiment_table(name: str, seeds: int, tiny: bool, study: Study) -> tuple[F
     axes[0].legend(fontsize=8)
     fig.suptitle(f"{'Table II' if name == 'table2' else 'Table III'} — {scenario_name}, {len(runs)} seeds")
     data = {"config": {"scenario": scenario_name, "seeds": seeds, "tiny": tiny, "overrides": overrides},
-            "paper": paper, "summary": summary, "safety": safety, "runs": runs}
+            "paper": paper, "summary": summary, "goals": goals, "smoothness": smooth, "safety": safety, "runs": runs}
     return fig, table, data
 
 
