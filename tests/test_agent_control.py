@@ -174,3 +174,35 @@ def test_unicycle_step_stays_inside_the_cell(x, heading, goal, others, wall, spe
     segment = LineString([x, end]) if v != 0.0 else Point(x)
     assert cell.buffer(1e-7).covers(segment)
     assert abs(omega) <= 1.3 + 1e-12
+
+
+def test_the_arc_controller_turns_smoothly_toward_a_goal_moving_with_the_target():
+    # A goal 4 m ahead and 1 m off the axis, riding at 5 m/s along it: eq. 22 (k_p = 1/Δt) turns
+    # at ω_max; the arc controller picks an arc between, and keeps its turn's sense next step.
+    from encircle_agent.control import unicycle_arc_velocity, unicycle_velocity
+
+    x, heading, goal, gv = np.zeros(2), 0.0, np.array([4.0, 1.0]), np.array([5.0, 0.0])
+    _, w_paper = unicycle_velocity(x, heading, goal, 10.0, 1.3, 10.0, 0.1)
+    v, w = unicycle_arc_velocity(x, heading, goal, gv, 10.0, 1.3, 0.1, 5, 0.0)
+    assert abs(w_paper) == pytest.approx(1.3)
+    assert 0.0 < w < 0.6 and v > 0.0
+    _, w2 = unicycle_arc_velocity(x, heading, goal + np.array([0.0, -0.05]), gv, 10.0, 1.3, 0.1, 5, w)
+    assert w2 > 0.0
+
+
+def test_the_arc_controller_keeps_its_first_step_in_the_cell():
+    from encircle_agent.control import unicycle_arc_velocity
+    from shapely.geometry import box
+
+    cell = box(-0.05, -1.0, 0.05, 1.0)  # nothing ahead or behind on the axis but a few centimetres
+    v, _ = unicycle_arc_velocity(np.zeros(2), 0.0, np.array([5.0, 0.0]), np.zeros(2), 10.0, 1.3, 0.1, 5, 0.0, cell)
+    assert abs(v) * 0.1 <= 0.05 + 1e-9
+
+
+def test_a_bad_unicycle_controller_names_the_field_and_the_allowed_values():
+    from encircle_msgs_py.scenario import load_scenario
+
+    with pytest.raises(Exception) as err:
+        load_scenario("default", overrides={"control": {"unicycle_controller": "mpc"}})
+    text = str(err.value)
+    assert "unicycle_controller" in text and "arc" in text and "paper" in text

@@ -4,6 +4,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 from encircle_agent.cell import CellParams, ObstacleShape, build_cell
 from encircle_agent.evade import EvadeParams, check_command
 from encircle_agent.tracking import mover_velocity, velocity_samples
@@ -241,3 +242,55 @@ def test_a_command_with_less_slack_than_the_buffer_is_replaced_by_one_with_more(
     result = check_command(x, None, nominal, 0.0, target[None], velocity[None], safe, OPEN, buffered)
     assert result.evading and result.predicted_slack_m > plain.predicted_slack_m + 0.03
     assert result.linear_mps[0] < -TARGET_SPEED  # faster ahead of it (v_max 6 m/s)
+
+
+PINNED_SCENES = {
+    # A unicycle 1 m in front of a wall, facing it; the target comes from behind at 5.5 m/s on a
+    # path straight through the robot and the wall: it can neither back off (the target) nor go
+    # on (the wall), only turn away while creeping. Its start heading is known (a small prior):
+    # with the paper's σ = 1 rad no detection places the target within metres of where it is.
+    "unicycle_facing_a_wall": """
+name: pinned_unicycle
+dt_s: 0.1
+end: {kind: duration, duration_s: 5.0}
+noise: {convention: reference, heading_prior_sigma_rad: 0.05}
+robots:
+  - {id: 1, dynamics: unicycle, position_m: [1.0, 0.0], heading_rad: 0.0, radius_m: 0.3, max_speed_mps: 8.0}
+target:
+  speed_mps: 5.5
+  path: {kind: waypoints, waypoints_m: [[-20.0, 0.0], [14.0, 0.0]]}
+extended_obstacles:
+  - {id: 11, name: wall, polygon_m: [[2.0, -6.0], [2.4, -6.0], [2.4, 6.0], [2.0, 6.0]]}
+formation: {radius_m: 3.0}
+""",
+    # A linear robot in the inside corner of an L-shaped wall, the target coming at it along the
+    # corner's diagonal and through the corner.
+    "linear_in_a_corner": """
+name: cornered_linear
+dt_s: 0.1
+end: {kind: duration, duration_s: 5.0}
+noise: {convention: reference}
+robots:
+  - {id: 1, dynamics: linear, position_m: [0.9, 0.9], radius_m: 0.3, max_speed_mps: 8.0}
+target:
+  speed_mps: 5.5
+  path: {kind: waypoints, waypoints_m: [[-14.0, -14.0], [6.0, 6.0]]}
+extended_obstacles:
+  - {id: 11, name: corner, polygon_m: [[1.6, -6.0], [2.0, -6.0], [2.0, 2.0], [-6.0, 2.0], [-6.0, 1.6], [1.6, 1.6]]}
+formation: {radius_m: 3.0}
+""",
+}
+
+
+@pytest.mark.parametrize("scene", sorted(PINNED_SCENES))
+def test_a_robot_pinned_between_an_obstacle_and_the_oncoming_target_escapes_without_contact(scene):
+    # Closed loop through the harness (camera, EKF, cell, planner, controller, avoidance): the
+    # escape must stay off both the wall and the target, and the avoidance must have been needed.
+    from encircle_msgs_py.scenario.loader import load_scenario_text
+    from encircle_world.harness import run_harness
+
+    result = run_harness(load_scenario_text(PINNED_SCENES[scene]), keep_reports=True)
+    evading = sum("evading a mover" in r.reason for step in result.reports for r in step.values())
+    assert evading >= 1
+    assert result.metrics["collisions"] == 0, result.metrics["collision_events"]
+    assert result.metrics["min_clearance_m"] > 0.0

@@ -43,7 +43,7 @@ from shapely.geometry import Point, Polygon
 
 from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell, coverage_radius
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
-from .control import linear_velocity, unicycle_velocity
+from .control import linear_velocity, unicycle_arc_velocity, unicycle_velocity
 from .ekf import command_input, make_estimator
 from .evade import EvadeParams, check_command
 from .flooding import FloodingConsensus
@@ -116,6 +116,7 @@ class Agent:
         own = float(coverage_radius(drift_xy, cell.coverage_factor, cell.coverage_convention))
         scale = (self._drift_margin() / own) ** 2 if own > 0.0 else 0.0
         self._drift_cov = scale * drift_xy
+        self._arc_horizon = max(1, int(round(mission.control.unicycle_arc_horizon_s / self.dt_s)))
         horizon = int(round(mission.control.target_avoidance_horizon_s / self.dt_s))
         self._evade = EvadeParams(self.unicycle, self.spec.max_speed_mps, self.spec.max_turn_rate_radps,
                                   self.dt_s, horizon, self._target_speed_mps * self.dt_s) if horizon > 0 else None
@@ -454,10 +455,20 @@ class Agent:
             t3 = self.clock()
             self.stage_s["planning"] = t3 - t2
             kp = self.config.mission.kp_per_s
-            if self.unicycle:
+            control = self.config.mission.control
+            if self.unicycle and control.unicycle_controller == "arc":
+                # The goal rides with the target in keep and reach: its fitted velocity (tracking.py).
+                goal_velocity = self._target_fit.velocities.get(TARGET_ID, np.zeros(2)) if mode != "search" \
+                    else np.zeros(2)
+                previous = self.last_command.angular_radps if self.last_command is not None else 0.0
+                v, w = unicycle_arc_velocity(position, heading, goal, goal_velocity, self.spec.max_speed_mps,
+                                             self.spec.max_turn_rate_radps, self.dt_s, self._arc_horizon,
+                                             previous, cell.polygon)
+                linear, angular = np.array([v, 0.0]), float(w)
+            elif self.unicycle:
                 v, w = unicycle_velocity(position, heading, goal, self.spec.max_speed_mps,
                                          self.spec.max_turn_rate_radps, kp, self.dt_s, cell.polygon,
-                                         self.config.mission.control.unicycle_speed_weighting)
+                                         control.unicycle_speed_weighting)
                 linear, angular = np.array([v, 0.0]), float(w)
             else:
                 linear = linear_velocity(position, goal, self.spec.max_speed_mps, kp)

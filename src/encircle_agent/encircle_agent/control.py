@@ -11,6 +11,7 @@ import math
 from typing import Literal
 
 import numpy as np
+import shapely
 from shapely.geometry import LineString, Point, Polygon
 
 STEP_FACTORS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0)
@@ -87,3 +88,68 @@ def _step_factor(cell: Polygon, x: np.ndarray, heading: float, step_m: float) ->
         if tolerant.covers(segment):
             return f
     return 0.0
+
+
+ARC_SPEEDS = 13
+"""Forward speeds the arc controller tries, evenly over [−v_max, v_max] (0 included)."""
+ARC_TURNS = 15
+"""Turn rates it tries, evenly over [−ω_max, ω_max] (0 included)."""
+
+
+def unicycle_arc_velocity(
+    position: np.ndarray,
+    heading: float,
+    goal: np.ndarray,
+    goal_velocity_mps: np.ndarray,
+    max_speed_mps: float,
+    max_turn_rate_radps: float,
+    dt_s: float,
+    horizon_steps: int,
+    previous_turn_radps: float,
+    cell: Polygon | None = None,
+) -> tuple[float, float]:
+    """Return (v, ω): the feasible arc whose predicted path best follows the moving goal (beyond the paper).
+
+    A small sampled model-predictive step, the paper's outlook (§VI) for unicycles. Each
+    candidate (v, ω) of a grid over [−v_max, v_max] × [−ω_max, ω_max] is held for
+    ``horizon_steps`` steps of eq. 2 (Euler, as the world integrates); the goal is predicted
+    straight on at ``goal_velocity_mps`` (the target's fitted velocity: in keep and reach the
+    goal rides with the target). Cost: the mean squared distance of the path to the predicted
+    goal, plus a penalty on the change of ω from the last step and on |ω| (one step's reach,
+    (v_max·Δt)², per unit of ω_max), so that among arcs that follow the goal about equally
+    well the robot keeps its turn and does not swing its axis to every small shift of the goal:
+    eq. 22 with k_p = 1/Δt turns at ω_max for any bearing error above ω_max·Δt and flips its
+    sense whenever the goal crosses the axis. Only candidates whose first step (a straight
+    segment, eq. 2) lies in the cell are allowed, as in eq. 21's cell check; standing still
+    always is.
+    """
+    x = np.asarray(position, dtype=float).reshape(2)
+    g = np.asarray(goal, dtype=float).reshape(2)
+    gv = np.asarray(goal_velocity_mps, dtype=float).reshape(2)
+    if not np.all(np.isfinite(gv)):
+        gv = np.zeros(2)
+    v = np.linspace(-max_speed_mps, max_speed_mps, ARC_SPEEDS)
+    w = np.linspace(-max_turn_rate_radps, max_turn_rate_radps, ARC_TURNS)
+    vv, ww = (a.ravel() for a in np.meshgrid(v, w, indexing="ij"))
+    h = max(1, int(horizon_steps))
+    theta = heading + ww[:, None] * (np.arange(h)[None, :] * dt_s)  # heading before each step
+    dx = np.cumsum(vv[:, None] * dt_s * np.cos(theta), axis=1)
+    dy = np.cumsum(vv[:, None] * dt_s * np.sin(theta), axis=1)
+    paths = x + np.stack([dx, dy], axis=2)  # (K, H, 2)
+    goals = g + gv * (np.arange(1, h + 1)[:, None] * dt_s)  # (H, 2)
+    # Later steps count more: the first step alone cannot reach a goal beside the axis.
+    weights = np.arange(1, h + 1, dtype=float)
+    cost = (np.sum(np.sum((paths - goals) ** 2, axis=2) * weights, axis=1) / weights.sum())
+    reach2 = (max_speed_mps * dt_s) ** 2
+    scale = max(max_turn_rate_radps, 1e-9)
+    cost += reach2 * (((ww - previous_turn_radps) / scale) ** 2 + 0.25 * (ww / scale) ** 2)
+    if cell is not None:
+        tolerant = cell.buffer(CELL_TOLERANCE_M)
+        first = paths[:, 0, :]
+        moving = np.abs(vv) > 0.0
+        segments = shapely.linestrings(np.stack([np.broadcast_to(x, first.shape), first], axis=1)[moving])
+        ok = np.ones(len(vv), dtype=bool)
+        ok[moving] = shapely.covers(tolerant, segments)
+        cost = np.where(ok, cost, np.inf)
+    k = int(np.argmin(cost))
+    return float(vv[k]), float(ww[k])

@@ -15,7 +15,7 @@ one with the largest worst slack (capped at the buffer, so that among the safe o
 the one nearest the nominal command), among those whose first step stays in its cell: the
 cell still bounds every other robot and obstacle.
 
-Written by hand: it is a dozen array operations over ~50 candidate commands (no library
+Written by hand: it is a dozen array operations over ~60–75 candidate commands (no library
 does this "dynamic window" step for two robot models in a shapely cell).
 """
 
@@ -59,14 +59,17 @@ class EvadeResult:
 def _candidates(p: EvadeParams) -> tuple[np.ndarray, np.ndarray]:
     """Return candidate commands: (K, 2) linear parts and (K,) angular rates, the zero command first."""
     if p.unicycle:
+        # Reversing is a candidate like any other: it is scored against the movers too.
         speeds = np.linspace(-p.max_speed_mps, p.max_speed_mps, 9)
-        turns = np.linspace(-p.max_turn_rate_radps, p.max_turn_rate_radps, 5)
+        turns = np.linspace(-p.max_turn_rate_radps, p.max_turn_rate_radps, 7)
         v, w = np.meshgrid(speeds, turns, indexing="ij")
         lin = np.stack([v.ravel(), np.zeros(v.size)], axis=1)
         return np.vstack([[0.0, 0.0], lin]), np.concatenate([[0.0], w.ravel()])
-    angles = np.linspace(0.0, 2.0 * math.pi, 16, endpoint=False)
+    # 24 directions: in a corner the way out along a wall is a narrow fan.
+    angles = np.linspace(0.0, 2.0 * math.pi, 24, endpoint=False)
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    lin = np.vstack([[0.0, 0.0], dirs * p.max_speed_mps, dirs * (0.5 * p.max_speed_mps)])
+    lin = np.vstack([[0.0, 0.0], dirs * p.max_speed_mps, dirs * (0.5 * p.max_speed_mps),
+                     dirs * (0.25 * p.max_speed_mps)])
     return lin, np.zeros(len(lin))
 
 

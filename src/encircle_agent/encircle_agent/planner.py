@@ -136,13 +136,13 @@ class Planner:
         if self.lost:
             return "search"
         distance = float(np.linalg.norm(np.asarray(position_m, dtype=float) - target_position))
-        if self.on_circle(distance):
+        if self.on_circle(distance, self.spec.keep_hysteresis_m if self.mode == "keep" else 0.0):
             return "keep"
         return "reach"
 
-    def on_circle(self, distance_m: float) -> bool:
-        """Return whether a distance from the target lies in [R − ε, R + ε] (eq. 17)."""
-        r, eps = self.formation.radius_m, self.formation.tolerance
+    def on_circle(self, distance_m: float, widen_m: float = 0.0) -> bool:
+        """Return whether a distance from the target lies in [R − ε − widen, R + ε + widen] (eq. 17)."""
+        r, eps = self.formation.radius_m, self.formation.tolerance + widen_m
         return r - eps <= distance_m <= r + eps
 
     def plan(

@@ -266,6 +266,9 @@ class PlannerSpec(Strict):
     robot learns that a teammate is gone only this way (docs/radio.md). At the start every
     teammate counts for this long."""
     grid_resolution_m: PositiveFloat = 0.2
+    keep_hysteresis_m: NonNegativeFloat = 1.0
+    """Beyond the paper: a robot in keep mode leaves it only beyond R ± (ε + this), so noise at the
+    band's edge (eq. 17) does not toggle keep and reach every few steps; 0 is the paper."""
     evade_radius_m: NonNegativeFloat = 1.2
     """Beyond the paper: closer than this to the target estimate, head for the cell's point
     farthest from it (the target ignores robots). Below the keep band's R − ε; 0 disables."""
@@ -277,7 +280,14 @@ class ControlSpec(Strict):
     kp_per_s: PositiveFloat | None = None
     """Proportional gain; None means 1/dt, the largest allowed (eq. 19)."""
     unicycle_speed_weighting: Literal["cosine", "none"] = "cosine"
-    """eq. 21's cos γ (reversing allowed) or the unweighted variant of Fig. 7b."""
+    """eq. 21's cos γ (reversing allowed) or the unweighted variant of Fig. 7b (``paper`` controller)."""
+    unicycle_controller: Literal["arc", "paper"] = "arc"
+    """How a unicycle turns its goal into (v, ω). ``paper``: eq. 21–22 with the cell check of
+    factors 1.0 … 0. ``arc`` (beyond the paper, ``control.unicycle_arc_velocity``): the feasible
+    arc in the cell whose path over ``unicycle_arc_horizon_s`` best follows the goal moving with
+    the target, with a penalty on changing ω, so the turn rate neither saturates nor chatters."""
+    unicycle_arc_horizon_s: PositiveFloat = 0.5
+    """The ``arc`` controller's look-ahead; at least one step."""
     target_avoidance_horizon_s: NonNegativeFloat = 1.0
     """Beyond the paper (``encircle_agent/evade.py``): predict the target and the point obstacles
     in sight straight on over this horizon and, if the command would bring the robot within a
