@@ -244,6 +244,26 @@ def test_a_command_with_less_slack_than_the_buffer_is_replaced_by_one_with_more(
     assert result.linear_mps[0] < -TARGET_SPEED  # faster ahead of it (v_max 6 m/s)
 
 
+def test_pinned_between_a_wall_and_the_oncoming_target_the_unicycle_takes_the_least_bad_escape():
+    # Facing a wall 0.35 m ahead, the target 1.5 m behind coming on at 5.5 m/s along the axis: no
+    # command keeps the margin. Reversing (into the target) is scored like any other candidate;
+    # the pick has the largest predicted slack of every in-cell candidate.
+    from encircle_agent.evade import _candidates, _first_step_in_cell, _paths
+
+    params = EvadeParams(True, 8.0, 1.3, 0.1, 10, 0.55)
+    x, cell = np.zeros(2), box(-3.0, -3.0, 0.35, 3.0)
+    target, velocity, safe = np.array([-1.5, 0.0]), np.array([5.5, 0.0]), np.array([0.9])
+    result = check_command(x, 0.0, np.array([-8.0, 0.0]), 0.0, target[None], velocity[None], safe, cell, params)
+    assert result.evading
+    lin, ang = _candidates(params)
+    paths = _paths(x, 0.0, lin, ang, params)
+    ok = _first_step_in_cell(cell, x, paths[:, 0, :])
+    steps = np.arange(1, 11)[:, None] * 0.1
+    slack = (np.linalg.norm(paths[:, None] - (target + velocity * steps)[None, None], axis=3) - safe[0]).min(axis=(1, 2))
+    assert result.predicted_slack_m >= slack[ok].max() - 1e-9
+    assert result.linear_mps[0] > -8.0  # not the nominal full reverse into the target
+
+
 PINNED_SCENES = {
     # A unicycle 1 m in front of a wall, facing it; the target comes from behind at 5.5 m/s on a
     # path straight through the robot and the wall: it can neither back off (the target) nor go
@@ -282,14 +302,17 @@ formation: {radius_m: 3.0}
 }
 
 
-@pytest.mark.parametrize("scene", sorted(PINNED_SCENES))
-def test_a_robot_pinned_between_an_obstacle_and_the_oncoming_target_escapes_without_contact(scene):
+@pytest.mark.parametrize(("scene", "controller"), [("linear_in_a_corner", "arc"), ("unicycle_facing_a_wall", "arc"),
+                                                    ("unicycle_facing_a_wall", "paper")])
+def test_a_robot_pinned_between_an_obstacle_and_the_oncoming_target_escapes_without_contact(scene, controller):
     # Closed loop through the harness (camera, EKF, cell, planner, controller, avoidance): the
     # escape must stay off both the wall and the target, and the avoidance must have been needed.
+    # Under eq. 21–22 (``paper``) the blocked unicycle's reverse escape is checked like any command.
     from encircle_msgs_py.scenario.loader import load_scenario_text
     from encircle_world.harness import run_harness
 
-    result = run_harness(load_scenario_text(PINNED_SCENES[scene]), keep_reports=True)
+    text = PINNED_SCENES[scene] + f"control: {{unicycle_controller: {controller}}}\n"
+    result = run_harness(load_scenario_text(text), keep_reports=True)
     evading = sum("evading a mover" in r.reason for step in result.reports for r in step.values())
     assert evading >= 1
     assert result.metrics["collisions"] == 0, result.metrics["collision_events"]
