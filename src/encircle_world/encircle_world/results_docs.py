@@ -144,9 +144,16 @@ def _metric_rows(d: dict, keys: tuple[str, ...], fmt: str, std_fmt: str) -> list
 def block_table2(results: Path) -> str:
     d = load(results, "table2")
     head = (f"**Table II** — five linear robots, {d['config']['seeds']} seeds "
-            "([`results/table2/table2.md`](../results/table2/table2.md) also has σ_distance and σ_angle):\n"
+            "([`results/table2/table2.md`](../results/table2/table2.md)):\n"
             "![](../results/table2/table2.png)\n")
-    return head + "\n" + "\n".join(_metric_rows(d, ("mu_distance", "mu_angle"), "{:.3f}", "{:.3f}"))
+    return head + "\n" + block_table2_rows(results)
+
+
+def block_table2_rows(results: Path) -> str:
+    """Return every row of Table II, the paper's beside ours (for README, no figure)."""
+    from .experiments import METRIC_KEYS
+
+    return "\n".join(_metric_rows(load(results, "table2"), METRIC_KEYS, "{:.3f}", "{:.3f}"))
 
 
 def block_table3(results: Path) -> str:
@@ -156,7 +163,14 @@ def block_table3(results: Path) -> str:
     team = "; ".join(f"{_span(names)} {kind}{'s' if kind == 'unicycle' else ''}" for kind, names in kinds.items() if names)
     head = (f"**Table III** — {team}, {d['config']['seeds']} seeds:\n"
             "![](../results/table3/table3.png)\n")
-    return head + "\n" + "\n".join(_metric_rows(d, ("mu_distance", "sigma_angle"), "{:.2f}", "{:.2f}"))
+    return head + "\n" + block_table3_rows(results)
+
+
+def block_table3_rows(results: Path) -> str:
+    """Return every row of Table III, the paper's beside ours (for README, no figure)."""
+    from .experiments import METRIC_KEYS
+
+    return "\n".join(_metric_rows(load(results, "table3"), METRIC_KEYS, "{:.2f}", "{:.2f}"))
 
 
 def _span(names: list[str]) -> str:
@@ -267,10 +281,12 @@ def block_bench(results: Path) -> str:
 BLOCKS: dict[str, Callable[[Path], str]] = {
     "glance": block_glance, "safety-headline": block_safety_headline, "fig5": block_fig5, "table1": block_table1,
     "table2": block_table2, "table3": block_table3, "tables-safety": block_tables_safety, "fig7": block_fig7,
+    "table2-rows": block_table2_rows, "table3-rows": block_table3_rows,
     "loss": block_loss, "safety-intro": block_safety_intro, "safety": block_safety, "bench": block_bench,
 }
 BLOCK_SOURCES = {"glance": tuple(n for n, *_ in GLANCE if n), "safety-headline": ("safety",),
-                 "tables-safety": ("table2", "table3"), "safety-intro": ("safety",)}
+                 "tables-safety": ("table2", "table3"), "safety-intro": ("safety",),
+                 "table2-rows": ("table2",), "table3-rows": ("table3",)}
 """The results files each block reads (by default the one of its own name)."""
 
 
