@@ -25,7 +25,14 @@ LARGE_TEAM = 5
 LARGE_TEAM_SEEDS = range(3)
 
 
+# table3_script is table3_mixed with R3 a unicycle (the original script's team): two seeds keep
+# the suite's time while every shipped scenario still runs.
+VARIANT_SEEDS = {"table3_script": range(2)}
+
+
 def _seeds(name: str) -> range:
+    if name in VARIANT_SEEDS:
+        return VARIANT_SEEDS[name]
     return LARGE_TEAM_SEEDS if len(load_scenario(name).robot_ids) > LARGE_TEAM else COLLISION_SEEDS
 
 
