@@ -309,7 +309,7 @@ def test_a_robot_pinned_between_an_obstacle_and_the_oncoming_target_escapes_with
     # escape must stay off both the wall and the target, and the avoidance must have been needed.
     # Under eq. 21–22 (``paper``) the blocked unicycle's reverse escape is checked like any command.
     from encircle_msgs_py.scenario.loader import load_scenario_text
-    from encircle_world.harness import run_harness
+    from encircle_lab.harness import run_harness
 
     text = PINNED_SCENES[scene] + f"control: {{unicycle_controller: {controller}}}\n"
     result = run_harness(load_scenario_text(text), keep_reports=True)
