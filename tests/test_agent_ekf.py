@@ -207,3 +207,79 @@ def test_standing_still_keeps_the_heading_with_the_exact_jacobian_only():
         assert exact.heading == 1.0
         assert exact.covariance[:2, 2] == pytest.approx([0.0, 0.0], abs=0.0)
     assert np.max(np.abs(np.array(paper_headings) - 1.0)) > 0.05  # eq. 8's spurious coupling
+
+
+class _FilterpyReference:
+    """The EKF as filterpy runs it (the reference the plain-numpy filter must reproduce)."""
+
+    def __init__(self, dynamics: str, position: np.ndarray, heading: float | None, noise: RobotNoise,
+                 heading_sigma: float) -> None:
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        self.unicycle = dynamics == "unicycle"
+        dim = 3 if self.unicycle else 2
+        self.dynamics = dynamics
+        self.ekf = ExtendedKalmanFilter(dim_x=dim, dim_z=2)
+        motion = unicycle_motion if self.unicycle else linear_motion
+
+        def predict_x(u=0):
+            self.ekf.x = motion(self.ekf.x[:, 0], u).reshape(-1, 1)
+
+        self.ekf.predict_x = predict_x
+        self.ekf.Q = np.asarray(noise.process, float).copy()
+        x = np.zeros(dim)
+        x[:2] = position
+        P = np.eye(dim)
+        if self.unicycle:
+            x[2] = wrap_angle(heading)
+            P[2, 2] = heading_sigma**2
+        self.ekf.x, self.ekf.P = x.reshape(-1, 1), P
+        self.H = np.eye(2, dim)
+
+    def predict(self, command: Command, disturbance: np.ndarray | None) -> None:
+        u = command_input(self.dynamics, command, DT)
+        self.ekf.F = unicycle_jacobian(self.ekf.x[:, 0], u) if self.unicycle else np.eye(2)
+        self.ekf.predict(u)
+        if disturbance is not None:
+            self.ekf.x = self.ekf.x + disturbance.reshape(-1, 1)
+            if self.unicycle:
+                self.ekf.x[2, 0] = wrap_angle(self.ekf.x[2, 0])
+        self.ekf.P = 0.5 * (self.ekf.P + self.ekf.P.T)
+
+    def update(self, fix: GpsFix) -> None:
+        H = self.H
+        self.ekf.update(fix.position_m.reshape(2, 1), HJacobian=lambda _x: H, Hx=lambda x: H @ x,
+                        R=fix.covariance_m2)
+        if self.unicycle:
+            self.ekf.x[2, 0] = wrap_angle(self.ekf.x[2, 0])
+        self.ekf.P = 0.5 * (self.ekf.P + self.ekf.P.T)
+
+
+def _random_spd(rng: np.random.Generator, dim: int, scale: float) -> np.ndarray:
+    a = rng.normal(scale=scale, size=(dim, dim))
+    return a @ a.T + 1e-6 * np.eye(dim)
+
+
+@pytest.mark.parametrize("dynamics", ["linear", "unicycle"])
+@pytest.mark.parametrize("seed", range(5))
+def test_the_numpy_filter_reproduces_filterpys_ekf_on_random_sequences(dynamics, seed):
+    rng = np.random.default_rng(seed)
+    dim = 3 if dynamics == "unicycle" else 2
+    noise = RobotNoise(process=_random_spd(rng, dim, 0.2), gps=_random_spd(rng, 2, 1.0),
+                       camera=np.eye(2))
+    position, heading = rng.uniform(-40.0, 40.0, 2), float(rng.uniform(-math.pi, math.pi))
+    ours = make_estimator(dynamics, position, heading, noise, 0.7)
+    ref = _FilterpyReference(dynamics, position, heading, noise, 0.7)
+    for step in range(200):
+        linear = rng.normal(scale=5.0, size=2)
+        command = Command(1, step, step * DT, linear if dynamics == "linear" else np.array([linear[0], 0.0]),
+                          float(rng.normal(scale=1.0)))
+        disturbance = rng.multivariate_normal(np.zeros(dim), noise.process) if step % 3 == 0 else None
+        ours.predict(command, DT, disturbance)
+        ref.predict(command, disturbance)
+        if step % 4 != 1:  # some steps without a fix
+            fix = GpsFix(1, step, step * DT, rng.normal(ours.position, 2.0), _random_spd(rng, 2, 1.5))
+            ours.update_gps(fix)
+            ref.update(fix)
+        np.testing.assert_allclose(ours.state, ref.ekf.x[:, 0], rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(ours.covariance, ref.ekf.P, rtol=0.0, atol=1e-12)

@@ -15,9 +15,9 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+import scipy.linalg
 from encircle_msgs_py.records import Command, Estimate, GpsFix
 from encircle_msgs_py.scenario.noise import RobotNoise
-from filterpy.kalman import ExtendedKalmanFilter
 
 Dynamics = Literal["linear", "unicycle"]
 JacobianConvention = Literal["exact", "paper"]
@@ -61,17 +61,40 @@ def unicycle_jacobian(state: np.ndarray, u: np.ndarray,
                      [0.0, 0.0, 1.0]])
 
 
-class _Filter(ExtendedKalmanFilter):
-    """filterpy's EKF with the nonlinear state prediction of the robot's dynamics."""
+class _Filter:
+    """The EKF's state and its two steps, in the operations and order of filterpy's ExtendedKalmanFilter.
+
+    filterpy's filter is general (any dimension, callables, logs of every intermediate) and
+    costs ~0.2 ms a step in that generality, a fifth of a robot's step budget; a 2- or
+    3-state filter with H = [I₂ | 0] needs only the arithmetic. The products are filterpy's,
+    term for term (``numpy.dot`` in the same association, ``scipy.linalg.inv`` of S), so the
+    estimates are the same bits; tests/test_agent_ekf.py runs both on random sequences.
+    """
 
     def __init__(self, dim_x: int, unicycle: bool) -> None:
-        super().__init__(dim_x=dim_x, dim_z=2)
         self._unicycle = unicycle
+        self.x = np.zeros((dim_x, 1))  # a column, as filterpy keeps it
+        self.P = np.eye(dim_x)
+        self.F = np.eye(dim_x)
+        self.Q = np.eye(dim_x)
+        self.R = np.eye(2)
+        self._I = np.eye(dim_x)
 
-    def predict_x(self, u: np.ndarray = 0) -> None:
+    def predict(self, u: np.ndarray) -> None:
+        """x = f(x, u), P = F P Fᵀ + Q (eq. 9)."""
         s = self.x[:, 0]
         nxt = unicycle_motion(s, u) if self._unicycle else linear_motion(s, u)
         self.x = nxt.reshape(-1, 1)
+        self.P = np.dot(self.F, self.P).dot(self.F.T) + self.Q
+
+    def update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
+        """Fuse z = H x + v, v ~ N(0, R), with the Joseph form of P."""
+        PHT = np.dot(self.P, H.T)
+        S = np.dot(H, PHT) + R
+        K = PHT.dot(scipy.linalg.inv(S))
+        self.x = self.x + np.dot(K, z - H @ self.x)
+        I_KH = self._I - np.dot(K, H)
+        self.P = np.dot(I_KH, self.P).dot(I_KH.T) + np.dot(K, R).dot(K.T)
 
 
 class SelfEstimator:
@@ -146,8 +169,6 @@ class SelfEstimator:
             p0[2, 2] = self.heading_prior_sigma_rad**2
         self._ekf.x = x.reshape(-1, 1)
         self._ekf.P = p0
-        self._ekf.x_prior, self._ekf.P_prior = self._ekf.x.copy(), p0.copy()
-        self._ekf.x_post, self._ekf.P_post = self._ekf.x.copy(), p0.copy()
 
     def predict(self, command: Command | None, dt_s: float, disturbance: np.ndarray | None = None) -> None:
         """Predict with the robot's own last command (None: no motion) (eq. 1/2, eq. 9).
@@ -160,25 +181,20 @@ class SelfEstimator:
             self._ekf.F = unicycle_jacobian(self._ekf.x[:, 0], u, self.jacobian)
         else:
             self._ekf.F = np.eye(2)
-        self._ekf.predict(u)  # x = f(x, u) via predict_x, P = F P Fᵀ + Q (eq. 9)
+        self._ekf.predict(u)  # x = f(x, u), P = F P Fᵀ + Q (eq. 9)
         if disturbance is not None:
             self._ekf.x = self._ekf.x + np.asarray(disturbance, dtype=float).reshape(-1, 1)
             if self.unicycle:
                 self._ekf.x[2, 0] = wrap_angle(self._ekf.x[2, 0])
-            self._ekf.x_prior = self._ekf.x.copy()
         self._ekf.P = _symmetrise(self._ekf.P)
-        self._ekf.P_prior = self._ekf.P.copy()
 
     def update_gps(self, fix: GpsFix) -> None:
         """Fuse one GPS fix: H = [I₂ | 0], R = the fix's covariance (Joseph form)."""
         z = np.asarray(fix.position_m, dtype=float).reshape(2, 1)
-        H = self._H
-        self._ekf.update(z, HJacobian=lambda _x: H, Hx=lambda x: H @ x,
-                         R=np.asarray(fix.covariance_m2, dtype=float))
+        self._ekf.update(z, self._H, np.asarray(fix.covariance_m2, dtype=float))
         if self.unicycle:
             self._ekf.x[2, 0] = wrap_angle(self._ekf.x[2, 0])
         self._ekf.P = _symmetrise(self._ekf.P)
-        self._ekf.x_post, self._ekf.P_post = self._ekf.x.copy(), self._ekf.P.copy()
 
 
 def make_estimator(dynamics: Dynamics, position_m: np.ndarray, heading_rad: float | None,
