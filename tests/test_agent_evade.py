@@ -222,7 +222,7 @@ def test_the_truths_drift_is_covered_at_three_sigma_whatever_the_cells_conventio
     q = agent.noise.process[:2, :2]
     three_sigma = 3.0 * math.sqrt(np.linalg.eigvalsh(q).max())
     assert math.isclose(agent._cell_params.obstacle_uncertainty_m, three_sigma)
-    seen = agent._seen_from_here(np.zeros((2, 2)), "map", None)  # a point obstacle's covariance
+    seen = agent._bounds.seen_from_here(np.zeros((2, 2)), "map", None)  # a point obstacle's covariance
     assert math.isclose(float(coverage_radius(seen, 3.0, "reference")), three_sigma)
     on_estimate = Agent(robot_config(load_scenario("crowded", seed=10, overrides={"noise": {"convention": "paper"}}), 1))
     assert on_estimate._cell_params.obstacle_uncertainty_m == 0.0  # the truth is exact then

@@ -41,7 +41,8 @@ from encircle_msgs_py.robot_config import RobotConfig
 from encircle_msgs_py.scenario.noise import sample_gaussian
 from shapely.geometry import Point, Polygon
 
-from .cell import CellParams, CellResult, Generator, ObstacleShape, build_cell, coverage_radius
+from .cell import CellResult, Generator, ObstacleShape, build_cell, coverage_radius
+from .cell_bounds import CellBounds, camera_in_map, relative_covariance
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_velocity
 from .ekf import command_input, make_estimator
@@ -87,35 +88,10 @@ class Agent:
         self._target_speed_mps = config.design.assumed_target_max_speed_mps
         # The design bound on a point obstacle's speed (what the robot may assume, not what it is).
         self._obstacle_max_speed_mps = config.design.assumed_obstacle_max_speed_mps
-        m = mission.map
-        cell = mission.cell
-        closing = cell.closing_radius_m or self.spec.camera_range_m / 2.0
-        self._cell_params = CellParams(
-            coverage_factor=cell.coverage_factor,
-            coverage_convention=cell.coverage_convention,
-            closing_radius_m=closing,
-            body_radius_m=self.spec.radius_m,
-            max_speed_mps=self.spec.max_speed_mps,
-            dt_s=self.dt_s,
-            body_compensation=cell.body_compensation if self.unicycle else "scalar",
-            max_turn_rate_radps=self.spec.max_turn_rate_radps,
-            compensate_moving_generators=cell.compensate_moving_generators,
-            map_bounds=(m.x_min_m, m.y_min_m, m.x_max_m, m.y_max_m),
-            obstacle_uncertainty_m=self._obstacle_uncertainty(),
-            retreat_from_margin=cell.retreat_from_margin,
-        )
-        # The truth's one-step drift (eq. 1–2 noise) that the robot's own motion model does not know.
-        self._drift_full = (np.asarray(self.noise.process, dtype=float).copy()
-                            if mission.noise.process_noise_on == "truth"
-                            else np.zeros_like(np.asarray(self.noise.process, dtype=float)))
-        # Its coverage at κσ whatever the cell's convention: √(3λ) covers 1.7σ, and a robot at an
-        # obstacle's margin meets that one-sided tail every step it stands there, so sooner or
-        # later a push beyond a √(3λ) margin carries it into the obstacle. Scaled so that the
-        # cell's coverage radius of the point obstacles' covariance includes the same κσ.
-        drift_xy = self._drift_full[:2, :2]
-        own = float(coverage_radius(drift_xy, cell.coverage_factor, cell.coverage_convention))
-        scale = (self._drift_margin() / own) ** 2 if own > 0.0 else 0.0
-        self._drift_cov = scale * drift_xy
+        # The cell's parameters, the truth's drift margins and which estimates bound the cell (cell_bounds.py).
+        self._bounds = CellBounds(config, self.noise)
+        self._cell_params = self._bounds.params
+        self._drift_full = self._bounds.drift_full
         horizon = int(round(mission.control.target_avoidance_horizon_s / self.dt_s))
         self._evade = EvadeParams(self.unicycle, self.spec.max_speed_mps, self.spec.max_turn_rate_radps,
                                   self.dt_s, horizon, self._target_speed_mps * self.dt_s) if horizon > 0 else None
@@ -233,10 +209,10 @@ class Agent:
                 obstacles.append(det)
             elif det.kind == "robot" and det.entity_id in self.roster and det.entity_id != self.robot_id:
                 self._measured[det.entity_id] = (z, c)
-                self._seen[det.entity_id] = (z, _relative_covariance(det, position, heading, cov))
+                self._seen[det.entity_id] = (z, relative_covariance(det, position, heading, cov))
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
-                self._seen[TARGET_ID] = (z, _relative_covariance(det, position, heading, cov))
+                self._seen[TARGET_ID] = (z, relative_covariance(det, position, heading, cov))
             else:
                 self.dropped.append(f"{det.kind} {det.entity_id}: not in the roster")
         self._add_obstacles(obstacles, position, heading, cov)
@@ -250,7 +226,7 @@ class Agent:
             fused = self._outlines.fuse([st.points_m for st in same], camera_cov)
             for st, pts in zip(same, fused, strict=True):
                 points, _ = project_points(pts, st.frame, position, heading, cov, st.covariance_m2)
-                self._obstacle_shapes.append(ObstacleShape(points, _camera_in_map(st.covariance_m2, st.frame, heading)))
+                self._obstacle_shapes.append(ObstacleShape(points, camera_in_map(st.covariance_m2, st.frame, heading)))
         else:
             self._outlines.fuse([], np.eye(2))
         self._saw_teammates(step)
@@ -307,8 +283,8 @@ class Agent:
         for det, info in zip(detections, tracked, strict=True):
             z, c = project_detection(det, position, heading, cov)
             relative = self._cell_params.obstacle_uncertainty_m is not None
-            if relative:  # cell.obstacle_margin: relative, as the outlines (see _seen_from_here)
-                c = self._seen_from_here(det.covariance_m2, det.frame, heading)
+            if relative:  # cell.obstacle_margin: relative, as the outlines (see CellBounds.seen_from_here)
+                c = self._bounds.seen_from_here(det.covariance_m2, det.frame, heading)
             self._obstacle_generators.append(
                 Generator(z, c, "obstacle", max_step_m=info.speed_bound_mps * self.dt_s, relative=relative))
             if info.confirmed_mover:
@@ -419,13 +395,14 @@ class Agent:
         visible_robots = set(self.neighbours) | {j for j in self._measured if j != TARGET_ID}
         for j in sorted(visible_robots):
             k = index[j]
-            self._bound_by(generators, j, fused.positions[k], fused.covariances[k], "robot", position, pos_cov)
+            self._bounds.bound_by(generators, self._seen.get(j), fused.positions[k], fused.covariances[k], "robot",
+                                  position, pos_cov)
         target_bounds = False
         if TARGET_ID in self._measured or _known(target_cov, self.config.mission.planner.lost_threshold_m2):
             if np.linalg.norm(target_pos - position) <= self.spec.comm_range_m:
                 target_bounds = True
-                self._bound_by(generators, TARGET_ID, target_pos, target_cov, "target", position, pos_cov,
-                               self._target_speed_mps * self.dt_s)
+                self._bounds.bound_by(generators, self._seen.get(TARGET_ID), target_pos, target_cov, "target",
+                                      position, pos_cov, self._target_speed_mps * self.dt_s)
         movers = {}
         if target_bounds:
             movers[TARGET_ID] = (target_pos, _sigma(target_cov), self._target_speed_mps)
@@ -481,79 +458,6 @@ class Agent:
         self.stage_s["control"] = self.clock() - t3
         return command, report
 
-    def _obstacle_uncertainty(self) -> float | None:
-        """Return the extended obstacles' margin besides δ + λ_CAM (``cell.obstacle_margin``).
-
-        ``relative``: the outline is seen from x̂ this step, so only the truth's own drift over
-        the step is left (``_drift_margin``), and nothing when the process noise is on the estimate.
-        """
-        if self.config.mission.cell.obstacle_margin == "paper":
-            return None
-        return self._drift_margin()
-
-    def _drift_margin(self) -> float:
-        """Return the truth's one-step drift at κσ, κ·√λmax(Q_xy) (0 with the process noise on the estimate)."""
-        mission = self.config.mission
-        if mission.noise.process_noise_on != "truth":
-            return 0.0
-        return float(coverage_radius(self.noise.process[:2, :2], mission.cell.coverage_factor, "paper"))
-
-    def _seen_from_here(self, camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:
-        """Return the covariance of an obstacle's detection relative to x̂: the camera's, plus the truth's drift.
-
-        The world seen from x̂ in the body frame is the truth turned by the heading error about
-        x̂, and so is the unicycle's command (eq. 1), so for what only the camera sees (an
-        obstacle) neither x̂'s error nor θ̂'s enters the cell: what is left is the camera
-        noise and, with the process noise on the truth, one step of drift at κσ. Without
-        this, a point obstacle far away is pulled past x̂ by 2λ_P (λ_P ≈ 3.5 m under paper
-        noise) and its half-plane, flipped through x̂, can leave a robot in the target's path
-        with no room to move.
-        """
-        return _camera_in_map(camera_cov, frame, heading) + self._drift_cov
-
-    def _bound_by(self, generators: list[Generator], entity: int, z: np.ndarray, cov: np.ndarray, kind: str,
-                  position: np.ndarray, pos_cov: np.ndarray, max_step_m: float = 0.0) -> None:
-        """Add the generators of one robot or the target: its fused block and, if seen, its detection.
-
-        ``cell.detection_bound``: the cell's guarantee needs a covariance that bounds the
-        generator's error. The consensus covariance does so only once the averaging has
-        converged (50 MDW rounds do not at 50 robots: errors of 5σ), so an entity seen this
-        step also bounds the cell with its own detection z = x̂_i + m. Relative to x̂_i, around
-        which the cell is built and from which the command is taken, z is off by the camera
-        noise and the heading error only, not by x̂_i's error, so no λ_P pull: two robots that
-        see each other keep apart whatever their EKF and consensus errors.
-
-        Both half-planes are kept (the cell is never larger than the paper's), with two
-        exceptions. A detection whose own pull exceeds the fused block's (a unicycle that does
-        not know its heading yet: 5 m away, σ_θ = 1 rad is a 9 m coverage radius) would
-        collapse the cell onto x̂ and freeze the robot: left out. A fused block whose pulls
-        exceed the distance (λ_j + 2λ_P ≥ ‖ẑ − x̂‖: the paper's σ, P0 = I at the start) has
-        no valid bisector: its half-plane is put through x̂ facing a direction its errors make
-        arbitrary, and with three such the cell is a sliver. It is left out where the
-        detection, which does not flip, stands in for it.
-        """
-        fused = Generator(z, cov, kind, max_step_m=max_step_m)
-        seen = self._seen.get(entity) if self.config.mission.cell.detection_bound else None
-        if seen is None:
-            generators.append(fused)
-            return
-        z_rel, c_rel = seen
-        lam_p = self._pull(pos_cov)
-        fused_pull = self._pull(cov) + 2.0 * lam_p
-        if self._pull(c_rel) > fused_pull:
-            generators.append(fused)
-            return
-        relative = Generator(z_rel, c_rel, kind, max_step_m=max_step_m, relative=True)
-        gap = float(np.linalg.norm(np.asarray(z, float) - position)) - fused_pull - max_step_m
-        if gap > 2.0 * self.spec.radius_m:  # eq. 10–13 leave a positive s: a valid bisector
-            generators.append(fused)
-        generators.append(relative)
-
-    def _pull(self, covariance: np.ndarray) -> float:
-        """Return the coverage radius λ of a covariance under the cell's convention."""
-        p = self._cell_params
-        return float(coverage_radius(covariance, p.coverage_factor, p.coverage_convention))
-
     def _avoid_movers(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
                       cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
         """Replace the command by an escape if it would bring the robot too near a mover (evade.py).
@@ -567,16 +471,16 @@ class Agent:
         movers, velocities, safe = [], [], []
         if target_pos is not None:
             seen = self._seen.get(TARGET_ID) if self.config.mission.cell.detection_bound else None
-            z, lam = target_pos, self._pull(pos_cov) + self._pull(target_cov)
-            if seen is not None and self._pull(seen[1]) < lam:
-                z, lam = seen[0], self._pull(seen[1])
+            z, lam = target_pos, self._bounds.pull(pos_cov) + self._bounds.pull(target_cov)
+            if seen is not None and self._bounds.pull(seen[1]) < lam:
+                z, lam = seen[0], self._bounds.pull(seen[1])
             movers.append(z)
             velocities.append(self._target_fit.velocities[TARGET_ID])
             safe.append(self.spec.radius_m + lam + self._target_speed_mps * self.dt_s)
         for _, (z, c, velocity) in sorted(self._moving_obstacles.items()):
             movers.append(z)
             velocities.append(velocity)
-            safe.append(self.spec.radius_m + self._pull(c) + self._obstacle_max_speed_mps * self.dt_s)
+            safe.append(self.spec.radius_m + self._bounds.pull(c) + self._obstacle_max_speed_mps * self.dt_s)
         if not movers:
             return linear, angular, reason
         result = check_command(position, heading, linear, angular, np.array(movers), np.array(velocities),
@@ -615,15 +519,6 @@ class Agent:
         return bool(self.diagnostics.cell.polygon.buffer(1e-9).contains(Point(point)))
 
 
-def _relative_covariance(det: Detection, position: np.ndarray, heading: float | None,
-                         cov: np.ndarray) -> np.ndarray:
-    """Return the covariance of a detection relative to x̂: R C_cam Rᵀ plus the heading's part."""
-    own = np.zeros_like(np.asarray(cov, dtype=float))
-    if own.shape == (3, 3):
-        own[2, 2] = cov[2, 2]
-    return project_detection(det, position, heading, own)[1]
-
-
 def _sigma(cov: np.ndarray) -> float:
     """Return √λmax of a 2×2 covariance (its 1σ coverage radius)."""
     return float(coverage_radius(cov, 1.0, "paper"))
@@ -631,15 +526,6 @@ def _sigma(cov: np.ndarray) -> float:
 
 def _known(cov: np.ndarray, threshold_m2: float) -> bool:
     return bool(np.all(np.isfinite(cov)) and np.linalg.eigvalsh(cov).max() < threshold_m2)
-
-
-def _camera_in_map(camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:
-    """Return a camera covariance turned from the detection's frame into the map's (R C Rᵀ for "body")."""
-    cam = np.asarray(camera_cov, dtype=float)
-    if frame == "body" and heading is not None:
-        rot = rotation(heading)
-        cam = rot @ cam @ rot.T
-    return cam
 
 
 def run_team_consensus(agents: Sequence[Agent], senders: Mapping[int, Sequence[int]]) -> int:
