@@ -88,3 +88,22 @@ def test_covariance_matches_monte_carlo_within_10_percent(frame):
     empirical = np.cov((points - target).T)
     assert np.linalg.norm(empirical - C, 2) < 0.1 * np.linalg.norm(C, 2)
     np.testing.assert_allclose(np.diag(empirical), np.diag(C), rtol=0.1)
+
+
+@pytest.mark.parametrize("frame", ["map", "body"])
+def test_the_relative_covariance_is_the_projection_with_the_position_rows_zeroed_bit_for_bit(frame):
+    # cell_bounds.relative_covariance writes J P Jᵀ out for a P with only σ_θ² left: the same bits
+    # as the general projection, or the robots' trajectories change.
+    from encircle_agent.cell_bounds import relative_covariance
+
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        a, b = rng.normal(size=(3, 3)), rng.normal(size=(2, 2))
+        P = a @ a.T if frame == "body" else (a @ a.T)[:2, :2]
+        det = _detection(rng.normal(scale=8.0, size=2), b @ b.T, frame)
+        heading = float(rng.uniform(-4.0, 4.0)) if frame == "body" else None
+        own = np.zeros_like(P)
+        if frame == "body":
+            own[2, 2] = P[2, 2]
+        expected = project_detection(det, rng.normal(size=2), heading, own)[1]
+        np.testing.assert_array_equal(relative_covariance(det, rng.normal(size=2), heading, P), expected)
