@@ -94,7 +94,9 @@ def test_results_older_than_their_code_are_listed(tmp_path):
         (results / RESULT_FILES[name]).write_text(json.dumps(data))
     lines = stale_results(ROOT, results)
     assert len(lines) == 2 and not any("fig7" in line for line in lines)
-    assert any("table1.json: made at " + before[:8] in line and last[:8] in line for line in lines)
+    # table1's code includes fig7's, so it changed in `last` or later (the agent core, which fig7 does not run).
+    table1_last = _git("log", "-1", "--format=%H", "--", *dependency_paths("table1", ROOT))
+    assert any("table1.json: made at " + before[:8] in line and table1_last[:8] in line for line in lines)
     assert any("table2.json: records no commit" in line for line in lines)
     assert cli.main(["results", "check", "--results", str(results), "--root", str(ROOT)]) == 1
 
