@@ -2,8 +2,10 @@
 
 A thin adapter (docs/architecture.md, "One time step k"): it buffers the world's inputs by step,
 drives ``Agent``'s consensus rounds from ``/radio/consensus`` through its radio layer
-(``radio_layer.py``, docs/radio.md) and publishes the command and the watch topics. It is a state machine run by subscription callbacks and a 100 ms timer on
-the steady clock; no callback ever blocks.
+(``radio_layer.py``, docs/radio.md) and publishes the command and the watch topics. The protocol
+below is ``RobotLockstep`` (``robot_lockstep.py``, no ROS): the node decodes each message, hands
+the record to it from subscription callbacks and a 100 ms timer on the steady clock, and carries
+out the actions it returns; no callback ever blocks.
 
 1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the first step begins),
    stamped with the process's start time (its incarnation), once the consensus topic is
@@ -52,14 +54,13 @@ import argparse
 import signal
 import sys
 import time
-from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from encircle_msgs_py.codecs import Rejection
-from encircle_msgs_py.records import TARGET_ID, Detections, GpsFix, Reception
+from encircle_msgs_py.records import TARGET_ID
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.robot_config import (
     RobotConfig,
@@ -85,16 +86,23 @@ from visualization_msgs.msg import MarkerArray
 
 from encircle_msgs_py import codecs, qos, topics
 
-from .agent import Agent
 from .radio_layer import RadioLayer
+from .robot_lockstep import (
+    MAX_PENDING_STEPS,
+    REJOIN_HOLD_STEPS,
+    ROUND_TIMEOUT_S,
+    WORLD_TIMEOUT_S,
+    Action,
+    AnnounceReady,
+    Drop,
+    Log,
+    PublishOutputs,
+    RobotLockstep,
+    SendPacket,
+)
 from .step_profile import StepProfile, profile_dir
 
-ROUND_TIMEOUT_S = 2.0
-WORLD_TIMEOUT_S = 30.0
-REJOIN_HOLD_STEPS = 10
 TICK_S = 0.1  # deadlines only (round timeout 2 s, ready every 0.5 s): the inputs drive the steps
-READY_PERIOD_S = 0.5
-MAX_PENDING_STEPS = 16  # inputs held per topic for steps not begun yet (beyond: the farthest is dropped)
 
 
 def make_executor(context: rclpy.context.Context | None = None) -> Executor:
@@ -185,7 +193,7 @@ def declare_float(node: Node, name: str, default: float) -> float:
 
 
 class RobotNode(Node):
-    """One robot: the ``Agent`` core driven by its subscriptions (module docstring)."""
+    """One robot: its ``RobotLockstep`` driven by its subscriptions (module docstring)."""
 
     def __init__(self, config: RobotConfig, own_inbox: bool = True, **node_kwargs) -> None:
         """``own_inbox=False``: no own consensus subscription; a ``ConsensusInbox`` feeds this node."""
@@ -198,21 +206,16 @@ class RobotNode(Node):
         self.team_namespace = topics.team_of(self.get_namespace())
         self.consensus_topic = topics.in_team(topics.RADIO_CONSENSUS, self.team_namespace)
         self.declare_parameter("robot_id", robot_id)
-        self.round_timeout_s = declare_float(self, "round_timeout_s", ROUND_TIMEOUT_S)
-        self.world_timeout_s = declare_float(self, "world_timeout_s", WORLD_TIMEOUT_S)
-        self.rejoin_hold_steps = int(self.declare_parameter("rejoin_hold_steps", REJOIN_HOLD_STEPS).value)
-        self.cell_stage_steps = int(self.declare_parameter("cell_stage_steps", codecs.CELL_STAGE_STEPS).value)
+        round_timeout_s = declare_float(self, "round_timeout_s", ROUND_TIMEOUT_S)
+        world_timeout_s = declare_float(self, "world_timeout_s", WORLD_TIMEOUT_S)
+        rejoin_hold_steps = int(self.declare_parameter("rejoin_hold_steps", REJOIN_HOLD_STEPS).value)
+        cell_stage_steps = int(self.declare_parameter("cell_stage_steps", codecs.CELL_STAGE_STEPS).value)
         self.config = config
         self.roster = config.team.ids
         self.dt_s = float(config.mission.dt_s)
         self.dynamics = config.robot.dynamics
-        self.agent = Agent(config)
         self._roster_set = frozenset(self.roster)
         self._entities = self._roster_set | {TARGET_ID}
-        # Averaging (mdw, metropolis) and flooding packets share the topic with their own layouts.
-        # They go out and come in serialised: no rclpy message objects on the hot path (cdr.py).
-        self._encode_packet = (codecs.serialize_flood_packet if self.agent.flooding
-                               else codecs.serialize_consensus_packet)
 
         own = topics.OWN_TOPICS
         self._consensus_pub = self.create_publisher(Float64MultiArray, self.consensus_topic,
@@ -243,40 +246,39 @@ class RobotNode(Node):
                                                       qos.LATCHED_ORDER)
 
         self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
-        rounds = config.mission.consensus.rounds + config.mission.consensus.warmup_rounds
-        self._max_mailboxes = MAX_PENDING_STEPS * (rounds + 2)  # (step, round) boxes held, like the inputs
-        self._gps: dict[int, GpsFix] = {}
-        self._detections: dict[int, Detections] = {}
-        self._receptions: dict[int, Reception] = {}
-        self.radio = self._make_radio()
-        self._step: int | None = None  # the step in progress; None while waiting for inputs
-        self._last_step = -1  # the last step commanded
-        self._own_packet: bytes | None = None
-        self._round_sent_s = 0.0
-        self._resent = False
-        self._heard_world = False
-        self._idle_since_s = time.monotonic()
-        self._last_ready_s = -float("inf")
-        self._announced = False
         self.incarnation_s = time.time()  # tells the world a restarted process from the one it knew
-        self._joining = False  # a run is in progress and this process is not (yet) in it
-        self.joined_at: int | None = None  # the first step this process took part in
-        self.declared_failed = False
-        self.times_declared_failed = 0
-        self.gave_up: Counter[int] = Counter()  # per sender: steps this robot went on without it
-        self.finished = False
-        self.exit_code = 0
-        self._codec_s = 0.0  # encode and decode time since the last step ended
         self.profile = StepProfile(self.get_name()) if profile_dir() is not None else None
         # Profiled, 15 processes share 2 cores: CPU time per stage, wall time only for the phases.
-        self._clock = time.thread_time if self.profile is not None else time.perf_counter
-        self.agent.clock = self._clock
-        self.radio.clock = self._clock
+        clock = time.thread_time if self.profile is not None else time.perf_counter
+        flooding = config.mission.consensus.method == "flooding"
+        rounds = config.mission.consensus.rounds + config.mission.consensus.warmup_rounds
+        radio = RadioLayer(
+            self.robot_id, self.roster, lambda raw: codecs.peek_packet(raw, flooding),
+            lambda raws: codecs.decode_packets(raws, flooding, self._roster_set, self._entities),
+            MAX_PENDING_STEPS * (rounds + 2),  # (step, round) boxes held, like the inputs
+            lambda reason: self.rejections.drop("consensus", reason), clock)
+        # Averaging (mdw, metropolis) and flooding packets share the topic with their own layouts.
+        # They go out and come in serialised: no rclpy message objects on the hot path (cdr.py).
+        encode = codecs.serialize_flood_packet if flooding else codecs.serialize_consensus_packet
+        self.lockstep = RobotLockstep(config, radio, encode, round_timeout_s=round_timeout_s,
+                                      world_timeout_s=world_timeout_s, rejoin_hold_steps=rejoin_hold_steps,
+                                      cell_stage_steps=cell_stage_steps, clock=clock, profile=self.profile)
         self._timer = self.create_timer(TICK_S, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"robot {robot_id} up: mission {config.mission.name!r}, "
                                f"{len(self.roster)} robots; waiting for peers and the world")
 
-    # -- inputs -----------------------------------------------------------------------------------
+    # What the lockstep knows, as the node's attributes (tests and the step profile read them).
+    agent = property(lambda self: self.lockstep.agent)
+    radio = property(lambda self: self.lockstep.radio)
+    finished = property(lambda self: self.lockstep.finished)
+    exit_code = property(lambda self: self.lockstep.exit_code)
+    gave_up = property(lambda self: self.lockstep.gave_up)
+    joined_at = property(lambda self: self.lockstep.joined_at)
+    declared_failed = property(lambda self: self.lockstep.declared_failed)
+    times_declared_failed = property(lambda self: self.lockstep.times_declared_failed)
+    _announced = property(lambda self: self.lockstep.announced)
+
+    # -- messages in: decode, hand the record to the lockstep ------------------------------------------
 
     def _rejected(self, record: object, what: str) -> bool:
         """Drop a rejected message with a per-topic throttled warning (``RejectionLog``)."""
@@ -285,29 +287,10 @@ class RobotNode(Node):
             return True
         return False
 
-    @staticmethod
-    def _hold(buffer: dict, step: int, item: object) -> None:
-        """Buffer an input for a step not begun yet, keeping at most ``MAX_PENDING_STEPS`` steps.
-
-        The farthest step goes first: the next step to begin is the nearest, and a flood of
-        far-future stamps must neither grow the buffer nor push out the real inputs.
-        """
-        buffer[step] = item
-        if len(buffer) > MAX_PENDING_STEPS:
-            del buffer[max(buffer)]
-
-    def _world_input(self) -> None:
-        self._heard_world = True
-        self._idle_since_s = time.monotonic()
-
     def _on_gps(self, msg: PoseWithCovarianceStamped) -> None:
         fix = codecs.decode_gps_fix(msg, self.robot_id, self.dt_s)
-        if self._rejected(fix, "gps"):
-            return
-        self._world_input()
-        if fix.step > self._last_step and fix.step != self._step:
-            self._hold(self._gps, fix.step, fix)
-            self._advance()
+        if not self._rejected(fix, "gps"):
+            self._execute(self.lockstep.on_gps(fix))
 
     def _on_detections(self, msg: DiagnosticArray) -> None:
         dets = codecs.decode_detections(msg, self.robot_id, self.dt_s, self.roster)
@@ -315,160 +298,51 @@ class RobotNode(Node):
             return
         for reason in dets.dropped:  # a malformed stretch is dropped alone
             self.rejections.drop("detections stretch", reason)
-        self._world_input()
-        if dets.step > self._last_step and dets.step != self._step:
-            self._hold(self._detections, dets.step, dets)
-            self._advance()
-
-    def _make_radio(self) -> RadioLayer:
-        flooding = self.agent.flooding
-        return RadioLayer(
-            self.robot_id, self.roster, lambda raw: codecs.peek_packet(raw, flooding),
-            lambda raws: codecs.decode_packets(raws, flooding, self._roster_set, self._entities),
-            self._max_mailboxes, lambda reason: self.rejections.drop("consensus", reason))
+        self._execute(self.lockstep.on_detections(dets))
 
     def _on_reception(self, msg: DiagnosticArray) -> None:
         reception = codecs.decode_reception(msg, self.robot_id, self.dt_s, self._roster_set)
-        if self._rejected(reception, "reception"):
-            return
-        self._world_input()
-        if reception.step <= self._last_step or reception.step == self._step:
-            return
-        if not reception.live:
-            if self.joined_at is None:  # a new process (restarted) and the world counts this robot failed
-                if not self._joining:
-                    self._joining = True
-                    self.get_logger().warning(f"robot {self.robot_id}: the run is at step {reception.step} and "
-                                              "the world counts this robot failed; asking to rejoin")
-                return
-            # Declared failed while this process lives on (it was too slow): start over from the
-            # prior and ask to rejoin, as a restarted process would.
-            self.declared_failed = True
-            self.times_declared_failed += 1
-            self.get_logger().error(f"the world declared robot {self.robot_id} failed (its reception of step "
-                                    f"{reception.step} says so); starting over from the prior and asking to rejoin")
-            self._start_over()
-            return
-        self._hold(self._receptions, reception.step, reception)
-        self._advance()
-
-    def _start_over(self) -> None:
-        """Drop the step in progress and the agent's state; announce again (the world takes it back)."""
-        self._step = None
-        self.radio.clear()
-        self._gps.clear()
-        self._detections.clear()
-        self._receptions.clear()
-        self.agent = Agent(self.config)
-        self.agent.clock = self._clock
-        self.joined_at = None
-        self._joining = True
-        self._last_ready_s = -float("inf")
-        self._idle_since_s = time.monotonic()
+        if not self._rejected(reception, "reception"):
+            self._execute(self.lockstep.on_reception(reception))
 
     def _on_packet(self, msg: bytes) -> None:
-        """Hand a packet of the shared topic to the radio layer; go on if it may complete the round."""
-        if codecs.packet_sender(msg) == self.robot_id:
-            return  # our own packet, echoed by the shared topic
-        event = self.radio.receive(msg, self.agent.consensus_round)
-        if event == "resent":  # a heard sender is alive but held up: wait anew
-            self._round_sent_s = time.monotonic()
-            self._resent = False
-        elif event == "complete?" and self._step is not None:
-            self._advance()
+        if codecs.packet_sender(msg) != self.robot_id:  # not our own packet, echoed by the shared topic
+            self._execute(self.lockstep.on_packet(msg))
 
     def _on_shutdown(self, msg: Header) -> None:
         step = codecs.decode_step(msg, self.dt_s)
-        if self._rejected(step, "shutdown"):
-            return
-        if not self._heard_world:  # latched by a world of an earlier run on this domain
-            self.rejections.drop("shutdown", f"a shutdown order (step {step}) received before this run began")
-            return
-        if step <= self._last_step or (self._step is not None and step <= self._step):
-            # The world ends a run after the last step every live robot commanded: this is stale.
-            self.rejections.drop("shutdown", f"a shutdown order for step {step}, not after this robot's "
-                                             f"step {self._step if self._step is not None else self._last_step}")
-            return
-        if not self.finished:
-            self.get_logger().info(f"the world ended the run at step {step}; robot {self.robot_id} exits")
-            self.finished = True
+        if not self._rejected(step, "shutdown"):
+            self._execute(self.lockstep.on_shutdown(step))
 
-    # -- the step state machine ---------------------------------------------------------------------
+    def _on_tick(self) -> None:
+        self._execute(self.lockstep.on_tick(self._matched))
 
-    def _advance(self) -> None:
-        """Run the step as far as the held inputs and packets allow."""
-        while not self.finished:
-            if self._step is None:
-                step = self._complete_step()
-                if step is None:
-                    return
-                self._begin(step)
-            elif self.agent.consensus_finished:
-                self._finish()
-            elif not self._absorb():
-                return
+    # -- actions out ----------------------------------------------------------------------------------
 
-    def _complete_step(self) -> int | None:
-        """Return the newest step whose gps, detections and reception are all held (a late robot skips)."""
-        complete = self._gps.keys() & self._detections.keys() & self._receptions.keys()
-        return max(complete) if complete else None
+    def _execute(self, actions: list[Action]) -> None:
+        for action in actions:
+            if isinstance(action, SendPacket):
+                self._consensus_pub.publish(action.raw)
+            elif isinstance(action, PublishOutputs):
+                self._publish_outputs(action)
+            elif isinstance(action, AnnounceReady):
+                self._ready_pub.publish(codecs.encode_ready(self.robot_id, self.incarnation_s))
+                if action.first:
+                    n = len(self._robots_discovered()) if self.lockstep.joining else len(self.roster)
+                    self.get_logger().info(f"robot {self.robot_id}: matched {n} robots and the world; ready")
+            elif isinstance(action, Log):
+                log = getattr(self.get_logger(), action.level)
+                if action.throttled:
+                    log(action.message, throttle_duration_sec=WARN_PERIOD_S)
+                else:
+                    log(action.message)
+            elif isinstance(action, Drop):
+                self.rejections.drop(action.what, action.reason)
 
-    def _begin(self, step: int) -> None:
-        gps, dets, reception = self._gps[step], self._detections[step], self._receptions[step]
-        for buffer in (self._gps, self._detections, self._receptions):
-            for k in [k for k in buffer if k <= step]:
-                del buffer[k]
-        self.radio.begin(step, reception.senders)  # the radio's physics; the agent never sees it
-        if self.joined_at is None:
-            self.joined_at = step
-            if step > 0:
-                self.agent.join_mid_run(self.rejoin_hold_steps)
-                self.get_logger().warning(f"robot {self.robot_id}: joined the run at step {step} from the prior; "
-                                          f"standing still for {self.rejoin_hold_steps} steps to re-localise")
-        self.agent.begin_step(step, gps.stamp_s, gps, dets)
-        self._step = step
-        if self.profile is not None:
-            self.profile.consensus_started()
-        self._send_round()
-
-    def _send_round(self) -> None:
-        """Publish this round's own packet (before handling anyone else's)."""
-        if self.agent.consensus_finished:
-            return
-        packet = self.agent.consensus_packet()
-        if packet is None:
-            return
-        t0 = self._clock()
-        self._own_packet = self._encode_packet(packet)
-        self._codec_s += self._clock() - t0
-        self._consensus_pub.publish(self._own_packet)
-        if self.profile is not None:
-            self.profile.add_sent(len(self._own_packet))
-        self._round_sent_s = time.monotonic()
-        self._resent = False
-
-    def _absorb(self) -> bool:
-        """Hand the agent the round's deliveries and send the next round; False while incomplete.
-
-        A rejected packet of an awaited sender is dropped and the round waits on for the real
-        one (or the round timeout), so garbage never stands in for a sender.
-        """
-        packets = self.radio.deliver(self.agent.consensus_round)
-        if packets is None:
-            return False
-        self.agent.consensus_absorb(packets)
-        self._send_round()
-        return True
-
-    def _finish(self) -> None:
-        self.agent.keep_cell_diagnostics = self._cell_stages_due()
-        consensus_end_s, rounds = time.perf_counter(), self.agent.consensus_round
-        command, report = self.agent.finish_step()
-        if report.mode == "stopped":  # the core stopped the robot (a non-finite estimate): say why
-            self.get_logger().warning(f"robot {self.robot_id} step {self._step}: {report.reason}",
-                                      throttle_duration_sec=WARN_PERIOD_S)
-        self._cmd_pub.publish(codecs.encode_command(command, self.dynamics))
-        watch = codecs.encode_report(report)
+    def _publish_outputs(self, out: PublishOutputs) -> None:
+        """Publish the step's command, watch topics, TF and (when due) cell stages (Fig. 6)."""
+        self._cmd_pub.publish(codecs.encode_command(out.command, self.dynamics))
+        watch = codecs.encode_report(out.report)
         self._estimate_pub.publish(watch.estimate)
         self._target_pub.publish(watch.target)
         self._goal_pub.publish(watch.goal)
@@ -476,29 +350,16 @@ class RobotNode(Node):
         self._mode_pub.publish(watch.mode)
         if self._tf_pub is not None:
             self._tf_pub.publish(self._tf_type(transforms=[transform_from_estimate(watch.estimate, self.robot_id)]))
-        self._publish_cell_stages()
+        if out.cell_stages is not None:
+            cell = out.cell_stages
+            self._stages_pub.publish(codecs.encode_cell_stages(
+                self.robot_id, out.step, codecs.sim_time_s(out.step, self.dt_s),
+                raw=cell.raw, encumbrance=cell.after_encumbrance, final=cell.polygon))
         if self.profile is not None:
-            self.profile.add_codec(self._codec_s + self.radio.codec_s)
-            self.profile.step_done(self._step, self.agent.stage_s, rounds, consensus_end_s)
-        self._codec_s = self.radio.codec_s = 0.0
-        self.radio.end()
-        self._last_step, self._step = self._step, None
-        self._idle_since_s = time.monotonic()
+            self.profile.add_codec(out.codec_s)
+            self.profile.step_done(out.step, out.stage_s, out.rounds, out.consensus_end_s)
 
-    def _cell_stages_due(self) -> bool:
-        return self.cell_stage_steps > 0 and self._step % self.cell_stage_steps == 0
-
-    def _publish_cell_stages(self) -> None:
-        """Publish the raw, body-only and final cells of this step when they were built (Fig. 6)."""
-        diagnostics = self.agent.diagnostics
-        if not self.agent.keep_cell_diagnostics or diagnostics is None:
-            return
-        cell = diagnostics.cell
-        self._stages_pub.publish(codecs.encode_cell_stages(
-            self.robot_id, self._step, codecs.sim_time_s(self._step, self.dt_s),
-            raw=cell.raw, encumbrance=cell.after_encumbrance, final=cell.polygon))
-
-    # -- deadlines ---------------------------------------------------------------------------------
+    # -- the graph ------------------------------------------------------------------------------------
 
     def _robots_discovered(self) -> set[int]:
         """Return the roster's robot nodes that DDS discovery shows (this one included)."""
@@ -511,7 +372,7 @@ class RobotNode(Node):
         # Before a run: every robot of the roster. A process joining a run in progress matches
         # the robot nodes it discovers (a failed robot's process may be gone); it is told no
         # list of live robots.
-        n = len(self._robots_discovered()) if self._joining else len(self.roster)
+        n = len(self._robots_discovered()) if self.lockstep.joining else len(self.roster)
         if self._consensus_sub is None:
             return False
         # One subscription per robot, or (shared inbox) per process: then every one in the graph.
@@ -521,45 +382,6 @@ class RobotNode(Node):
                 and self._cmd_pub.get_subscription_count() >= 1
                 and all(publisher_count(self, s) >= 1 for s in (self._gps_sub, self._detections_sub,
                                                                  self._reception_sub, self._shutdown_sub)))
-
-    def _on_tick(self) -> None:
-        if self.finished:
-            return
-        now = time.monotonic()
-        # Until its first step begins (``joined_at``; reset when the world declared it failed): a
-        # stray input (a watcher's message on our gps topic) must not end the announcements.
-        if self.joined_at is None and now - self._last_ready_s >= READY_PERIOD_S and self._matched():
-            self._ready_pub.publish(codecs.encode_ready(self.robot_id, self.incarnation_s))
-            self._last_ready_s = now
-            if not self._announced:
-                self._announced = True
-                n = len(self._robots_discovered()) if self._joining else len(self.roster)
-                self.get_logger().info(f"robot {self.robot_id}: matched {n} robots and the world; ready")
-        if self._step is not None and not self.agent.consensus_finished:
-            if now - self._round_sent_s > self.round_timeout_s:
-                self._on_round_timeout(now)
-        elif self._step is None:
-            limit = self.world_timeout_s if self._heard_world else 2.0 * self.world_timeout_s
-            if now - self._idle_since_s > limit:
-                self.get_logger().error(f"robot {self.robot_id}: no input from the world for {limit:g} s "
-                                        "(the world process is gone or stuck); exiting")
-                self.finished = True
-                self.exit_code = 1
-
-    def _on_round_timeout(self, now: float) -> None:
-        r = self.agent.consensus_round
-        if not self._resent:
-            self._consensus_pub.publish(self._own_packet)
-            self._resent = True
-            self._round_sent_s = now
-            return
-        missing = list(self.radio.missing(r))
-        self.get_logger().warning(f"step {self._step} round {r}: no packet from {missing} after "
-                                  f"{2 * self.round_timeout_s:.1f} s; going on without them this step",
-                                  throttle_duration_sec=WARN_PERIOD_S)
-        self.radio.give_up(missing)
-        self.gave_up.update(missing)
-        self._advance()
 
 
 class ConsensusInbox:
