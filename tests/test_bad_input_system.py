@@ -467,17 +467,17 @@ def test_a_rejoining_robots_command_is_counted_apart_and_not_applied(context, tm
                       parameter_overrides=[Parameter("use_sim_time", value=True), Parameter("out", value=str(tmp_path))])
     try:
         rid = scenario.robot_ids[0]
-        world._state = "running"
-        world._rejoining.add(rid)
+        world.lockstep.state = "running"
+        world.lockstep.rejoining.add(rid)
         dynamics = scenario.robot(rid).dynamics
         msg = codecs.encode_command(Command(rid, world.world.step, 0.0, np.array([0.5, 0.0]), 0.0), dynamics)
         world._on_command(rid, msg)
         world._on_command(rid, msg)
         assert world.rejoin_commands_ignored[rid] == 2
-        assert rid not in world._commands
+        assert rid not in world.lockstep.commands
         assert sum(world.rejections.total.values()) == 0
-        world._rejoining.clear()
+        world.lockstep.rejoining.clear()
         world._on_command(rid, msg)  # taken back: the same command is applied now
-        assert rid in world._commands and world.rejoin_commands_ignored[rid] == 2
+        assert rid in world.lockstep.commands and world.rejoin_commands_ignored[rid] == 2
     finally:
         world.destroy_node()

@@ -41,6 +41,7 @@ ROUND_TIMEOUT_S = 2.0
 WORLD_TIMEOUT_S = 30.0
 REJOIN_HOLD_STEPS = 10
 READY_PERIOD_S = 0.5
+WARN_PERIOD_S = 5.0  # a repeated warning (a stopped robot, a silent sender) is logged once per period
 MAX_PENDING_STEPS = 16  # inputs held per topic for steps not begun yet (beyond: the farthest is dropped)
 
 
@@ -87,11 +88,10 @@ class AnnounceReady:
 
 @dataclass(frozen=True)
 class Log:
-    """Log a line (``throttled``: at most once per warning period)."""
+    """Log a line."""
 
     level: Literal["info", "warning", "error"]
     message: str
-    throttled: bool = False
 
 
 @dataclass(frozen=True)
@@ -169,6 +169,7 @@ class RobotLockstep:
         self.exit_code = 0
         self.codec_s = 0.0  # encode time since the last step ended
         self._actions: list[Action] = []
+        self._warned_s: dict[str, float] = {}  # kind of warning → when it was last logged
 
     def _new_agent(self) -> Agent:
         agent = Agent(self.config)
@@ -273,8 +274,14 @@ class RobotLockstep:
 
     # -- the step ----------------------------------------------------------------------------------------
 
-    def _log(self, level: Literal["info", "warning", "error"], message: str, throttled: bool = False) -> None:
-        self._actions.append(Log(level, message, throttled))
+    def _log(self, level: Literal["info", "warning", "error"], message: str, throttle: str = "") -> None:
+        """Log a line; with ``throttle`` (a kind of warning) at most once per ``WARN_PERIOD_S`` of that kind."""
+        if throttle:
+            now = self._now()
+            if now - self._warned_s.get(throttle, -float("inf")) < WARN_PERIOD_S:
+                return
+            self._warned_s[throttle] = now
+        self._actions.append(Log(level, message))
 
     def _world_input(self) -> None:
         self.heard_world = True
@@ -366,7 +373,7 @@ class RobotLockstep:
         consensus_end_s, rounds = time.perf_counter(), self.agent.consensus_round
         command, report = self.agent.finish_step()
         if report.mode == "stopped":  # the core stopped the robot (a non-finite estimate): say why
-            self._log("warning", f"robot {self.robot_id} step {step}: {report.reason}", throttled=True)
+            self._log("warning", f"robot {self.robot_id} step {step}: {report.reason}", throttle="stopped")
         diagnostics = self.agent.diagnostics
         stages = diagnostics.cell if self.agent.keep_cell_diagnostics and diagnostics is not None else None
         self._actions.append(PublishOutputs(step, command, report, stages, rounds, consensus_end_s,
@@ -385,7 +392,8 @@ class RobotLockstep:
             return
         missing = list(self.radio.missing(r))
         self._log("warning", f"step {self.step} round {r}: no packet from {missing} after "
-                             f"{2 * self.round_timeout_s:.1f} s; going on without them this step", throttled=True)
+                             f"{2 * self.round_timeout_s:.1f} s; going on without them this step",
+                  throttle="round timeout")
         self.radio.give_up(missing)
         self.gave_up.update(missing)
         self._advance()

@@ -331,13 +331,18 @@ class RobotNode(Node):
                     n = len(self._robots_discovered()) if self.lockstep.joining else len(self.roster)
                     self.get_logger().info(f"robot {self.robot_id}: matched {n} robots and the world; ready")
             elif isinstance(action, Log):
-                log = getattr(self.get_logger(), action.level)
-                if action.throttled:
-                    log(action.message, throttle_duration_sec=WARN_PERIOD_S)
-                else:
-                    log(action.message)
+                self._log(action)
             elif isinstance(action, Drop):
                 self.rejections.drop(action.what, action.reason)
+
+    def _log(self, line: Log) -> None:
+        # One call site per severity: rclpy's logger refuses a call site whose severity changes.
+        if line.level == "error":
+            self.get_logger().error(line.message)
+        elif line.level == "warning":
+            self.get_logger().warning(line.message)
+        else:
+            self.get_logger().info(line.message)
 
     def _publish_outputs(self, out: PublishOutputs) -> None:
         """Publish the step's command, watch topics, TF and (when due) cell stages (Fig. 6)."""

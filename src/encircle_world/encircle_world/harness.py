@@ -17,6 +17,7 @@ from encircle_msgs_py.records import AgentReport, Command, ConsensusPacket, Link
 from encircle_msgs_py.robot_config import robot_config
 from encircle_msgs_py.scenario import Scenario
 
+from .trajectory_log import TRAJECTORY_FIELDS, TrajectoryLog
 from .world import World
 
 
@@ -105,6 +106,10 @@ class HarnessResult:
     packets_sent: int
     reports: list[dict[int, AgentReport]] = field(default_factory=list, repr=False)
 
+    def trajectories(self) -> dict[str, np.ndarray]:
+        """Return what ``trajectories.npz`` holds (the world node writes the same arrays, ``TrajectoryLog``)."""
+        return {name: getattr(self, name) for name in TRAJECTORY_FIELDS}
+
 
 def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]], None] | None = None,
                 keep_reports: bool = False, max_steps: int | None = None,
@@ -151,11 +156,11 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
         reports: dict[int, AgentReport] = {}
         for i in live:
             commands[i], reports[i] = agents[i].finish_step()
-        rec.before_apply(reports, commands)
+        rec.before_apply(world.step, reports)
         if keep_reports:
             rec.reports.append(reports)
         world.apply(commands)
-        rec.after_apply()
+        rec.log.step_done(commands)
         observer.step_done(world, reports, commands)
         if progress is not None:
             progress(world, {i: r.mode for i, r in reports.items()})
@@ -163,26 +168,20 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
 
 
 class _Recorder:
-    def __init__(self, world: World) -> None:
-        self.world = world
-        self.ids = world.robot_ids
-        self.reports: list[dict[int, AgentReport]] = []
-        self.times = [world.t_s]
-        t = world.truth()
-        self.pos = [t.robot_positions_m.copy()]
-        self.head = [t.robot_headings_rad.copy()]
-        self.target = [t.target_m.copy()]
-        self.obst = [t.obstacle_positions_m.copy()]
-        self.est, self.est_cov, self.tgt, self.tgt_cov = [], [], [], []
-        self.modes, self.goals, self.cells, self.cmds, self.clear = [], [], [], [], []
+    """The harness's log: the trajectories (``TrajectoryLog``, as the world node's) and the agents' reports."""
 
-    def before_apply(self, reports: Mapping[int, AgentReport], commands: Mapping[int, Command]) -> None:
+    def __init__(self, world: World) -> None:
+        self.ids = world.robot_ids
+        self.log = TrajectoryLog(world)
+        self.reports: list[dict[int, AgentReport]] = []
+        self.est_cov: list[list[np.ndarray]] = []
+        self.tgt_cov: list[np.ndarray] = []
+        self.modes: list[list[str]] = []
+        self.cells: list[list[np.ndarray]] = []
+
+    def before_apply(self, step: int, reports: Mapping[int, AgentReport]) -> None:
         n = len(self.ids)
-        est = np.full((n, 2), np.nan)
-        tgt = np.full((n, 2), np.nan)
         tgt_cov = np.full((n, 2, 2), np.nan)
-        goals = np.full((n, 2), np.nan)
-        cmds = np.zeros((n, 3))
         modes, cells, covs = [], [], []
         for k, i in enumerate(self.ids):
             r = reports.get(i)
@@ -191,53 +190,38 @@ class _Recorder:
                 cells.append(np.zeros((0, 2)))
                 covs.append(np.full((2, 2), np.nan))
                 continue
-            est[k] = r.estimate.position_m
+            self.log.output("estimates_m", step, i, r.estimate.position_m)
+            self.log.output("target_estimates_m", step, i, r.target.position_m)
+            self.log.output("goals_m", step, i, r.goal_m)
             covs.append(r.estimate.covariance)
-            tgt[k] = r.target.position_m
             tgt_cov[k] = r.target.covariance_m2
-            goals[k] = r.goal_m
             modes.append(r.mode)
             cells.append(r.cell_m)
-            c = commands[i]
-            cmds[k] = (c.linear_mps[0], c.linear_mps[1], c.angular_radps)
-        self.est.append(est)
         self.est_cov.append(covs)
-        self.tgt.append(tgt)
         self.tgt_cov.append(tgt_cov)
-        self.goals.append(goals)
         self.modes.append(modes)
         self.cells.append(cells)
-        self.cmds.append(cmds)
-
-    def after_apply(self) -> None:
-        t = self.world.truth()
-        self.times.append(self.world.t_s)
-        self.pos.append(t.robot_positions_m.copy())
-        self.head.append(t.robot_headings_rad.copy())
-        self.target.append(t.target_m.copy())
-        self.obst.append(t.obstacle_positions_m.copy())
-        clearance = self.world.last_clearance
-        self.clear.append(clearance.min_clearance_m if clearance is not None else np.nan)
 
     def result(self, scenario: Scenario, metrics: dict, packets: int) -> HarnessResult:
         n = len(self.ids)
+        arrays = self.log.arrays()
         return HarnessResult(
             scenario=scenario,
             robot_ids=self.ids,
-            times_s=np.asarray(self.times),
-            positions_m=np.asarray(self.pos),
-            headings_rad=np.asarray(self.head),
-            target_m=np.asarray(self.target),
-            obstacles_m=np.asarray(self.obst).reshape(len(self.obst), -1, 2),
-            estimates_m=np.asarray(self.est).reshape(-1, n, 2),
+            times_s=arrays["times_s"],
+            positions_m=arrays["positions_m"],
+            headings_rad=arrays["headings_rad"],
+            target_m=arrays["target_m"],
+            obstacles_m=arrays["obstacles_m"],
+            estimates_m=arrays["estimates_m"],
             estimate_cov=self.est_cov,
-            target_estimates_m=np.asarray(self.tgt).reshape(-1, n, 2),
+            target_estimates_m=arrays["target_estimates_m"],
             target_cov=np.asarray(self.tgt_cov).reshape(-1, n, 2, 2),
             modes=self.modes,
-            goals_m=np.asarray(self.goals).reshape(-1, n, 2),
+            goals_m=arrays["goals_m"],
             cells=self.cells,
-            commands=np.asarray(self.cmds).reshape(-1, n, 3),
-            min_clearance_m=np.asarray(self.clear),
+            commands=arrays["commands"],
+            min_clearance_m=arrays["min_clearance_m"],
             metrics=metrics,
             packets_sent=packets,
             reports=self.reports,

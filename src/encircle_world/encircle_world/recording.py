@@ -425,11 +425,7 @@ def run_recorded(scenario: Scenario, run_dir: Path, progress: Callable[[World, M
         if error is not None:
             raise error
         write_metrics(run_dir, result.metrics)
-        write_trajectories(run_dir, times_s=result.times_s, positions_m=result.positions_m,
-                           headings_rad=result.headings_rad, target_m=result.target_m,
-                           estimates_m=result.estimates_m, target_estimates_m=result.target_estimates_m,
-                           goals_m=result.goals_m, commands=result.commands,
-                           min_clearance_m=result.min_clearance_m)
+        write_trajectories(run_dir, **result.trajectories())
     except OSError as err:
         raise RunFolderWriteError(f"{run_dir}: {err.strerror or err} (writing the run's final files)") from None
     return result

@@ -1,7 +1,10 @@
 """The world node: the ``World`` core behind ROS 2 topics, stepping in lockstep with the robots.
 
-A thin adapter (docs/architecture.md, "One time step k"), a state machine run by subscription
-callbacks and a 50 ms timer on the steady clock; no callback ever blocks.
+A thin adapter (docs/architecture.md, "One time step k"). The protocol below is
+``WorldLockstep`` (``world_lockstep.py``, no ROS): the node decodes each message, hands the
+record to it from subscription callbacks and a 50 ms timer on the steady clock, and carries out
+the actions it returns; no callback ever blocks. ``TrajectoryLog`` (``trajectory_log.py``, as
+the harness's) collects what ``trajectories.npz`` holds.
 
 1. Start-up: wait (``start_timeout_s``) until every robot announced ready on
    ``/robots/ready`` and the world's own per-robot topics are matched.
@@ -46,6 +49,7 @@ from __future__ import annotations
 import sys
 import time
 from collections import Counter
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -80,16 +84,27 @@ from .launcher import format_progress, format_stopped
 from .metrics import json_ready
 from .recording import RECORDING_DIR, Recorder, step_stamp_ns, summary_message, wants_cell_stages, world_watch
 from .run_folder import default_run_dir, write_metrics, write_scenario, write_trajectories
+from .trajectory_log import TrajectoryLog
 from .world import World
+from .world_lockstep import (
+    COMMAND_TIMEOUT_S,
+    START_TIMEOUT_S,
+    AcceptCommand,
+    DeclaredFailed,
+    Drop,
+    EndRun,
+    Log,
+    PublishInputs,
+    Rejoined,
+    ResendInputs,
+    StartRealtime,
+    StepApplied,
+    WorldLockstep,
+    WriteOutputs,
+)
 
-COMMAND_TIMEOUT_S = 10.0
-START_TIMEOUT_S = 60.0
 TICK_S = 0.05  # deadlines only: steps are driven by the commands
-FINISH_LINGER_S = 2.0  # how long the world waits for the last step's watch messages
 LOG_EVERY_STEPS = 50
-EXIT_START_TIMEOUT = 3
-
-WAITING, RUNNING, FINISHING, DONE = "waiting", "running", "finishing", "done"
 
 
 class WorldNode(Node):
@@ -163,41 +178,19 @@ class WorldNode(Node):
             self.create_subscription(MarkerArray, here(topics.cell_stages(i)), lambda m, i=i: self._on_cell_stages(i, m),
                                      qos.WATCH)
 
-        self._state = WAITING
+        self.lockstep = WorldLockstep(self.world, command_timeout_s=self.command_timeout_s,
+                                      start_timeout_s=self.start_timeout_s, realtime=self.realtime)
         self._step_wall_s: list[float] = []  # perf_counter time each step's inputs went out
         self._step_cpu_s: list[float] = []  # and the process's CPU time then
-        self._ready: set[int] = set()
-        self._incarnation: dict[int, int] = {}  # robot → the stamp of its process's ready announcements
-        self._rejoining: set[int] = set()  # asked to rejoin; live again from the next step
-        self.rejoin_commands_ignored: Counter[int] = Counter()  # per robot: commands sent while rejoining
-        self._admitted: dict[int, int] = {}  # rejoined robot → its first step, until its first command
         self._step_inputs: dict[int, tuple] = {}  # robot → (gps, detections, reception) messages of the step
         self._links_msg = None
-        self._live_since_s: dict[int, float] = {}  # real time: when a rejoined robot became live
-        self._commands: dict[int, Command] = {}
-        self._latest: dict[int, tuple[Command, float]] = {}  # realtime: last command and its arrival
-        self._deadline_s = 0.0
-        self._started_s = time.monotonic()
-        self._run_started_s = self._started_s
         self._written = False
-        self.finished = False
-        self.exit_code = 0
         # What the robots published, for markers, progress and trajectories.npz.
         self._modes: dict[int, str] = {}
         self._cells: dict[int, np.ndarray] = {}
         self._goals: dict[int, np.ndarray] = {}
-        self._estimates: dict[tuple[int, int], np.ndarray] = {}
-        self._target_estimates: dict[tuple[int, int], np.ndarray] = {}
-        self._goal_log: dict[tuple[int, int], np.ndarray] = {}
         self._last_estimate_step: dict[int, int] = {}
-        truth = self.world.truth()
-        self._times = [self.world.t_s]
-        self._positions = [truth.robot_positions_m.copy()]
-        self._headings = [truth.robot_headings_rad.copy()]
-        self._target = [truth.target_m.copy()]
-        self._obstacles = [truth.obstacle_positions_m.copy()]
-        self._applied: list[np.ndarray] = []  # (N, 3) per step: linear x, linear y, angular z
-        self._clearance: list[float] = []
+        self.trajectory = TrajectoryLog(self.world)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(TICK_S, self._on_tick, clock=steady)
         self._steady = steady
@@ -205,64 +198,32 @@ class WorldNode(Node):
         self.get_logger().info(f"world up: scenario {scenario.name!r}, seed {scenario.seed}, {n} robots, "
                                f"{'real time' if self.realtime else 'lockstep'}; run folder {self.run_dir}")
 
-    # -- start-up ----------------------------------------------------------------------------------
+    # What the lockstep knows, as the node's attributes (tests and the launcher read them).
+    finished = property(lambda self: self.lockstep.finished)
+    exit_code = property(lambda self: self.lockstep.exit_code)
+    rejoin_commands_ignored = property(lambda self: self.lockstep.rejoin_commands_ignored)
+
+    # -- messages in: decode, hand the record to the lockstep ------------------------------------------
 
     def _on_ready(self, msg: Header) -> None:
         robot_id = codecs.decode_ready(msg, self.ids)
-        if self._rejected(robot_id, "ready"):
-            return
-        incarnation = codecs.nanoseconds_from_stamp(msg.stamp)
-        if self._state == WAITING:
-            self._incarnation[robot_id] = incarnation
-            if robot_id not in self._ready:
-                self._ready.add(robot_id)
-                self.get_logger().info(f"robot {robot_id} ready ({len(self._ready)}/{len(self.ids)})")
-            return
-        if self._state != RUNNING:
-            return
-        restarted = incarnation != self._incarnation.get(robot_id)
-        if robot_id in self._rejoining:
-            return
-        if robot_id not in self.world.live_ids or restarted:
-            self._incarnation[robot_id] = incarnation
-            self._rejoining.add(robot_id)
-            self._admitted.pop(robot_id, None)
-            how = ("was declared failed" if robot_id not in self.world.live_ids
-                   else "restarted within the timeout, new process")
-            self.get_logger().warning(f"robot {robot_id} asks to rejoin at step {self.world.step} ({how}): "
-                                      "live again from the next step")
-            if not self.realtime and self._all_commands_in():
-                self._advance()
-        elif robot_id in self._admitted and robot_id not in self._commands:
-            self._resend_inputs(robot_id)  # still announcing: it may have missed this step's inputs
+        if not self._rejected(robot_id, "ready"):
+            self._execute(self.lockstep.on_ready(robot_id, codecs.nanoseconds_from_stamp(msg.stamp)))
 
-    def _resend_inputs(self, robot_id: int) -> None:
-        gps, detections, reception = self._step_inputs.get(robot_id, (None, None, None))
-        for pub, msg in ((self._gps_pub[robot_id], gps), (self._detections_pub[robot_id], detections),
-                         (self._reception_pub[robot_id], reception), (self._links_pub, self._links_msg)):
-            if msg is not None:
-                pub.publish(msg)
+    def _on_command(self, robot_id: int, msg: TwistStamped) -> None:
+        command = codecs.decode_command(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
+        if not self._rejected(command, f"cmd_vel of robot {robot_id}"):
+            self._execute(self.lockstep.on_command(robot_id, command), command_msg=msg)
 
-    def _expected(self) -> frozenset[int]:
-        """Return the robots whose command of this step the world waits for (live, not rejoining)."""
-        return self.world.live_ids - self._rejoining
+    def _on_tick(self) -> None:
+        self._execute(self.lockstep.on_tick(self._unmatched, self._outputs_heard))
 
-    def _all_commands_in(self) -> bool:
-        return self._expected() <= self._commands.keys()
-
-    def _admit_rejoining(self) -> None:
-        """Make the robots that asked to rejoin live from the step about to be published."""
-        for i in sorted(self._rejoining):
-            self.world.rejoin(i)  # no-op if it was still live (restarted within the timeout)
-            self._admitted[i] = self.world.step
-            self._mode_counts[i] = self.world.step  # its next mode answers this step
-            self._live_since_s[i] = time.monotonic()
-            self.get_logger().info(f"robot {i} rejoined at step {self.world.step}")
-        self._rejoining.clear()
+    def _on_realtime_tick(self) -> None:
+        self._execute(self.lockstep.on_realtime_tick())
 
     def _unmatched(self) -> list[str]:
         """Return what still keeps the run from starting (empty when every peer is matched)."""
-        missing = [f"robot {i} not ready" for i in self.ids if i not in self._ready]
+        missing = [f"robot {i} not ready" for i in self.ids if i not in self.lockstep.ready]
         for i in self.ids:
             if self._gps_pub[i].get_subscription_count() < 1:
                 missing.append(f"{topics.gps(i)} has no subscriber")
@@ -274,72 +235,77 @@ class WorldNode(Node):
                 missing.append(f"{topics.cmd_vel(i)} has no publisher")
         return missing
 
-    def _start(self) -> None:
-        self.get_logger().info(f"all {len(self.ids)} robots ready and matched: starting step 0")
-        self._state = RUNNING
-        self._run_started_s = time.monotonic()
-        self._publish_step()
-        if self.realtime:
-            self._tick_timer = self.create_timer(self.dt_s, self._on_realtime_tick, clock=self._steady)
+    # -- actions out ----------------------------------------------------------------------------------
 
-    # -- one step ----------------------------------------------------------------------------------
+    def _execute(self, actions: list, command_msg: TwistStamped | None = None) -> None:
+        logger = self.get_logger()
+        for action in actions:
+            if isinstance(action, PublishInputs):
+                self._publish_step(action)
+            elif isinstance(action, ResendInputs):
+                self._resend_inputs(action.robot_id)
+            elif isinstance(action, AcceptCommand):
+                self._log_output(action.robot_id, "cmd_vel", command_msg, action.step)
+            elif isinstance(action, StepApplied):
+                self._after_step(action.commands)
+            elif isinstance(action, DeclaredFailed):
+                logger.error(f"robot {action.robot_id} {action.why}: declared failed at step {self.world.step}; "
+                             "it stops and stays an obstacle")
+            elif isinstance(action, Rejoined):
+                self._mode_counts[action.robot_id] = action.step  # its next mode answers this step
+                logger.info(f"robot {action.robot_id} rejoined at step {action.step}")
+            elif isinstance(action, StartRealtime):
+                self._tick_timer = self.create_timer(self.dt_s, self._on_realtime_tick, clock=self._steady)
+            elif isinstance(action, EndRun):
+                self._end_run()
+            elif isinstance(action, WriteOutputs):
+                self.write_outputs()
+            elif isinstance(action, Log):
+                self._log_line(action)
+            elif isinstance(action, Drop):
+                self.rejections.drop(action.what, action.reason)
 
-    def _publish_step(self) -> None:
+    def _log_line(self, line: Log) -> None:
+        # One call site per severity: rclpy's logger refuses a call site whose severity changes.
+        if line.level == "error":
+            self.get_logger().error(line.message)
+        elif line.level == "warning":
+            self.get_logger().warning(line.message)
+        elif line.level == "info":
+            self.get_logger().info(line.message)
+        else:
+            self.get_logger().debug(line.message)
+
+    def _publish_step(self, inputs: PublishInputs) -> None:
         """Publish step k's clock, sensor readings, link table and announcement, all stamped t_k."""
-        k = self.world.step
+        k = inputs.step
         self._step_wall_s.append(time.perf_counter())
         self._step_cpu_s.append(cpu_s())
-        stamp_s = codecs.sim_time_s(k, self.dt_s)
-        gps, detections, links = self.world.sense()
-        self._clock_pub.publish(codecs.encode_clock(stamp_s))
+        self._clock_pub.publish(codecs.encode_clock(codecs.sim_time_s(k, self.dt_s)))
         self._step_inputs = {}
         for i in self.ids:
             # Each robot's radio is told whom it hears, and nothing of the others' links.
-            reception = codecs.encode_reception(Reception.of(links, i))
-            if i in gps:
-                self._step_inputs[i] = (codecs.encode_gps_fix(gps[i]), codecs.encode_detections(detections[i]),
-                                        reception)
+            reception = codecs.encode_reception(Reception.of(inputs.links, i))
+            if i in inputs.gps:
+                self._step_inputs[i] = (codecs.encode_gps_fix(inputs.gps[i]),
+                                        codecs.encode_detections(inputs.detections[i]), reception)
                 self._gps_pub[i].publish(self._step_inputs[i][0])
                 self._detections_pub[i].publish(self._step_inputs[i][1])
             self._reception_pub[i].publish(reception)
-        self._links_msg = codecs.encode_link_table(links)
+        self._links_msg = codecs.encode_link_table(inputs.links)
         self._links_pub.publish(self._links_msg)
         self._step_pub.publish(codecs.encode_step(k, self.dt_s))
-        self._commands = {}
-        self._deadline_s = time.monotonic() + self.command_timeout_s
 
-    def _on_command(self, robot_id: int, msg: TwistStamped) -> None:
-        command = codecs.decode_command(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
-        if self._rejected(command, f"cmd_vel of robot {robot_id}"):
-            return
-        if self._state != RUNNING or robot_id not in self.world.live_ids:
-            return
-        if command.step > self.world.step or (not self.realtime and command.step != self.world.step):
-            self.rejections.drop(f"cmd_vel of robot {robot_id}",
-                                 f"a command for step {command.step} during step {self.world.step}")
-            return
-        if not self.realtime and robot_id in self._rejoining:
-            # Not a bad message: the restarted robot ran the step it was re-sent, and is taken
-            # back at the next one. Counted apart from the rejections, logged at debug level.
-            self.rejoin_commands_ignored[robot_id] += 1
-            self.get_logger().debug(f"robot {robot_id} is rejoining: its command of step {command.step} "
-                                    "is not applied; it is taken back at the next step")
-            return
-        self._log_output(robot_id, "cmd_vel", msg, command.step)  # only what the world may apply
-        if self.realtime:
-            self._latest[robot_id] = (command, time.monotonic())
-            return
-        self._commands[robot_id] = command
-        self._admitted.pop(robot_id, None)
-        if self._all_commands_in():
-            self._advance()
+    def _resend_inputs(self, robot_id: int) -> None:
+        gps, detections, reception = self._step_inputs.get(robot_id, (None, None, None))
+        for pub, msg in ((self._gps_pub[robot_id], gps), (self._detections_pub[robot_id], detections),
+                         (self._reception_pub[robot_id], reception), (self._links_pub, self._links_msg)):
+            if msg is not None:
+                pub.publish(msg)
 
-    def _advance(self) -> None:
-        """Integrate with the held commands, publish the truth and go on (or end the run)."""
-        live = self.world.live_ids
-        commands = {i: self._commands[i] for i in self.ids if i in live and i in self._commands}
-        self.world.apply(commands)
-        self._record(commands)
+    def _after_step(self, commands: Mapping[int, Command]) -> None:
+        """Log, publish and keep the step just applied; then the lockstep goes on (or the run stops)."""
+        self.trajectory.step_done(commands)
         self._publish_watch()
         self._keep_on_disk()
         if self.world.step % LOG_EVERY_STEPS == 0:  # a heartbeat in world.log, for whoever reads it later
@@ -349,74 +315,10 @@ class WorldNode(Node):
                                    f"{float(self.world.last_clearance.min_clearance_m):.2f} m")
         if self.write_error:
             self._stop_on_write_error()
-        elif self.world.done:
-            self._end_run()
         else:
-            self._admit_rejoining()
-            self._publish_step()
-
-    def _on_tick(self) -> None:
-        now = time.monotonic()
-        if self._state == WAITING:
-            missing = self._unmatched()
-            if not missing:
-                self._start()
-            elif now - self._started_s > self.start_timeout_s:
-                self.get_logger().error(f"the run did not start within {self.start_timeout_s:.0f} s: "
-                                        + "; ".join(missing))
-                self.exit_code = EXIT_START_TIMEOUT
-                self.finished = True
-                self._state = DONE
-        elif self._state == RUNNING and not self.realtime:
-            if self._all_commands_in():
-                self._advance()  # nobody left to wait for
-            elif now > self._deadline_s:
-                for i in sorted(self._expected() - self._commands.keys()):
-                    self._declare_failed(i, f"sent no command for step {self.world.step} within "
-                                            f"{self.command_timeout_s:.1f} s")
-                self._advance()
-        elif self._state == FINISHING:
-            last = self.world.step - 1
-            heard = all(self._outputs_heard(i, last) for i in self.world.live_ids)
-            if heard or now > self._deadline_s:
-                self.write_outputs()
-                self._state = DONE
-                self.finished = True
-
-    def _on_realtime_tick(self) -> None:
-        if self._state != RUNNING:
-            return
-        now = time.monotonic()
-        for i in sorted(self.world.live_ids):
-            last_s = self._latest[i][1] if i in self._latest else self._live_since_s.get(i, self._run_started_s)
-            if now - last_s > self.command_timeout_s:
-                self._declare_failed(i, f"sent no command for {self.command_timeout_s:.1f} s")
-        self._commands = {i: c for i, (c, _) in self._latest.items() if i in self.world.live_ids}
-        self._advance()
-
-    def _declare_failed(self, robot_id: int, why: str) -> None:
-        self.world.fail(robot_id)  # also marks it failed in the metrics
-        self._latest.pop(robot_id, None)
-        self._admitted.pop(robot_id, None)
-        self.get_logger().error(f"robot {robot_id} {why}: declared failed at step {self.world.step}; "
-                                "it stops and stays an obstacle")
+            self._execute(self.lockstep.next_step())
 
     # -- what the world publishes after a step ------------------------------------------------------
-
-    def _record(self, commands: dict[int, Command]) -> None:
-        truth = self.world.truth()
-        self._times.append(self.world.t_s)
-        self._positions.append(truth.robot_positions_m.copy())
-        self._headings.append(truth.robot_headings_rad.copy())
-        self._target.append(truth.target_m.copy())
-        self._obstacles.append(truth.obstacle_positions_m.copy())
-        applied = np.zeros((len(self.ids), 3))
-        for n, i in enumerate(self.ids):
-            if i in commands:
-                c = commands[i]
-                applied[n] = (c.linear_mps[0], c.linear_mps[1], c.angular_radps)
-        self._applied.append(applied)
-        self._clearance.append(float(self.world.last_clearance.min_clearance_m))
 
     def _publish_watch(self) -> None:
         modes = self.mode_counts()
@@ -466,12 +368,10 @@ class WorldNode(Node):
         self.get_logger().error(why)
         print(format_stopped(why), flush=True)
         self._shutdown_pub.publish(codecs.encode_step(self.world.step, self.dt_s))
-        self.exit_code = 1
         self._written = True  # a final write would fail too, or leave a half file: keep the checkpoint
         if self.recorder is not None:
             self.recorder.close()
-        self._state = DONE
-        self.finished = True
+        self._execute(self.lockstep.stop(exit_code=1))
 
     def mode_counts(self) -> Counter:
         """Return the robots per mode, as last reported (``failed`` for robots the world failed)."""
@@ -486,8 +386,6 @@ class WorldNode(Node):
         self._shutdown_pub.publish(codecs.encode_step(self.world.step, self.dt_s))
         self.get_logger().info(f"run ended at t = {self.world.t_s:.2f} s ({self.world.step} steps): "
                                f"{summary['collisions']} collisions, min clearance {summary['min_clearance_m']}")
-        self._state = FINISHING
-        self._deadline_s = time.monotonic() + FINISH_LINGER_S
 
     # -- the robots' watch topics -------------------------------------------------------------------
 
@@ -502,14 +400,14 @@ class WorldNode(Node):
         estimate = codecs.decode_estimate(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
         if not self._rejected(estimate, f"estimate of robot {robot_id}"):
             self._log_output(robot_id, "estimate", msg, estimate.step)
-            self._estimates[(estimate.step, robot_id)] = estimate.position_m
+            self.trajectory.output("estimates_m", estimate.step, robot_id, estimate.position_m)
             self._last_estimate_step[robot_id] = max(estimate.step, self._last_estimate_step.get(robot_id, -1))
 
     def _on_target_estimate(self, robot_id: int, msg: PoseWithCovarianceStamped) -> None:
         target = codecs.decode_target_estimate(msg, robot_id, self.dt_s)
         if not self._rejected(target, f"target estimate of robot {robot_id}"):
             self._log_output(robot_id, "target_estimate", msg, target.step)
-            self._target_estimates[(target.step, robot_id)] = target.position_m
+            self.trajectory.output("target_estimates_m", target.step, robot_id, target.position_m)
 
     def _on_goal(self, robot_id: int, msg: PointStamped) -> None:
         goal = codecs.decode_goal(msg, robot_id, self.dt_s)
@@ -517,7 +415,7 @@ class WorldNode(Node):
             assert isinstance(goal, GoalPoint)
             self._log_output(robot_id, "goal", msg, goal.step)
             self._goals[robot_id] = goal.position_m
-            self._goal_log[(goal.step, robot_id)] = goal.position_m
+            self.trajectory.output("goals_m", goal.step, robot_id, goal.position_m)
 
     def _on_cell(self, robot_id: int, msg: PolygonStamped) -> None:
         cell = codecs.decode_cell(msg, robot_id, self.dt_s)
@@ -569,27 +467,7 @@ class WorldNode(Node):
 
     def trajectories(self) -> dict[str, np.ndarray]:
         """Return the run so far: the truth per step (T+1), the applied commands and estimates (T)."""
-        n, steps = len(self.ids), len(self._applied)
-
-        def per_step(log: dict[tuple[int, int], np.ndarray]) -> np.ndarray:
-            out = np.full((steps, n, 2), np.nan)
-            for (k, i), xy in log.items():
-                if 0 <= k < steps:
-                    out[k, self.ids.index(i)] = xy
-            return out
-
-        return {
-            "times_s": np.asarray(self._times),
-            "positions_m": np.asarray(self._positions).reshape(-1, n, 2),
-            "headings_rad": np.asarray(self._headings).reshape(-1, n),
-            "target_m": np.asarray(self._target).reshape(-1, 2),
-            "obstacles_m": np.asarray(self._obstacles).reshape(len(self._obstacles), -1, 2),
-            "commands": np.asarray(self._applied).reshape(steps, n, 3),
-            "min_clearance_m": np.asarray(self._clearance),
-            "estimates_m": per_step(self._estimates),
-            "target_estimates_m": per_step(self._target_estimates),
-            "goals_m": per_step(self._goal_log),
-        }
+        return self.trajectory.arrays()
 
     def write_outputs(self, interrupted: bool = False) -> Path:
         """Write ``metrics.json`` (+ ``metrics.md``) and ``trajectories.npz`` once; return the folder."""
@@ -606,9 +484,9 @@ class WorldNode(Node):
                 self.get_logger().error(f"could not write the run's final files: {self.write_error}; "
                                         f"metrics.json holds step {self.checkpoints.last_step} (the last checkpoint)")
                 print(format_stopped(self.write_error), flush=True)
-                self.exit_code = 1
+                self.lockstep.exit_code = 1
             if self.world.step:
-                run_s = max(time.monotonic() - self._run_started_s, 1e-9)
+                run_s = max(time.monotonic() - self.lockstep.run_started_s, 1e-9)
                 steps = self.world.step
                 self.get_logger().info(
                     f"keeping the run on disk: {self.checkpoints.count} checkpoints (every "
