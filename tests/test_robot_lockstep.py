@@ -23,11 +23,11 @@ from encircle_agent.robot_lockstep import (
     SendPacket,
     hold,
 )
+from encircle_lab.harness import run_harness
 from encircle_msgs_py.records import TARGET_ID, Reception
 from encircle_msgs_py.robot_config import robot_config
 from encircle_msgs_py.scenario import load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
-from encircle_world.harness import run_harness
 from encircle_world.world import World
 
 from encircle_msgs_py import codecs

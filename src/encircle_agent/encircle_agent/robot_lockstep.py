@@ -32,10 +32,10 @@ from encircle_msgs_py.records import (
     Reception,
 )
 from encircle_msgs_py.robot_config import RobotConfig
+from encircle_msgs_py.step_profile import StepProfile
 
 from .agent import Agent
 from .radio_layer import RadioLayer
-from .step_profile import StepProfile
 
 ROUND_TIMEOUT_S = 2.0
 WORLD_TIMEOUT_S = 30.0

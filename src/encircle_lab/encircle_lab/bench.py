@@ -43,18 +43,18 @@ from pathlib import Path
 
 import numpy as np
 from encircle_agent.agent import STAGES, Agent
-from encircle_agent.step_profile import PROFILE_ENV, peak_memory_mb
 from encircle_msgs_py.cdr import pack_multiarray
 from encircle_msgs_py.codecs import CONSENSUS_LABELS, CONSENSUS_ROW, FLOOD_LABELS, FLOOD_ROW
 from encircle_msgs_py.records import AgentReport, Command
 from encircle_msgs_py.robot_config import CONFIG_FOLDER, write_robot_configs
 from encircle_msgs_py.scenario import Scenario, load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
+from encircle_msgs_py.step_profile import PROFILE_ENV, peak_memory_mb
+from encircle_world.run_files import write_scenario
+from encircle_world.world import World
 
 from .harness import HarnessObserver, run_harness
 from .launcher import Child, robot_command, ros_environment, stop, world_command
-from .run_folder import write_scenario
-from .world import World
 
 SCENARIO = "crowded"
 LAYOUTS = ("harness", "ros_one", "ros_procs")
@@ -307,7 +307,7 @@ def run_floor(robots: int, layout: str, doubles: int, folder: Path, rounds: int 
     env.setdefault("ROS_LOG_DIR", str(run_dir / "ros"))
     children = []
     for k, g in enumerate(groups):
-        command = [sys.executable, "-m", "encircle_world.round_floor_node", "--team", str(robots),
+        command = [sys.executable, "-m", "encircle_lab.round_floor_node", "--team", str(robots),
                    "--ids", ",".join(map(str, g)), "--rounds", str(rounds), "--doubles", str(doubles),
                    "--out", str(run_dir / f"floor_{k}.json"), *(["--raw"] if raw else [])]
         children.append(_spawn(f"floor_{k}", command, env, run_dir))
@@ -365,7 +365,7 @@ def machine() -> dict:
     except OSError:
         pass
     try:
-        from encircle_agent.robot_node import make_executor
+        from encircle_msgs_py.node_runtime import make_executor
 
         executor = type(make_executor()).__name__
     except Exception:  # noqa: BLE001 — no rclpy: the harness still runs
