@@ -1,17 +1,41 @@
 """One robot's side of the lockstep protocol, as a pure state machine (no ROS).
 
-``RobotLockstep`` is what the robot node runs (docs/architecture.md, "One time step k"): it
-holds the world's inputs by step until gps(k), detections(k) and reception(k) are all in,
-begins step k on the agent core, sends each consensus round's own packet, hands the agent a
-round's deliveries once its radio layer (``radio_layer.py``) has them from every sender it
-hears, re-sends a round that stays incomplete, gives up on silent senders, starts over when
-the world declared the robot failed, and finishes on the world's shutdown or on a silent
-world. It is driven by events (an input, a packet, a shutdown, a timer tick) and answers each
-with the actions the node carries out (send this packet, publish this step's outputs,
-announce ready, log, drop a message with a reason, exit).
+``RobotLockstep`` is what the robot node runs (docs/architecture.md, "One time step k"). It is
+driven by events (an input of step k arrived: gps, detections or reception; a packet arrived;
+the shutdown order arrived; the timer ticked, so deadlines may have passed) and answers each
+with the actions the node carries out (send this packet, step k began, publish step k's
+outputs, announce ready, log, drop a message with a reason, exit). The node converts messages
+with ``encircle_msgs_py.codecs`` and hands in records; deadlines use ``now()`` (the node:
+``time.monotonic``), so nothing here touches a message, DDS or the wall clock.
 
-Deadlines use ``now()`` (the node: ``time.monotonic``); the node converts messages with
-``encircle_msgs_py.codecs`` and hands in records, so nothing here touches a message or DDS.
+1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the first step begins),
+   stamped with the process's start time (its incarnation), once the consensus topic is
+   matched with every robot (publishers and subscriptions; once a run is in progress, with
+   the robot nodes DDS discovery shows) and the world's topics are matched. A process whose
+   first reception shows a run in progress (a restarted robot) keeps announcing: the world
+   takes it back from its next step. Its EKF starts from the prior (its configured pose, P0), so it
+   stands still for ``rejoin_hold_steps`` steps (default 10) while GPS pulls the estimate to
+   where it is, and its first consensus has no warm-up rounds. A live process whose reception
+   says it is not live (the world declared it failed: it stalled past the command timeout)
+   drops its step and its state and does the same.
+2. Step k: once gps(k), detections(k) and its reception(k) (whom it hears this step, never
+   anyone else's links) are held, ``begin_step``; per round r, send the own packet first,
+   then hand the agent the round's deliveries once the radio layer has them from every sender
+   it hears that is still on the air (``RadioLayer``). Packets travel serialised (a raw
+   subscription, ``publish(bytes)``) and are checked a whole round at a time
+   (``codecs.decode_packets``); early packets of later rounds or of step k+1 are
+   buffered, packets of past steps dropped. Only a packet that decodes completes a round
+   (a rejected one is dropped and the round waits on for the real one); every drop is
+   counted and warned about once per topic per 5 s (``RejectionLog``). A round still incomplete after ``round_timeout_s``
+   re-sends the own packet once; after a second timeout it absorbs what it has and stops
+   waiting for the missing senders for the rest of the step (as it does at once for a sender
+   already heard at a later step). A heard sender's re-send of an earlier round shows it is
+   alive but held up by its own senders, and restarts the timeout. Then ``finish_step`` and publish
+   ``cmd_vel`` (stamped t_k), estimate, target_estimate, goal, cell and mode, and every
+   ``cell_stage_steps`` steps (default 10, 0: never) the cell's construction stages (Fig. 6).
+3. End: exit on the world's ``/robots/shutdown``, or after ``world_timeout_s`` without any
+   world input while idle (twice that before the first input), with exit status 1 and the
+   error "no input from the world for N s (the world process is gone or stuck); exiting".
 """
 
 from __future__ import annotations

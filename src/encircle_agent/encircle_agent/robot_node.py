@@ -3,38 +3,9 @@
 A thin adapter (docs/architecture.md, "One time step k"): it buffers the world's inputs by step,
 drives ``Agent``'s consensus rounds from ``/radio/consensus`` through its radio layer
 (``radio_layer.py``, docs/radio.md) and publishes the command and the watch topics. The protocol
-below is ``RobotLockstep`` (``robot_lockstep.py``, no ROS): the node decodes each message, hands
-the record to it from subscription callbacks and a 100 ms timer on the steady clock, and carries
-out the actions it returns; no callback ever blocks.
-
-1. Start-up: announce ready on ``/robots/ready`` (every 0.5 s until the first step begins),
-   stamped with the process's start time (its incarnation), once the consensus topic is
-   matched with every robot (publishers and subscriptions; once a run is in progress, with
-   the robot nodes DDS discovery shows) and the world's topics are matched. A process whose
-   first reception shows a run in progress (a restarted robot) keeps announcing: the world
-   takes it back from its next step. Its EKF starts from the prior (its configured pose, P0), so it
-   stands still for ``rejoin_hold_steps`` steps (default 10) while GPS pulls the estimate to
-   where it is, and its first consensus has no warm-up rounds. A live process whose reception
-   says it is not live (the world declared it failed: it stalled past the command timeout)
-   drops its step and its state and does the same.
-2. Step k: once gps(k), detections(k) and its reception(k) (whom it hears this step, never
-   anyone else's links) are held, ``begin_step``; per round r, send the own packet first,
-   then hand the agent the round's deliveries once the radio layer has them from every sender
-   it hears that is still on the air (``RadioLayer``). Packets travel serialised (a raw
-   subscription, ``publish(bytes)``) and are checked a whole round at a time
-   (``codecs.decode_packets``); early packets of later rounds or of step k+1 are
-   buffered, packets of past steps dropped. Only a packet that decodes completes a round
-   (a rejected one is dropped and the round waits on for the real one); every drop is
-   counted and warned about once per topic per 5 s (``RejectionLog``). A round still incomplete after ``round_timeout_s``
-   re-sends the own packet once; after a second timeout it absorbs what it has and stops
-   waiting for the missing senders for the rest of the step (as it does at once for a sender
-   already heard at a later step). A heard sender's re-send of an earlier round shows it is
-   alive but held up by its own senders, and restarts the timeout. Then ``finish_step`` and publish
-   ``cmd_vel`` (stamped t_k), estimate, target_estimate, goal, cell and mode, and every
-   ``cell_stage_steps`` steps (default 10, 0: never) the cell's construction stages (Fig. 6).
-3. End: exit on the world's ``/robots/shutdown``, or after ``world_timeout_s`` without any
-   world input while idle (twice that before the first input), with exit status 1 and the
-   error "no input from the world for N s (the world process is gone or stuck); exiting".
+(start-up, step k, re-sends, rejoin, end) is ``RobotLockstep`` (``robot_lockstep.py``, no ROS):
+the node decodes each message, hands the record to it from subscription callbacks and a 100 ms
+timer on the steady clock, and carries out the actions it returns; no callback ever blocks.
 
 A robot knows only its own configuration (``encircle_msgs_py.robot_config``). Run one robot:
 ``python -m encircle_agent.robot_node --ros-args -p config:=<run>/robot_configs/robot_1.yaml``
@@ -53,7 +24,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -73,9 +43,6 @@ from encircle_msgs_py.robot_config import (
     RobotConfig,
     RobotConfigError,
     ScenarioError,
-    config_path,
-    configs_from_scenario,
-    load_robot_config,
 )
 from encircle_msgs_py.step_profile import StepProfile, profile_dir
 from encircle_msgs_py.transforms import tf_message_type, transform_from_estimate
@@ -91,6 +58,7 @@ from visualization_msgs.msg import MarkerArray
 
 from encircle_msgs_py import codecs, qos, topics
 
+from .hosted_robots import read_configs
 from .radio_layer import RadioLayer
 from .robot_lockstep import (
     MAX_PENDING_STEPS,
@@ -327,51 +295,6 @@ class ConsensusInbox:
         for node in self.nodes:
             if node.robot_id != sender:
                 node._on_packet(msg)
-
-
-def _config_folder_ids(folder: Path) -> tuple[int, ...]:
-    """Return the robot ids of a folder of config files (``robot_<id>.yaml``), ascending."""
-    ids = []
-    for path in folder.glob("robot_*.yaml"):
-        tail = path.stem[len("robot_"):]
-        if tail.isdigit():
-            ids.append(int(tail))
-    if not ids:
-        raise RobotConfigError([f"{folder}: no robot_<id>.yaml config file in this folder"])
-    return tuple(sorted(ids))
-
-
-def read_configs(config: str, robot_id: int, scenario: str, seed: int, all_robots: bool = False,
-                 some: str = "") -> list[RobotConfig]:
-    """Return the configs of the robots to host, from the node parameters and options.
-
-    ``config``: a config file (one robot), or a folder of them (with ``--all``, ``--ids`` or
-    ``robot_id``). Without it, ``scenario`` (+ ``seed`` ≥ 0) and ``robot_id`` / ``--ids`` /
-    ``--all``: the configs are cut from the scenario, which is dropped at once.
-    """
-    ids: tuple[int, ...] | None = None
-    if some:
-        try:
-            ids = tuple(int(i) for i in some.split(",") if i.strip())
-        except ValueError:
-            raise ValueError(f"--ids {some!r}: not a comma-separated list of robot ids") from None
-    elif not all_robots and robot_id >= 1:
-        ids = (robot_id,)
-    if config:
-        path = Path(config)
-        if not path.is_dir():
-            if all_robots or some:
-                raise ValueError(f"config {config!r} is one robot's file; --all and --ids need a folder of them")
-            loaded = load_robot_config(path)
-            if robot_id >= 1 and robot_id != loaded.robot_id:
-                raise ValueError(f"robot_id {robot_id} does not match config {config!r} (robot {loaded.robot_id})")
-            return [loaded]
-        ids = _config_folder_ids(path) if ids is None else ids
-        return [load_robot_config(config_path(path, i)) for i in ids]
-    if ids is None and not all_robots:
-        raise ValueError("set the config parameter (--ros-args -p config:=<file>), or robot_id with scenario "
-                         "(-p robot_id:=<id> -p scenario:=<path|name>), or pass --all")
-    return list(configs_from_scenario(scenario, seed=None if seed < 0 else seed, robot_ids=ids).values())
 
 
 def _make_nodes(all_robots: bool, some: str = "", team: str = "/") -> list[RobotNode]:

@@ -1,19 +1,33 @@
 """The world's side of the lockstep protocol, as a pure state machine (no ROS).
 
-``WorldLockstep`` is what the world node runs (docs/architecture.md, "One time step k"): it
-waits until every robot announced ready and the topics are matched, hands out step k's
-inputs, collects every live robot's command of step k, declares a robot silent past
-``command_timeout_s`` failed, takes a robot that asks to rejoin back from the next step (and
-re-sends it the step's inputs while it keeps announcing), applies the step on the ``World``
-core, and ends the run. With ``realtime`` it steps every dt instead, and a late robot keeps
-its last command.
+``WorldLockstep`` is what the world node runs (docs/architecture.md, "One time step k"). It is
+driven by events (a ready announcement, a decoded command, the timer's tick, so deadlines may
+have passed) and answers each with the actions the node carries out (publish step k's inputs,
+re-send them to robot j, record a command, the step was applied, robot j declared failed or
+taken back, the run ended, write the run folder). After ``StepApplied`` the node publishes the
+step's results and puts them on disk, then calls ``next_step`` (or ``stop`` when the disk
+failed). Deadlines use ``now()`` (the node: ``time.monotonic``).
 
-It is driven by events (a ready announcement, a command, a timer tick) and answers each with
-the actions the node carries out (publish step k's inputs, re-send them to robot j, record
-a command, the step was applied, robot j declared failed or taken back, the run ended, write
-the run folder). After ``StepApplied`` the node publishes the step's results and puts them on
-disk, then calls ``next_step`` (or ``stop`` when the disk failed). Deadlines use ``now()``
-(the node: ``time.monotonic``).
+1. Start-up: wait (``start_timeout_s``) until every robot announced ready on
+   ``/robots/ready`` and the world's own per-robot topics are matched.
+2. Step k: hand out ``/clock`` = t_k, each live robot's gps and detections, each robot's
+   reception (whom it hears; ``live`` false for a failed one), the link table (for watchers
+   and the recording: robots do not read it) and ``/world/step``, all stamped t_k; collect every live robot's ``cmd_vel`` stamped t_k. A
+   robot silent for ``command_timeout_s`` (from the publication of step k) is declared failed:
+   it stops and stays a body. Then ``World.apply``, publish ``/world/truth``,
+   ``/world/markers`` and ``/world/metrics`` (stamped t_{k+1}) and go on with step k+1.
+   With ``realtime`` the world ticks every dt on the wall clock instead, and a late robot
+   keeps its last command.
+   Rejoin: every robot process stamps its ready announcements with its own start time (its
+   incarnation). A ready from a failed robot, or from a live one with a new incarnation (a
+   process restarted before the timeout), asks to rejoin: the world stops waiting for that
+   robot's command of the current step, makes it live again from the next step (it is given
+   that step's readings and links like everyone), and re-sends it the step's inputs while it
+   keeps announcing (its first inputs may have gone out before its subscriptions matched).
+3. End: publish the summary (``/world/summary``, latched) and the shutdown order
+   (``/robots/shutdown``, latched), then write ``metrics.json`` and ``trajectories.npz`` to
+   the run folder ``out``. Interrupted (Ctrl-C, SIGTERM), it writes them too, with
+   ``"interrupted": true``.
 """
 
 from __future__ import annotations

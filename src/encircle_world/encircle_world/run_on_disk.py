@@ -1,0 +1,104 @@
+"""The world's run folder during a run: the recording flushed every step, checkpoints, the final files.
+
+At the end of every step the recording (``recording.Recorder``) is flushed; every
+``checkpoint_steps`` steps (``checkpoint.py``) ``metrics.json`` (``"interrupted"``,
+``"last_completed_step"``) and ``trajectories.npz`` are replaced atomically, so a world killed
+mid-run leaves the run up to its last checkpoint and a recording up to its last step. A write
+that fails (a full disk) sets ``write_error``: the world node then ends the run at once.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Protocol
+
+from .checkpoint import CheckpointSchedule
+from .run_files import write_metrics, write_trajectories
+from .trajectory_log import TrajectoryLog
+from .world import World
+
+
+class Recording(Protocol):
+    """What ``RunOnDisk`` needs of the recording (``recording.Recorder``)."""
+
+    path: Path
+    error: OSError | None
+
+    def flush(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class RunOnDisk:
+    """Keep ``run_dir`` up to date with ``world`` and its ``trajectory`` (module docstring)."""
+
+    def __init__(self, run_dir: Path, world: World, trajectory: TrajectoryLog, checkpoints: CheckpointSchedule,
+                 recorder: Recording | None = None) -> None:
+        self.run_dir = Path(run_dir)
+        self.world = world
+        self.trajectory = trajectory
+        self.checkpoints = checkpoints
+        self.recorder = recorder
+        self.write_error = ""  # why the run folder stopped taking writes (a full disk), if it did
+        self.flush_s = 0.0  # wall time spent putting the recording on disk at each step's end
+        self.written = False  # the final files are written (or must not be: the disk failed)
+
+    def after_step(self) -> None:
+        """Flush the recording (every step) and write a checkpoint when one is due."""
+        if self.recorder is not None:
+            flush_started_s = time.perf_counter()
+            self.recorder.flush()
+            self.flush_s += time.perf_counter() - flush_started_s
+            if self.recorder.error is not None:
+                self.write_error = f"{self.recorder.path}: {self.recorder.error.strerror or self.recorder.error}"
+                return
+        started_s = time.perf_counter()
+        if not self.world.done and self.checkpoints.due(self.world.step, started_s):
+            try:
+                self.write_checkpoint()
+            except OSError as err:
+                self.write_error = f"{self.run_dir}: {err.strerror or err} (writing a checkpoint)"
+                return
+            self.checkpoints.done(self.world.step, started_s, time.perf_counter())
+
+    def write_checkpoint(self) -> None:
+        """Write metrics.json (``"interrupted"``, ``"last_completed_step"``) and trajectories.npz of the run so far.
+
+        Each file replaces the last atomically: a crash leaves the previous checkpoint whole.
+        """
+        summary = self.world.metrics.summary()
+        summary.update({"interrupted": True, "last_completed_step": self.world.step})
+        write_metrics(self.run_dir, summary)
+        write_trajectories(self.run_dir, compressed=False, **self.trajectory.arrays())
+
+    def write_final(self, interrupted: bool = False) -> bool:
+        """Write ``metrics.json`` (+ ``metrics.md``) and ``trajectories.npz`` once; False if the disk refused them."""
+        if self.written:
+            return True
+        self.written = True
+        summary = self.world.metrics.summary()
+        if interrupted and not self.world.done:
+            summary.update({"interrupted": True, "last_completed_step": self.world.step})
+        try:
+            write_metrics(self.run_dir, summary)
+            write_trajectories(self.run_dir, **self.trajectory.arrays())
+        except OSError as err:  # a full disk: the last checkpoint stays in place, whole
+            self.write_error = f"{self.run_dir}: {err.strerror or err} (writing the final metrics)"
+            return False
+        return True
+
+    def cost_line(self, run_s: float) -> str:
+        """Return what keeping the run on disk cost, in all and per step of ``run_s`` wall seconds."""
+        steps, cost_s = max(self.world.step, 1), self.checkpoints.total_cost_s + self.flush_s
+        run_s = max(run_s, 1e-9)
+        return (f"keeping the run on disk: {self.checkpoints.count} checkpoints (every "
+                f"{self.checkpoints.every_steps} steps) {self.checkpoints.total_cost_s * 1e3:.1f} ms in all, "
+                f"recording flushes {self.flush_s * 1e3:.1f} ms in all; per step "
+                f"{cost_s / steps * 1e3:.3f} ms of {run_s / steps * 1e3:.1f} ms = "
+                f"{100 * cost_s / run_s:.2f} % of the run's wall time")
+
+    def close(self) -> None:
+        """Close the recording (complete and readable); safe to call twice."""
+        if self.recorder is not None:
+            self.recorder.close()
