@@ -5,18 +5,30 @@ At the end of every step the recording (``recording.Recorder``) is flushed; ever
 ``"last_completed_step"``) and ``trajectories.npz`` are replaced atomically, so a world killed
 mid-run leaves the run up to its last checkpoint and a recording up to its last step. A write
 that fails (a full disk) sets ``write_error``: the world node then ends the run at once.
+
+Memory stays bounded on a long run: at each checkpoint the steps older than one checkpoint
+interval leave the trajectory log for ``trajectories.parts/steps_<first step>.npz``; the whole
+``trajectories.npz`` (checkpoints and the end) is assembled from the parts and the steps in
+memory. Once the final ``trajectories.npz`` is written the parts are removed, so a finished run
+folder holds what it always held; a killed run's folder may keep them beside its last whole
+checkpoint, which readers use as before.
 """
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 from typing import Protocol
 
+import numpy as np
+
 from .checkpoint import CheckpointSchedule
-from .run_files import write_metrics, write_trajectories
+from .run_files import replace_atomically, write_metrics, write_trajectories
 from .trajectory_log import TrajectoryLog
 from .world import World
+
+PARTS_DIR = "trajectories.parts"
 
 
 class Recording(Protocol):
@@ -43,6 +55,7 @@ class RunOnDisk:
         self.write_error = ""  # why the run folder stopped taking writes (a full disk), if it did
         self.flush_s = 0.0  # wall time spent putting the recording on disk at each step's end
         self.written = False  # the final files are written (or must not be: the disk failed)
+        self._final: dict[str, np.ndarray] | None = None  # the whole trajectories, once the parts are gone
 
     def after_step(self) -> None:
         """Flush the recording (every step) and write a checkpoint when one is due."""
@@ -70,7 +83,33 @@ class RunOnDisk:
         summary = self.world.metrics.summary()
         summary.update({"interrupted": True, "last_completed_step": self.world.step})
         write_metrics(self.run_dir, summary)
-        write_trajectories(self.run_dir, compressed=False, **self.trajectory.arrays())
+        self._stream_out()
+        write_trajectories(self.run_dir, compressed=False, **self.trajectories())
+
+    def _stream_out(self) -> None:
+        """Write the steps older than one checkpoint interval to a part file and drop them from memory.
+
+        One interval stays in memory: a robot's outputs of a step may arrive after the world
+        moved on (a late robot in real time), and an output of a step streamed out is dropped.
+        """
+        before = self.world.step - self.checkpoints.every_steps
+        rows = self.trajectory.rows_before(before)
+        if rows is None:
+            return
+        path = self.run_dir / PARTS_DIR / f"steps_{self.trajectory.first_step:07d}.npz"
+        path.parent.mkdir(exist_ok=True)
+        replace_atomically(path, lambda f: np.savez(f, **rows))
+        self.trajectory.forget_before(before)
+
+    def trajectories(self) -> dict[str, np.ndarray]:
+        """Return the whole run so far: the parts on disk, then the steps in memory."""
+        if self._final is not None:
+            return self._final
+        parts = []
+        for path in sorted((self.run_dir / PARTS_DIR).glob("steps_*.npz")):
+            with np.load(path) as part:
+                parts.append({name: part[name] for name in part.files})
+        return self.trajectory.arrays(parts)
 
     def write_final(self, interrupted: bool = False) -> bool:
         """Write ``metrics.json`` (+ ``metrics.md``) and ``trajectories.npz`` once; False if the disk refused them."""
@@ -82,10 +121,14 @@ class RunOnDisk:
             summary.update({"interrupted": True, "last_completed_step": self.world.step})
         try:
             write_metrics(self.run_dir, summary)
-            write_trajectories(self.run_dir, **self.trajectory.arrays())
+            arrays = self.trajectories()
+            write_trajectories(self.run_dir, **arrays)
         except OSError as err:  # a full disk: the last checkpoint stays in place, whole
             self.write_error = f"{self.run_dir}: {err.strerror or err} (writing the final metrics)"
             return False
+        if (self.run_dir / PARTS_DIR).exists():  # trajectories.npz is whole: the parts are redundant
+            self._final = arrays
+            shutil.rmtree(self.run_dir / PARTS_DIR, ignore_errors=True)
         return True
 
     def cost_line(self, run_s: float) -> str:

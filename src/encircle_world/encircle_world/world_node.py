@@ -363,7 +363,7 @@ class WorldNode(Node):
 
     def trajectories(self) -> dict[str, np.ndarray]:
         """Return the run so far: the truth per step (T+1), the applied commands and estimates (T)."""
-        return self.trajectory.arrays()
+        return self.disk.trajectories()
 
     def write_outputs(self, interrupted: bool = False) -> Path:
         """Write ``metrics.json`` (+ ``metrics.md``) and ``trajectories.npz`` once; return the folder."""
