@@ -102,10 +102,11 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--out", type=Path, help="run folder (default: runs/soak-<time>-<scenario>-s<seed>)")
 
     experiment = sub.add_parser("experiment", help="run one of the paper's experiments over many seeds")
-    experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "safety", "all"))
+    experiment.add_argument("name", choices=("fig5", "table1", "table2", "table3", "fig7", "loss", "safety", "benchmark",
+                                                   "all"))
     experiment.add_argument("--seeds", type=int,
                             help="how many seeds (default: 20 for fig5/table1/safety, 10 for tables, "
-                                 "10 per level for loss)")
+                                 "10 per level for loss, 10 generated scenes for benchmark)")
     experiment.add_argument("--jobs", type=int, help="parallel processes (default: every core)")
     experiment.add_argument("--cluster", metavar="ADDRESS",
                             help="run the runs on the Dask cluster whose scheduler listens at ADDRESS "

@@ -8,7 +8,8 @@
 | ``table3`` | the same, mixed team (Table III) | harness, ``table3_mixed`` per seed |
 | ``fig7`` | linear and unicycle paths to a goal (Fig. 7, docs/original_implementation.md §10.7) | controller + dynamics, deterministic |
 | ``loss`` | how the metrics degrade with radio packet loss 0, 10, 30, 50 % (beyond the paper) | harness, ``default`` per seed and loss |
-| ``safety`` | collisions and minimum clearance, every shipped scenario × both noise conventions (``safety.py``) | harness, per scenario, convention and seed |
+| ``safety`` | collisions and minimum clearance, every shipped scenario × both noise conventions, and the benchmark's first scenes (``safety.py``) | harness, per scenario, convention and seed |
+| ``benchmark`` | the scoreboard of generated scenes per noise convention (``scene_benchmark.py``, docs/benchmark.md) | harness, per scene and convention |
 
 Seeds run in parallel on the machine's cores (``ProcessPoolExecutor``) or on a Dask cluster
 (``cluster=ADDRESS``), with a progress line (``study.py``); every run is a record under
@@ -17,8 +18,8 @@ the runs it already has (``fresh`` makes them again). Each experiment writes ``<
 against ours as mean ± std over seeds, and the noise convention used) and ``<name>.json``
 (configuration, per-seed raw numbers, the summary and the provenance: commit, command,
 machine, library versions, date, wall time). ``tiny`` shrinks every experiment to a
-few steps and two seeds, for the test suite. ``safety`` writes its own files (``safety.py``) and
-is not part of ``all``.
+few steps and two seeds, for the test suite. ``safety`` and ``benchmark`` write their own files
+(``safety.py``, ``scene_benchmark.py``) and are not part of ``all``.
 """
 
 from __future__ import annotations
@@ -61,7 +62,10 @@ SOURCES = {  # name: (modules its runs call, the module defining it, whether it 
     "table3": (_HARNESS, "encircle_world.experiments", True),
     "fig7": (("encircle_agent.control", "encircle_world.dynamics"), "encircle_world.experiments", False),
     "loss": (_HARNESS, "encircle_world.experiments", True),
-    "safety": (_HARNESS + ("encircle_world.collisions",), "encircle_world.safety", True),
+    "safety": (_HARNESS + ("encircle_world.collisions", "encircle_world.scene_benchmark"), "encircle_world.safety",
+               True),
+    "benchmark": (_HARNESS + ("encircle_world.collisions", "encircle_world.scene_generator"),
+                  "encircle_world.scene_benchmark", False),
 }
 """What each experiment's results depend on, for ``encircle results check`` (``results_docs.py``)."""
 LOSS_LEVELS = (0.0, 0.1, 0.3, 0.5)
@@ -643,8 +647,9 @@ def run_experiment(name: str, seeds: int | None = None, jobs: int | None = None,
     ``resume`` is False); ``cluster``: a Dask scheduler's address to run the runs on instead of
     ``jobs`` local processes; ``command``: the command line the provenance names.
     """
-    if name != "all" and name != "safety" and name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)}, safety or all")
+    if name not in ("all", "safety", "benchmark") and name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)}, safety, "
+                         "benchmark or all")
     if study is None:
         with Study(out, jobs, cluster, fresh=fresh or not resume, progress=progress,
                    connect_timeout_s=connect_timeout_s, command=command_line(None) if command is None else command
@@ -660,6 +665,10 @@ def run_experiment(name: str, seeds: int | None = None, jobs: int | None = None,
         from .safety import experiment_safety
 
         return experiment_safety(seeds, jobs, out, tiny, progress, detection_bound=detection_bound, study=study)
+    if name == "benchmark":
+        from .scene_benchmark import experiment_benchmark
+
+        return experiment_benchmark(seeds, tiny, study, Path(out), jobs)
     n_seeds = seeds if seeds is not None else (2 if tiny else DEFAULT_SEEDS[name])
     if n_seeds < 1:
         raise ValueError(f"seeds must be ≥ 1, got {n_seeds}")

@@ -17,6 +17,7 @@ from encircle_msgs_py.records import AgentReport, Command, ConsensusPacket, Link
 from encircle_msgs_py.robot_config import robot_config
 from encircle_msgs_py.scenario import Scenario
 
+from .metrics import add_loss_metrics
 from .world import World
 
 
@@ -159,7 +160,9 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
         observer.step_done(world, reports, commands)
         if progress is not None:
             progress(world, {i: r.mode for i, r in reports.items()})
-    return rec.result(scenario, world.metrics.summary(), radio.packets_sent)
+    # The robots' reported modes are the harness's to add: the world's own metrics see only the truth.
+    metrics = add_loss_metrics(world.metrics.summary(), rec.modes, ids, scenario.dt_s)
+    return rec.result(scenario, metrics, radio.packets_sent)
 
 
 class _Recorder:

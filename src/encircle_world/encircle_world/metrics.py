@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -212,3 +212,84 @@ class MetricsRecorder:
         """Write the summary to ``path`` (NaN/inf as null, sorted keys, indent 2)."""
         text = json.dumps(json_ready(self.summary()), sort_keys=True, indent=2, allow_nan=False)
         Path(path).write_text(text + "\n")
+
+
+# -- losing and finding the target, and the encircled share (the benchmark's per-robot figures) ---------------
+
+SEARCH_MODE = "search"
+INACTIVE_MODES = frozenset({"failed", "stopped"})
+REACQUIRE_GOAL_S = 15.0
+"""Issue 14's goal: a loss event counts as found again quickly if the robot reacquires within this."""
+
+
+def loss_metrics(modes: Sequence[Sequence[str]], robot_ids: Sequence[int], dt_s: float) -> dict[int, dict]:
+    """Return per robot its ``lost_share``, ``loss_events`` and ``reacquire_s`` from its own reported modes.
+
+    What the robot itself knows decides: it is lost while its planner is in ``search`` mode, i.e.
+    from the step its fused target covariance exceeds ``planner.lost_threshold_m2`` (no
+    detection of its own and none in the packets its radio delivered for a few steps) until it
+    falls below ``planner.found_threshold_m2`` (docs/metrics.md). Before its first non-search
+    step the robot has not acquired the target yet: that is not a loss. A loss event starts at
+    a step in ``search`` that follows a step in another live mode; its ``reacquire_s`` is the
+    time to the first later step not in ``search`` ((steps) · dt), null if the run ends first.
+    ``lost_share``: search steps over the robot's live steps from its first acquisition (null
+    if it never acquired). Steps ``failed`` or ``stopped`` count in neither.
+    ``modes[k][n]`` is robot ``robot_ids[n]``'s mode at step k (``HarnessResult.modes``).
+    """
+    out: dict[int, dict] = {}
+    for n, robot_id in enumerate(robot_ids):
+        column = [row[n] for row in modes]
+        acquired, live_steps, lost_steps = False, 0, 0
+        events: list[dict] = []
+        onset: int | None = None
+        previous = None
+        for k, mode in enumerate(column):
+            if mode in INACTIVE_MODES:
+                continue
+            lost = mode == SEARCH_MODE
+            if not acquired and not lost:
+                acquired = True
+            if acquired:
+                live_steps += 1
+                lost_steps += int(lost)
+                if lost and previous is not None and previous != SEARCH_MODE and onset is None:
+                    onset = k
+                elif not lost and onset is not None:
+                    events.append({"t_s": onset * dt_s, "reacquire_s": (k - onset) * dt_s})
+                    onset = None
+            previous = mode
+        if onset is not None:
+            events.append({"t_s": onset * dt_s, "reacquire_s": None})
+        out[int(robot_id)] = {
+            "lost_share": lost_steps / live_steps if live_steps else math.nan,
+            "loss_events": events,
+            "reacquire_s": [e["reacquire_s"] for e in events],
+        }
+    return out
+
+
+def add_loss_metrics(summary: dict, modes: Sequence[Sequence[str]], robot_ids: Sequence[int], dt_s: float) -> dict:
+    """Return ``summary`` (a metrics.json dict) with ``loss_metrics`` merged into its ``robots`` entries."""
+    per_robot = loss_metrics(modes, robot_ids, dt_s)
+    robots = {key: {**value, **per_robot.get(int(key), {})} for key, value in summary["robots"].items()}
+    return {**summary, "robots": robots}
+
+
+def encircled_share(positions_m: np.ndarray, target_m: np.ndarray, live: np.ndarray, radius_m: float,
+                    tolerance_m: float, threshold_rad: float) -> float:
+    """Return the share of steps, from the first encirclement on, with the team encircling the target.
+
+    A step is encircled when every live robot is within ±ε of the circle (eq. 17) and, with two
+    or more, every spacing error |err_angle| (eq. 23) is below ``metrics.encircle_spacing_threshold_rad``:
+    the definition of ``time_to_encircle_s``. Counted from the first such step to the last step;
+    NaN if never. ``positions_m`` (T, N, 2), ``target_m`` (T, 2), ``live`` (T, N) bools.
+    """
+    ok = np.zeros(len(positions_m), dtype=bool)
+    for k in range(len(positions_m)):
+        x = positions_m[k][live[k]]
+        if len(x) == 0:
+            continue
+        on, err = spacing_errors(x, target_m[k], radius_m, tolerance_m)
+        ok[k] = bool(on.all()) and (len(x) < 2 or float(np.max(np.abs(err))) < threshold_rad)
+    hits = np.flatnonzero(ok)
+    return float(ok[hits[0]:].mean()) if hits.size else math.nan

@@ -1,5 +1,9 @@
 """Safety evidence: every shipped scenario × seeds × both noise conventions, ``encircle experiment safety``.
 
+The benchmark's first generated scenes join it (one per seed by default, scenario name
+``generated``): their runs are the benchmark's own (``scene_benchmark.py``), read from or written
+to ``<out>/benchmark/runs``, so running both experiments costs those runs once.
+
 Each run is a harness run of one packaged scenario (``available_scenarios()``) with seed s and
 noise convention ``paper`` or ``reference``. Every step an observer reads the world's
 clearances of the truth at t_{k+1} (``collisions.py``) and keeps the team's minimum per class:
@@ -124,6 +128,11 @@ def _pooled(runs: list[dict], cls: str) -> dict:
     return out
 
 
+def _span(values: list[int]):
+    """Return the one value, or "low–high" when the runs differ (the generated scenes)."""
+    return values[0] if min(values) == max(values) else f"{min(values)}–{max(values)}"
+
+
 def summarise(runs: list[dict]) -> dict:
     """Return the totals and per-(scenario, convention) summaries of the runs."""
     groups: dict = {}
@@ -133,7 +142,8 @@ def summarise(runs: list[dict]) -> dict:
     for name, by_conv in groups.items():
         per[name] = {}
         for conv, mine in by_conv.items():
-            per[name][conv] = {"runs": len(mine), "robots": mine[0]["robots"], "steps": mine[0]["steps"],
+            per[name][conv] = {"runs": len(mine), "robots": _span([r["robots"] for r in mine]),
+                               "steps": _span([r["steps"] for r in mine]),
                                "collisions": int(sum(r["collisions"] for r in mine)),
                                "runs_with_collisions": int(sum(r["collisions"] > 0 for r in mine)),
                                "classes": {c: _pooled(mine, c) for c in CLASSES}}
@@ -253,13 +263,16 @@ def _write_runs_csv(path: Path, runs: list[dict]) -> None:
 
 def experiment_safety(seeds: int | None = None, jobs: int | None = None, out: Path = Path("results"),
                       tiny: bool = False, progress: bool = True, scenarios=None, resume: bool = True,
-                      detection_bound: bool = True, study: Study | None = None) -> Path:
+                      detection_bound: bool = True, study: Study | None = None, bench_scenes: int | None = None
+                      ) -> Path:
     """Run the safety experiment and write ``<out>/safety/``; return that folder.
 
     Runs recorded earlier under ``<out>/safety/runs`` with the same key (resolved scenario, seed,
     code version) are read back; ``resume=False`` makes every run again. ``detection_bound``:
     ``cell.detection_bound`` (on, the default; off: the paper's cell). ``study``: the pool and
     records to use (default: a local one of ``jobs`` processes, 2 at most by default).
+    ``bench_scenes``: how many of the benchmark's generated scenes join (default: as many as
+    seeds; 0: none); their runs are the benchmark's (``scene_benchmark.py``).
     """
     from .experiments import DPI
 
@@ -270,12 +283,22 @@ def experiment_safety(seeds: int | None = None, jobs: int | None = None, out: Pa
         from .provenance import command_line
 
         with Study(out, jobs, fresh=not resume, progress=progress, command=command_line(None)) as own:
-            return experiment_safety(n_seeds, jobs, out, tiny, progress, scenarios, resume, detection_bound, own)
+            return experiment_safety(n_seeds, jobs, out, tiny, progress, scenarios, resume, detection_bound, own,
+                                     bench_scenes)
     n_jobs = jobs if jobs is not None else min(2, os.cpu_count() or 1)
     names = list(scenarios) if scenarios is not None else available_scenarios()
     folder = Path(out) / NAME
     folder.mkdir(parents=True, exist_ok=True)
     runs = study.run(NAME, safety_runs(names, n_seeds, tiny, detection_bound), default_jobs=n_jobs)
+    n_scenes = n_seeds if bench_scenes is None else bench_scenes
+    if n_scenes > 0:
+        # The benchmark's scenes join the evidence as its own runs: the same task and records
+        # (<out>/benchmark/runs), so safety and benchmark together make each run once.
+        from .scene_benchmark import SCENARIO, benchmark_runs
+
+        runs += study.run("benchmark", benchmark_runs(n_scenes, tiny, detection_bound=detection_bound),
+                          default_jobs=n_jobs)
+        names = [*names, SCENARIO]
     runs.sort(key=lambda r: (names.index(r["scenario"]), CONVENTIONS.index(r["convention"]), r["seed"]))
     provenance = study.provenance(Path(out), jobs=n_jobs)
     workers = n_jobs if provenance["executor"]["kind"] == "local" else len(provenance["executor"]["workers"])
