@@ -29,14 +29,17 @@ def test_every_scenario_convention_and_seed_has_its_run_files(folder):
     names = available_scenarios()
     expected = {f"{n}-{c}-s{s:02d}" for n in names for c in CONVENTIONS for s in range(2)}
     assert {p.name.rsplit("-", 1)[0] for p in (folder / "runs").iterdir()} == expected
+    # the benchmark's first two generated scenes join, from the benchmark's own run records
+    assert len(list((folder.parent / "benchmark" / "runs").iterdir())) == 2 * len(CONVENTIONS)
     with (folder / "runs.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == len(expected)
-    assert {(r["scenario"], r["convention"]) for r in rows} == {(n, c) for n in names for c in CONVENTIONS}
+    assert len(rows) == len(expected) + 2 * len(CONVENTIONS)
+    assert {(r["scenario"], r["convention"]) for r in rows} == {(n, c) for n in [*names, "generated"]
+                                                                for c in CONVENTIONS}
     data = json.loads((folder / "safety.json").read_text())
     assert data["config"]["tiny"] is True and data["config"]["seeds"] == 2
     assert data["summary"]["collisions_total"] == sum(int(r["collisions"]) for r in rows)
-    assert set(data["summary"]["per_scenario"]) == set(names)
+    assert set(data["summary"]["per_scenario"]) == {*names, "generated"}
 
 
 def test_each_run_holds_ordered_clearance_statistics_that_agree_with_the_metrics(folder):

@@ -50,6 +50,8 @@ from .flooding import FloodingConsensus
 from .outlines import BoundaryMemory
 from .planner import Planner
 from .relative import project_detection, project_points, rotation
+from .search import SearchGuide
+from .spectrum import largest_eigenvalue
 from .tracking import MoverFit, ObstacleTracker
 
 STAGES: tuple[str, ...] = ("ekf", "consensus", "cell", "planning", "control")
@@ -140,6 +142,9 @@ class Agent:
             self.spec.comm_range_m,
             self.config.random_streams.planner.generator(),
         )
+        self._search = (SearchGuide(self.dt_s, mission.planner.neighbour_max_variance_m2, self._target_speed_mps,
+                                    self.spec.comm_range_m, self.spec.camera_range_m)
+                        if mission.planner.search_method == "predicted" else None)
         self.last_command: Command | None = None
         self._estimate_rng = self.config.random_streams.estimate_motion.generator()
         heading_drift = float(self._drift_full[2, 2]) if self.unicycle else 0.0
@@ -449,7 +454,8 @@ class Agent:
             linear, angular = np.zeros(2), 0.0
             reason = f"re-localising after a restart ({self.hold_steps} steps left)"
         else:
-            plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing, cell.retreat)
+            plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing, cell.retreat,
+                                     self._search_point(target_pos, target_cov, position, spacing))
             mode, goal = plan.mode, plan.goal_m
             t3 = self.clock()
             self.stage_s["planning"] = t3 - t2
@@ -480,6 +486,22 @@ class Agent:
         self.diagnostics = StepDiagnostics(cell, fused, tuple(sorted(self._measured)))
         self.stage_s["control"] = self.clock() - t3
         return command, report
+
+    def _search_point(self, target_pos: np.ndarray, target_cov: np.ndarray, position: np.ndarray,
+                      spacing: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
+        """Update the search guide with this step's fused target; return its search point (``search.py``).
+
+        The team anchor: the fused positions of the teammates heard lately (``spacing``) that
+        lie within radio range of x̂ and are known to half of it.
+        """
+        if self._search is None:
+            return None
+        self._search.observe(self.step, target_pos, target_cov, self._target_fit.velocities.get(TARGET_ID))
+        reach = self.spec.comm_range_m
+        mates = [p for p, c in spacing.values()
+                 if np.isfinite(p).all() and np.linalg.norm(p - position) <= reach
+                 and largest_eigenvalue(c) <= (0.5 * reach) ** 2]
+        return self._search.search_point(self.step, position, mates)
 
     def _obstacle_uncertainty(self) -> float | None:
         """Return the extended obstacles' margin besides δ + λ_CAM (``cell.obstacle_margin``).

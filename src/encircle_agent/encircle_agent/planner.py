@@ -153,6 +153,7 @@ class Planner:
         target_cov: np.ndarray,
         neighbours: Mapping[int, tuple[np.ndarray, np.ndarray]],
         retreat: Polygon | None = None,
+        search_point: np.ndarray | None = None,
     ) -> Plan:
         """Choose the mode and the goal inside ``cell``.
 
@@ -163,6 +164,9 @@ class Planner:
         ``neighbours`` maps other robots' ids to their consensus (position, covariance); the
         caller has already left out failed and stale robots, this method gates by eq. 17 and
         by ``neighbour_max_variance_m2``.
+
+        ``search_point`` (``search.py``): where to search while lost; the search centre is then the
+        cell's last point on the way there. None: the paper's far-corner search.
         """
         x = np.asarray(position_m, dtype=float).reshape(2)
         target = np.asarray(target_position, dtype=float).reshape(2)
@@ -172,7 +176,11 @@ class Planner:
         self.mode = mode
         alpha_new: float | None = None
         ids: tuple[int, ...] = ()
-        if mode == "search":
+        if mode == "search" and search_point is not None:
+            centre = _toward(cell, x, np.asarray(search_point, dtype=float).reshape(2))
+            log_weight = _gaussian(centre, self.spec.search_sigma_m)
+            reference = centre
+        elif mode == "search":
             centre = self._search_point(x, cell)
             log_weight = _gaussian(centre, self.spec.search_sigma_m)
             reference = centre
@@ -251,6 +259,12 @@ def _gaussian(centre: np.ndarray, sigma_m: float):
         return -scale * np.sum((q - centre) ** 2, axis=1)
 
     return log_weight
+
+
+def _toward(cell: Polygon, x: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Return the cell's last point on the segment from x̂ to ``point`` (``point`` itself if the cell holds the way)."""
+    gap = float(np.linalg.norm(point - x))
+    return ray_exit(cell, x, (point - x) / gap, gap) if gap > 1e-9 else x.copy()
 
 
 def _extent(cell: Polygon, x: np.ndarray) -> float:

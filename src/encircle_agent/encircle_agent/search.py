@@ -1,0 +1,101 @@
+"""Where a robot that has lost the target looks for it: the last fused estimate, moved on, near the team.
+
+The paper's search (planner.py, §IV-E1) heads for a random far corner of the cell, which takes a
+robot away from where the target went and, in a few searches, out of radio range of its team.
+This guide (beyond the paper, ``planner.search_method: predicted``) remembers the robot's own
+last usable fused target estimate — its own detections and what its teammates fused into the
+packets its radio delivered, nothing else — and, while the robot is lost, returns a point to
+search at:
+
+1. the last estimate p moved on by its fitted velocity v (capped at the design bound) for the
+   time since, up to ``PREDICT_HORIZON_S`` (the target's path turns; beyond a few seconds a
+   straight extrapolation is worth less than staying near where it was seen);
+2. once the robot is near that point, a point on a circle about it whose radius grows with
+   the uncertainty (the design speed times the time since), up to half the camera range, so
+   the robot walks round the predicted point and looks behind what hides it;
+3. drawn toward the team: when the point lies more than ``TEAM_LEASH`` · R_c from the centroid
+   of the teammates it still hears (their fused positions, from the packets it received), it is
+   moved onto that circle, so the robot keeps radio contact and the news of a teammate that
+   finds the target reaches it.
+
+A robot that never held the target has no estimate to search at: the planner's own search
+applies. Everything here is the robot's own state (THE RULE: no truth, no link table).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .spectrum import largest_eigenvalue
+
+PREDICT_HORIZON_S = 4.0
+ORBIT_MIN_M = 3.0
+ORBIT_STEP_RAD = math.radians(50.0)
+"""How far round the predicted point the orbit goal leads the robot (ahead of its own bearing)."""
+TEAM_LEASH = 0.7
+"""The search point stays within this share of R_c of the heard teammates' centroid."""
+
+
+@dataclass(frozen=True)
+class LastSighting:
+    """The robot's last usable fused target estimate: step, position, fitted velocity."""
+
+    step: int
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+
+
+class SearchGuide:
+    """Remember the last usable target estimate; while lost, return the point to search at (module docstring)."""
+
+    def __init__(self, dt_s: float, usable_variance_m2: float, design_speed_mps: float, comm_range_m: float,
+                 camera_range_m: float) -> None:
+        self.dt_s = float(dt_s)
+        self.usable_variance_m2 = float(usable_variance_m2)
+        self.design_speed_mps = float(design_speed_mps)
+        self.comm_range_m = float(comm_range_m)
+        self.camera_range_m = float(camera_range_m)
+        self.last: LastSighting | None = None
+
+    def observe(self, step: int, target_m: np.ndarray, target_cov: np.ndarray, velocity_mps: np.ndarray | None) -> None:
+        """Keep this step's fused target estimate if it is usable (λmax ≤ the spacing neighbours' bound)."""
+        p = np.asarray(target_m, dtype=float).reshape(2)
+        if not np.isfinite(p).all() or not largest_eigenvalue(target_cov) <= self.usable_variance_m2:
+            return
+        v = np.zeros(2) if velocity_mps is None else np.asarray(velocity_mps, dtype=float).reshape(2)
+        if not np.isfinite(v).all():
+            v = np.zeros(2)
+        speed = float(np.linalg.norm(v))
+        if speed > self.design_speed_mps > 0.0:
+            v = v * (self.design_speed_mps / speed)
+        self.last = LastSighting(int(step), p.copy(), v.copy())
+
+    def search_point(self, step: int, position_m: np.ndarray, teammates_m: list[np.ndarray]) -> np.ndarray | None:
+        """Return where to search this step, or None without a last estimate (the planner's own search)."""
+        if self.last is None:
+            return None
+        x = np.asarray(position_m, dtype=float).reshape(2)
+        elapsed = max(0.0, (step - self.last.step) * self.dt_s)
+        predicted = self.last.position_m + self.last.velocity_mps * min(elapsed, PREDICT_HORIZON_S)
+        orbit = float(np.clip(self.design_speed_mps * elapsed, ORBIT_MIN_M, 0.5 * self.camera_range_m))
+        rel = x - predicted
+        distance = float(np.linalg.norm(rel))
+        if distance > orbit + 1.0:
+            point = predicted
+        else:  # near it: lead round the predicted point at the orbit radius
+            bearing = math.atan2(rel[1], rel[0]) if distance > 1e-9 else 0.0
+            angle = bearing + ORBIT_STEP_RAD
+            point = predicted + orbit * np.array([math.cos(angle), math.sin(angle)])
+        mates = [np.asarray(m, dtype=float).reshape(2) for m in teammates_m]
+        mates = [m for m in mates if np.isfinite(m).all()]
+        if mates:
+            centroid = np.mean(mates, axis=0)
+            leash = TEAM_LEASH * self.comm_range_m
+            away = point - centroid
+            gap = float(np.linalg.norm(away))
+            if gap > leash:
+                point = centroid + away * (leash / gap)
+        return point
