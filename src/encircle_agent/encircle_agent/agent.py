@@ -142,7 +142,7 @@ class Agent:
             self.spec.comm_range_m,
             self.config.random_streams.planner.generator(),
         )
-        self._search = (SearchGuide(self.dt_s, mission.planner.neighbour_max_variance_m2, self._target_speed_mps,
+        self._search = (SearchGuide(self.dt_s, mission.planner.found_threshold_m2, self._target_speed_mps,
                                     self.spec.comm_range_m, self.spec.camera_range_m)
                         if mission.planner.search_method == "predicted" else None)
         self.last_command: Command | None = None

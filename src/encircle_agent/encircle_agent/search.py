@@ -3,7 +3,8 @@
 The paper's search (planner.py, §IV-E1) heads for a random far corner of the cell, which takes a
 robot away from where the target went and, in a few searches, out of radio range of its team.
 This guide (beyond the paper, ``planner.search_method: predicted``) remembers the robot's own
-last usable fused target estimate — its own detections and what its teammates fused into the
+last usable fused target estimate (one the planner would act on: λmax below
+``planner.found_threshold_m2``) — its own detections and what its teammates fused into the
 packets its radio delivered, nothing else — and, while the robot is lost, returns a point to
 search at:
 
@@ -61,7 +62,10 @@ class SearchGuide:
         self.last: LastSighting | None = None
 
     def observe(self, step: int, target_m: np.ndarray, target_cov: np.ndarray, velocity_mps: np.ndarray | None) -> None:
-        """Keep this step's fused target estimate if it is usable (λmax ≤ the spacing neighbours' bound)."""
+        """Keep this step's fused target estimate if it is usable (λmax ≤ ``usable_variance_m2``).
+
+        The agent passes ``planner.found_threshold_m2``: an estimate the planner itself would act on.
+        """
         p = np.asarray(target_m, dtype=float).reshape(2)
         if not np.isfinite(p).all() or not largest_eigenvalue(target_cov) <= self.usable_variance_m2:
             return
