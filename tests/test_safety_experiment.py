@@ -70,8 +70,9 @@ def test_the_summary_and_the_figure_report_the_numbers(folder):
     data = json.loads((folder / "safety.json").read_text())
     assert text.startswith("# Safety evidence")
     assert f"**Collisions: {data['summary']['collisions_total']}.**" in text
-    for name in available_scenarios():
+    for name in [*available_scenarios(), "generated"]:
         assert f"| {name} | reference |" in text and f"| {name} | paper |" in text
+    assert "the benchmark's generated scenes 0..1" in text
     pixels = mpimg.imread(folder / "safety.png")
     assert pixels.shape[:2] == (800, 1400) and pixels[..., :3].std() > 0.05
     rr = data["summary"]["per_convention"]["reference"]["classes"]["robot_robot"]

@@ -181,7 +181,10 @@ def summary_table(data: dict) -> str:
     lines = [
         "# Safety evidence: collisions and minimum clearance", "",
         f"{s['runs']} harness runs: every shipped scenario × {cfg['seeds']} seeds (0..{cfg['seeds'] - 1}) × noise "
-        f"convention `reference` and `paper`" + (" (tiny: 1 s, 3 rounds)" if cfg["tiny"] else "")
+        f"convention `reference` and `paper`"
+        + (f", and the benchmark's generated scenes 0..{cfg['bench_scenes'] - 1} (docs/benchmark.md, their runs are the "
+           "benchmark's)" if cfg.get("bench_scenes") else "")
+        + (" (tiny: 1 s, 3 rounds)" if cfg["tiny"] else "")
         + ("" if cfg["detection_bound"] else ", with `cell.detection_bound` off")
         + f"; {s['robot_steps']} robot-steps. **Collisions: {s['collisions_total']}.**", "",
         *rows, "",
@@ -303,7 +306,7 @@ def experiment_safety(seeds: int | None = None, jobs: int | None = None, out: Pa
     provenance = study.provenance(Path(out), jobs=n_jobs)
     workers = n_jobs if provenance["executor"]["kind"] == "local" else len(provenance["executor"]["workers"])
     data = {"config": {"scenarios": names, "conventions": list(CONVENTIONS), "seeds": n_seeds, "tiny": tiny,
-                       "detection_bound": detection_bound,
+                       "detection_bound": detection_bound, "bench_scenes": n_scenes,
                        "jobs": workers, "wall_s": provenance["wall_s"], "overrides": TINY_OVERRIDES if tiny else None,
                        "hist_edges_m": HIST_EDGES_M.tolist(), "classes": list(CLASSES),
                        "resumed": provenance["runs"]["cached"]},
