@@ -30,8 +30,10 @@ def test_the_last_estimate_moves_on_with_its_velocity_up_to_the_horizon_and_the_
     g = guide()
     g.observe(10, np.array([0.0, 0.0]), 0.1 * np.eye(2), np.array([20.0, 0.0]))  # capped at 5 m/s
     far = np.array([-40.0, 0.0])
-    assert g.search_point(20, far, []) == pytest.approx([5.0, 0.0])  # 1 s later
-    assert g.search_point(10 + 100, far, []) == pytest.approx([5.0 * PREDICT_HORIZON_S, 0.0])  # 10 s: horizon
+    # 1 s later: the predicted point (5, 0), approached at the orbit's rim on the robot's side (5 m of doubt)
+    assert g.search_point(20, far, []) == pytest.approx([0.0, 0.0])
+    # 10 s: the horizon's 20 m, the orbit capped at R_cam/2
+    assert g.search_point(10 + 100, far, []) == pytest.approx([5.0 * PREDICT_HORIZON_S - 6.0, 0.0])
 
 
 def test_near_the_predicted_point_the_robot_is_led_round_it_at_a_growing_radius():
@@ -50,7 +52,7 @@ def test_the_search_point_stays_within_radio_reach_of_the_heard_team():
     mates = [np.array([0.0, 1.0]), np.array([0.0, -1.0])]
     p = g.search_point(5, np.zeros(2), mates)
     assert p == pytest.approx([TEAM_LEASH * 12.0, 0.0])
-    assert g.search_point(5, np.zeros(2), []) == pytest.approx([30.0, 0.0])  # alone: straight there
+    assert g.search_point(5, np.zeros(2), []) == pytest.approx([30.0 - ORBIT_MIN_M, 0.0])  # alone: straight there
 
 
 def test_the_planner_searches_toward_the_given_point_and_falls_back_to_the_paper_without_one():
@@ -64,3 +66,16 @@ def test_the_planner_searches_toward_the_given_point_and_falls_back_to_the_paper
     paper = Planner(spec, FormationSpec(), 12.0, np.random.default_rng(0)).plan(np.zeros(2), cell, np.zeros(2),
                                                                                  lost, {})
     assert paper.mode == "search" and np.linalg.norm(paper.goal_m) > 2.0  # a far corner, as before
+
+
+def test_the_agent_uses_the_guide_only_with_the_predicted_search():
+    from encircle_agent.agent import Agent
+    from encircle_msgs_py.robot_config import robot_config
+    from encircle_msgs_py.scenario import load_scenario
+
+    default = Agent(robot_config(load_scenario("default"), 1))
+    predicted = Agent(robot_config(load_scenario("default", overrides={"planner": {"search_method": "predicted"}}), 1))
+    assert default._search is None and isinstance(predicted._search, SearchGuide)
+    predicted._search.observe(0, np.array([1.0, 2.0]), 0.1 * np.eye(2), None)
+    point = predicted._search_point(np.array([1.0, 2.0]), 1e6 * np.eye(2), np.array([30.0, 2.0]), {})
+    assert point is not None and np.linalg.norm(point - [1.0, 2.0]) == pytest.approx(ORBIT_MIN_M)

@@ -2,7 +2,7 @@
 
 The paper's search (planner.py, §IV-E1) heads for a random far corner of the cell, which takes a
 robot away from where the target went and, in a few searches, out of radio range of its team.
-This guide (beyond the paper, ``planner.search_method: predicted``) remembers the robot's own
+This guide (beyond the paper, opt-in ``planner.search_method: predicted``) remembers the robot's own
 last usable fused target estimate (one the planner would act on: λmax below
 ``planner.found_threshold_m2``) — its own detections and what its teammates fused into the
 packets its radio delivered, nothing else — and, while the robot is lost, returns a point to
@@ -11,9 +11,10 @@ search at:
 1. the last estimate p moved on by its fitted velocity v (capped at the design bound) for the
    time since, up to ``PREDICT_HORIZON_S`` (the target's path turns; beyond a few seconds a
    straight extrapolation is worth less than staying near where it was seen);
-2. once the robot is near that point, a point on a circle about it whose radius grows with
-   the uncertainty (the design speed times the time since), up to half the camera range, so
-   the robot walks round the predicted point and looks behind what hides it;
+2. a circle about that point whose radius grows with the uncertainty (the design speed times
+   the time since), from ``ORBIT_MIN_M`` up to half the camera range: from afar the robot heads
+   for the circle's point on its own side (a lost team does not converge on one point), on it
+   the robot walks round it and looks behind what hides the target;
 3. drawn toward the team: when the point lies more than ``TEAM_LEASH`` · R_c from the centroid
    of the teammates it still hears (their fused positions, from the packets it received), it is
    moved onto that circle, so the robot keeps radio contact and the news of a teammate that
@@ -87,12 +88,12 @@ class SearchGuide:
         orbit = float(np.clip(self.design_speed_mps * elapsed, ORBIT_MIN_M, 0.5 * self.camera_range_m))
         rel = x - predicted
         distance = float(np.linalg.norm(rel))
-        if distance > orbit + 1.0:
-            point = predicted
-        else:  # near it: lead round the predicted point at the orbit radius
-            bearing = math.atan2(rel[1], rel[0]) if distance > 1e-9 else 0.0
-            angle = bearing + ORBIT_STEP_RAD
-            point = predicted + orbit * np.array([math.cos(angle), math.sin(angle)])
+        bearing = math.atan2(rel[1], rel[0]) if distance > 1e-9 else 0.0
+        # Far off: the rim of the orbit on the robot's own side, not the centre itself, so that a lost
+        # team does not converge on one point (the camera covers the centre from the rim, R_cam ≥ 2·orbit).
+        # Near it: lead round the predicted point at the orbit radius.
+        angle = bearing + (ORBIT_STEP_RAD if distance <= orbit + 1.0 else 0.0)
+        point = predicted + orbit * np.array([math.cos(angle), math.sin(angle)])
         mates = [np.asarray(m, dtype=float).reshape(2) for m in teammates_m]
         mates = [m for m in mates if np.isfinite(m).all()]
         if mates:
