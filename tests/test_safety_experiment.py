@@ -29,14 +29,17 @@ def test_every_scenario_convention_and_seed_has_its_run_files(folder):
     names = available_scenarios()
     expected = {f"{n}-{c}-s{s:02d}" for n in names for c in CONVENTIONS for s in range(2)}
     assert {p.name.rsplit("-", 1)[0] for p in (folder / "runs").iterdir()} == expected
+    # the benchmark's first two generated scenes join, from the benchmark's own run records
+    assert len(list((folder.parent / "benchmark" / "runs").iterdir())) == 2 * len(CONVENTIONS)
     with (folder / "runs.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == len(expected)
-    assert {(r["scenario"], r["convention"]) for r in rows} == {(n, c) for n in names for c in CONVENTIONS}
+    assert len(rows) == len(expected) + 2 * len(CONVENTIONS)
+    assert {(r["scenario"], r["convention"]) for r in rows} == {(n, c) for n in [*names, "generated"]
+                                                                for c in CONVENTIONS}
     data = json.loads((folder / "safety.json").read_text())
     assert data["config"]["tiny"] is True and data["config"]["seeds"] == 2
     assert data["summary"]["collisions_total"] == sum(int(r["collisions"]) for r in rows)
-    assert set(data["summary"]["per_scenario"]) == set(names)
+    assert set(data["summary"]["per_scenario"]) == {*names, "generated"}
 
 
 def test_each_run_holds_ordered_clearance_statistics_that_agree_with_the_metrics(folder):
@@ -67,8 +70,9 @@ def test_the_summary_and_the_figure_report_the_numbers(folder):
     data = json.loads((folder / "safety.json").read_text())
     assert text.startswith("# Safety evidence")
     assert f"**Collisions: {data['summary']['collisions_total']}.**" in text
-    for name in available_scenarios():
+    for name in [*available_scenarios(), "generated"]:
         assert f"| {name} | reference |" in text and f"| {name} | paper |" in text
+    assert "the benchmark's generated scenes 0..1" in text
     pixels = mpimg.imread(folder / "safety.png")
     assert pixels.shape[:2] == (800, 1400) and pixels[..., :3].std() > 0.05
     rr = data["summary"]["per_convention"]["reference"]["classes"]["robot_robot"]

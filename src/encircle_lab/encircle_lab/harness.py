@@ -16,6 +16,7 @@ from encircle_agent.agent import Agent, run_team_consensus
 from encircle_msgs_py.records import AgentReport, Command, ConsensusPacket, LinkTable
 from encircle_msgs_py.robot_config import robot_config
 from encircle_msgs_py.scenario import Scenario
+from encircle_world.metrics import add_loss_metrics
 from encircle_world.trajectory_log import TRAJECTORY_FIELDS, TrajectoryLog
 from encircle_world.world import World
 
@@ -165,7 +166,9 @@ def run_harness(scenario: Scenario, progress: Callable[[World, Mapping[int, str]
         observer.step_done(world, reports, commands)
         if progress is not None:
             progress(world, {i: r.mode for i, r in reports.items()})
-    return rec.result(scenario, world.metrics.summary(), radio.packets_sent)
+    # The robots' reported modes are the harness's to add: the world's own metrics see only the truth.
+    metrics = add_loss_metrics(world.metrics.summary(), rec.modes, ids, scenario.dt_s)
+    return rec.result(scenario, metrics, radio.packets_sent)
 
 
 class _Recorder:
