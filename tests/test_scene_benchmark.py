@@ -107,7 +107,7 @@ def test_the_encircled_share_counts_from_the_first_encirclement():
 def test_a_tiny_benchmark_writes_the_scoreboard_with_every_column(tmp_path):
     from encircle_lab.scene_benchmark import CHATTER_KEYS, SCOREBOARD
 
-    from encircle_world import cli
+    from encircle_lab import cli
 
     assert cli.main(["experiment", "benchmark", "--seeds", "2", "--tiny", "--jobs", "1", "--out", str(tmp_path),
                      "--quiet"]) == 0

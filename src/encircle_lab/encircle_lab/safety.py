@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import time
 from pathlib import Path
@@ -35,44 +34,16 @@ from encircle_msgs_py.scenario import load_scenario
 from encircle_msgs_py.scenario.loader import available_scenarios, load_scenario_text, resolved_yaml
 from encircle_world.metrics import json_ready
 
-from .harness import HarnessObserver, run_harness
+from .clearance import CLASS_LABELS, CLASSES, HIST_EDGES_M, PERCENTILES, ClearanceProbe, class_summary
+from .harness import run_harness
 from .provenance import provenance_lines
 from .run_records import RunSpec
 from .study import Study
 
 NAME = "safety"
 CONVENTIONS = ("reference", "paper")
-CLASSES = ("robot_robot", "robot_obstacle", "robot_target")
-CLASS_LABELS = {"robot_robot": "robot–robot", "robot_obstacle": "robot–obstacle", "robot_target": "robot–target"}
-PERCENTILES = (1, 5, 50)
-HIST_EDGES_M = np.round(np.arange(-0.5, 10.0 + 1e-9, 0.05), 6)
-"""Histogram bins of the per-step minima [m]; values beyond the last edge count in the last bin."""
 DEFAULT_SEEDS = 20
 TINY_OVERRIDES = {"end": {"kind": "duration", "duration_s": 1.0}, "consensus": {"rounds": 3, "warmup_rounds": 0}}
-
-
-class ClearanceProbe(HarnessObserver):
-    """Keep the team's minimum clearance per class, every step (after ``World.apply``)."""
-
-    def __init__(self) -> None:
-        self.series: dict[str, list[float]] = {c: [] for c in CLASSES}
-
-    def step_done(self, world, reports, commands) -> None:
-        c = world.last_clearance
-        for cls, value in zip(CLASSES, (c.min_robot_clearance_m, c.min_obstacle_clearance_m,
-                                        c.min_target_clearance_m), strict=True):
-            self.series[cls].append(value if math.isfinite(value) else math.nan)
-
-
-def class_summary(values: np.ndarray) -> dict:
-    """Return min, percentiles and histogram counts of one class's per-step minima (NaN: nothing to measure)."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return {"steps": 0, "min_m": None, **{f"p{p}_m": None for p in PERCENTILES}, "hist": None}
-    counts, _ = np.histogram(np.clip(v, HIST_EDGES_M[0], HIST_EDGES_M[-1]), bins=HIST_EDGES_M)
-    return {"steps": int(v.size), "min_m": float(v.min()),
-            **{f"p{p}_m": float(np.percentile(v, p)) for p in PERCENTILES}, "hist": counts.tolist()}
 
 
 def run_one(task: tuple[str, str, int, str, bool]) -> dict:

@@ -20,10 +20,10 @@ import numpy as np
 from encircle_msgs_py.scenario.loader import load_scenario_text, resolved_yaml
 from encircle_world.metrics import REACQUIRE_GOAL_S, encircled_share, json_ready
 
+from .clearance import CLASSES, ClearanceProbe, class_summary
 from .harness import run_harness
 from .provenance import provenance_lines
 from .run_records import RunSpec
-from .safety import CLASSES, ClearanceProbe, class_summary
 from .scene_generator import CONVENTIONS, generate_scene, scene_features
 from .study import Study
 
