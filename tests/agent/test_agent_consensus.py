@@ -22,7 +22,8 @@ from encircle_msgs_py.records import TARGET_ID, ConsensusPacket, Detection
 from encircle_msgs_py.scenario.model import ConsensusSpec
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from radio_channel import Channel
+
+from tests.support.radio import RecordingRadio
 
 # -- helpers --------------------------------------------------------------------------------
 
@@ -40,7 +41,7 @@ def _random_blocks(rng, n, k):
 
 def _run_team(roster, F, a, edges, method="mdw", covariance="corrected", rounds=800, step=3):
     spec = ConsensusSpec(method=method, covariance=covariance, rounds=min(rounds, 1000))
-    channel = Channel(edges)
+    channel = RecordingRadio(edges)
     team = []
     for n, rid in enumerate(roster):
         c = WlsConsensus(rid, roster, spec)
@@ -215,7 +216,7 @@ def _fig5_mean_error(n_robots: int, steps: int = 300) -> float:
     for k in range(steps):
         phi = 2 * math.pi * k / steps
         target = np.array([20.0 * math.cos(phi), 10.0 * math.sin(2 * phi)])
-        channel = Channel(everyone)
+        channel = RecordingRadio(everyone)
         for c, rid in zip(team, roster, strict=True):
             x = positions[rid - 1]
             det = Detection("target", TARGET_ID, target - x + rng.multivariate_normal(np.zeros(2), cam),
@@ -245,7 +246,7 @@ def test_fig5_target_error_falls_as_one_over_root_n():
 def _step(roster, beliefs, P, truth, seen, spec, step, rng, cam):
     """One consensus step of 4 robots: local information from what each sees, then fuse."""
     everyone = list(itertools.combinations(roster, 2))
-    channel = Channel(everyone)
+    channel = RecordingRadio(everyone)
     team, before = [], {}
     for rid in roster:
         meas = {}
@@ -361,7 +362,7 @@ def test_stale_share_lets_a_lost_target_grow_uncertain_in_a_large_team():
         beliefs = {rid: Belief(roster, spec, stale_share=stale_share) for rid in roster}
         variances = []
         for step in range(4):
-            channel = Channel(edges)
+            channel = RecordingRadio(edges)
             team = []
             for rid in roster:
                 meas = {TARGET_ID: (np.zeros(2), 0.01 * np.eye(2))} if step == 0 else {}
@@ -482,7 +483,7 @@ def test_team_rounds_give_the_per_robot_rounds_bit_for_bit(method):
         for k, c in enumerate(team):
             c.start(4, F[k], a[k], heard_steps=np.arange(6.0) - k)
         teams.append(team)
-    channel = Channel(edges)
+    channel = RecordingRadio(edges)
     per_robot = run_lockstep(teams[0], {c.own_id: channel.endpoint(c.own_id) for c in teams[0]})
     senders = {i: _neighbours(edges, i) for i in roster}  # the radio's table, never the cores'
     rounds = 17 + (1 if method == "metropolis" else 0)  # metropolis: the hello round

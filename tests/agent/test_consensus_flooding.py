@@ -1,6 +1,6 @@
 """Exact fusion by flooding: the centralised WLS of each component, stopping from local information only.
 
-The cores never see the link table: the test channel alone uses it to deliver.
+The cores never see the link table: the test radio (the harness's mailbox) alone uses it to deliver.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from encircle_agent.consensus import Belief, centralised_wls, entity_order, run_
 from encircle_agent.flooding import FloodingConsensus
 from encircle_msgs_py.records import TARGET_ID, FloodPacket, LinkTable
 from encircle_msgs_py.scenario.model import ConsensusSpec
-from radio_channel import Channel
+
+from tests.support.radio import RecordingRadio
 
 SPEC = ConsensusSpec(method="flooding")
 
@@ -67,7 +68,7 @@ def run(roster, links, records, priors, step=0):
         ids, F, a = records[i]
         c.start(step, ids, F, a, priors[i])
         team.append(c)
-    channel = Channel(links)
+    channel = RecordingRadio(links)
     fused = run_lockstep(team, {c.own_id: channel.endpoint(c.own_id) for c in team})
     return team, fused, channel
 

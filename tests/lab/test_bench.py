@@ -39,6 +39,7 @@ def test_the_floor_ratio_uses_the_barrier_rounds():
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_the_round_floor_runs_a_barrier_in_one_process(tmp_path):
     pytest.importorskip("rclpy")
     floor = bench.run_floor(3, "ros_one", 20, tmp_path, rounds=30)

@@ -17,7 +17,6 @@ pytest.importorskip("rclpy")
 
 from encircle_msgs_py.robot_config import CONFIG_FOLDER, config_path, load_robot_config, robot_config  # noqa: E402
 from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
-from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
 from encircle_world.launcher import (  # noqa: E402
     EXIT_DEGRADED,
@@ -32,20 +31,17 @@ from encircle_world.launcher import (  # noqa: E402
 from encircle_world.recording import read_recording  # noqa: E402
 
 from encircle_world import cli  # noqa: E402
+from tests.support.processes import alive, children_of, launcher_env  # noqa: E402
+from tests.support.scenarios import tiny_scenario  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 RUN_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 15.0
 SCHEMA_KEYS = {"schema_version", "scenario", "seed", "steps", "duration_s", "noise_convention", "process_noise_on", "pairing",
                "distance_filter", "collisions", "collision_events", "min_clearance_m", "min_robot_clearance_m",
                "min_obstacle_clearance_m", "time_to_encircle_s", "failed_robots", "robots"}
-
-
-def tiny_scenario(duration_s: float):
-    overrides = {"consensus": {"rounds": 3, "warmup_rounds": 0}, "end": {"kind": "duration", "duration_s": duration_s}}
-    return with_robot_count(load_scenario("default", overrides=overrides), 3)
 
 
 def launcher_command(tmp_path: Path, duration_s: float, *extra: str) -> tuple[list[str], Path]:
@@ -54,35 +50,6 @@ def launcher_command(tmp_path: Path, duration_s: float, *extra: str) -> tuple[li
     out = tmp_path / "run"
     return [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--scenario", str(scenario_path),
             "--out", str(out), "--quiet", *extra], out
-
-
-def launcher_env() -> dict[str, str]:
-    """The test session's environment, without its domain: the launcher picks a private one."""
-    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    return env
-
-
-def children_of(pid: int) -> list[int]:
-    """Return the pids whose parent is ``pid`` (from /proc)."""
-    out = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                stat = (entry / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(entry.name))
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +61,7 @@ def harness_positions():
 # /team_a/robot_<i>): the same trajectories as the harness.
 @pytest.mark.parametrize("extra", [(), ("--robots-in-one-process", "--namespace", "/team_a")],
                          ids=["process_per_robot", "one_process_in_a_namespace"])
+@pytest.mark.slow
 def test_the_launcher_runs_the_system_and_writes_the_run_folder(tmp_path, extra, harness_positions):
     command, out = launcher_command(tmp_path, 1.0, *extra)
     result = subprocess.run(command, env=launcher_env(), capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
@@ -129,6 +97,7 @@ CTRL_C_MOMENTS = {"startup": (60.0, None), "discovery": (60.0, "world up"), "mid
 
 
 @pytest.mark.parametrize("moment", list(CTRL_C_MOMENTS))
+@pytest.mark.slow
 def test_ctrl_c_at_any_moment_stops_every_process_and_leaves_a_readable_folder(tmp_path, moment):
     duration_s, cue = CTRL_C_MOMENTS[moment]
     command, out = launcher_command(tmp_path, duration_s)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -17,7 +16,6 @@ pytest.importorskip("rclpy")
 pytest.importorskip("rosbags")
 
 from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
-from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
 from encircle_world.recording import (  # noqa: E402
     RECORDING_DIR,
@@ -30,13 +28,12 @@ from encircle_world.recording import (  # noqa: E402
 from shapely.geometry import box  # noqa: E402
 
 from encircle_msgs_py import codecs, topics  # noqa: E402
+from tests.support.processes import launcher_env  # noqa: E402
+from tests.support.scenarios import tiny_scenario  # noqa: E402
 
-TINY = {"end": {"kind": "duration", "duration_s": 1.0}, "consensus": {"rounds": 3}}
+# The default scenario's whole team, three rounds after its warm-up, one second.
+ALL_ROBOTS = {"n_robots": None, "consensus": {"rounds": 3}}
 RUN_TIMEOUT_S = 120.0
-
-
-def tiny_scenario():
-    return load_scenario("default", overrides=TINY)
 
 
 def expected_counts(robot_ids, steps: int) -> dict[str, int]:
@@ -51,7 +48,7 @@ def expected_counts(robot_ids, steps: int) -> dict[str, int]:
 
 @pytest.fixture(scope="module")
 def harness_run(tmp_path_factory):
-    scenario = tiny_scenario()
+    scenario = tiny_scenario(**ALL_ROBOTS)
     out = tmp_path_factory.mktemp("harness_run")
     recording = HarnessRecording(out, scenario)
     result = run_harness(scenario, observer=recording)
@@ -142,11 +139,11 @@ def test_the_cell_stages_codec_round_trips_and_rejects_junk():
 
 
 def test_run_recorded_writes_the_whole_run_folder(tmp_path):
-    run_recorded(tiny_scenario(), tmp_path / "run")
+    run_recorded(tiny_scenario(**ALL_ROBOTS), tmp_path / "run")
     names = {p.name for p in (tmp_path / "run").iterdir()}
     assert names == {"scenario.yaml", "metrics.json", "metrics.md", "trajectories.npz", RECORDING_DIR}
     assert message_counts(tmp_path / "run")[topics.WORLD_SUMMARY] == 1
-    assert load_scenario(tmp_path / "run" / "scenario.yaml") == tiny_scenario()
+    assert load_scenario(tmp_path / "run" / "scenario.yaml") == tiny_scenario(**ALL_ROBOTS)
 
 
 def test_ctrl_c_in_harness_mode_leaves_a_complete_recording(tmp_path):
@@ -176,14 +173,13 @@ def test_ctrl_c_in_harness_mode_leaves_a_complete_recording(tmp_path):
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_a_ros_run_records_the_same_topics_and_estimates_as_the_harness(tmp_path):
-    scenario = with_robot_count(load_scenario("default", overrides={**TINY, "consensus": {"rounds": 3,
-                                                                                         "warmup_rounds": 0}}), 3)
+    scenario = tiny_scenario()
     path = tmp_path / "tiny.yaml"
     path.write_text(resolved_yaml(scenario))
     out = tmp_path / "ros"
-    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}  # the launcher picks a private domain
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env = launcher_env()
     command = [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "ros", "--scenario", str(path),
                "--out", str(out), "--quiet"]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)

@@ -23,7 +23,7 @@ from encircle_world.results_docs import (
 
 from encircle_world import cli
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "results"
 DECIMAL = re.compile(r"(?<![\w.])[−+-]?\d+\.\d+")
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 import yaml
 from encircle_msgs_py.scenario import resolved_yaml
-from test_launcher import tiny_scenario
 
 from encircle_world import cli
+from tests.support.scenarios import tiny_scenario
 
 RUN_TIMEOUT_S = 120
 

@@ -9,9 +9,10 @@ import pytest
 from encircle_world.recording import RECORDING_DIR, message_counts, run_recorded
 from encircle_world.recording_recovery import mcap_file
 from encircle_world.soak import MessageTally, Sample, judge, processes, rss_mb
-from test_launcher import launcher_env, tiny_scenario
 
 from encircle_msgs_py import topics
+from tests.support.processes import launcher_env
+from tests.support.scenarios import tiny_scenario
 
 
 def sample(t_s: float, world_mb: float, steps_per_s: float) -> Sample:

@@ -74,6 +74,7 @@ def publisher():
     rclpy.try_shutdown(context=context)
 
 
+@pytest.mark.slow
 def test_list_prints_every_topic_with_its_type_sorted(publisher, capsys):
     assert topic_tool.main(["list", "--spin-time", "1.5"]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -82,16 +83,19 @@ def test_list_prints_every_topic_with_its_type_sorted(publisher, capsys):
     assert lines == sorted(lines)
 
 
+@pytest.mark.slow
 def test_echo_once_prints_a_latched_message_as_yaml(publisher, capsys):
     assert topic_tool.main(["echo", CHATTER, "--once", "--timeout", "5"]) == 0
     assert capsys.readouterr().out == f"data: {TEXT}\n---\n"
 
 
+@pytest.mark.slow
 def test_echo_prints_nested_fields_like_ros2_topic_echo(publisher, capsys):
     assert topic_tool.main(["echo", CMD.lstrip("/"), "--count", "2", "--timeout", "5"]) == 0
     assert capsys.readouterr().out == TWIST_YAML * 2
 
 
+@pytest.mark.slow
 def test_hz_prints_rate_statistics(publisher, capsys):
     assert topic_tool.main(["hz", CMD, "--duration", "2"]) == 0
     out = capsys.readouterr().out
@@ -100,6 +104,7 @@ def test_hz_prints_rate_statistics(publisher, capsys):
         assert word in out
 
 
+@pytest.mark.slow
 def test_echo_of_a_missing_topic_fails_after_its_timeout(publisher, capsys):
     assert topic_tool.main(["echo", "/encircle_test/nobody", "--once", "--timeout", "0.5"]) == 1
     assert "not found" in capsys.readouterr().err

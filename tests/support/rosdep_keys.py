@@ -1,4 +1,4 @@
-"""Which rosdep key provides each Python import of the packages (read by test_package_xml.py).
+"""Which rosdep key provides each Python import of the packages (read by tests/system/test_package_xml.py).
 
 Checked by hand against ros/rosdistro at commit 8468e88 (2026-08-22), the keys ``rosdep install``
 resolves for Jazzy:

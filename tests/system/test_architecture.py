@@ -3,7 +3,7 @@
 import ast
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent / "src"
+ROOT = Path(__file__).resolve().parents[2] / "src"
 NODE_MODULES = {"robot_node.py", "world_node.py", "launcher.py", "markers.py", "topic_tool.py", "recording.py",
                 "round_floor_node.py",
                 "codecs.py", "qos.py", "transforms.py"}

@@ -19,7 +19,6 @@ import copy
 import json
 import math
 import os
-import time
 
 import numpy as np
 import pytest
@@ -43,8 +42,6 @@ from encircle_msgs_py.records import (  # noqa: E402
 )
 from encircle_msgs_py.rejections import WARN_PERIOD_S  # noqa: E402
 from encircle_msgs_py.robot_config import robot_config  # noqa: E402
-from encircle_msgs_py.scenario import load_scenario  # noqa: E402
-from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import HarnessObserver, run_harness  # noqa: E402
 from encircle_world.world_node import WorldNode  # noqa: E402
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped  # noqa: E402
@@ -57,10 +54,12 @@ from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, MultiAr
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from encircle_msgs_py import codecs, qos, topics  # noqa: E402
+from tests.support.scenarios import tiny_scenario  # noqa: E402
+from tests.support.system_run import run_system  # noqa: E402
 
-pytestmark = [pytest.mark.ros, pytest.mark.filterwarnings("ignore::RuntimeWarning")]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.filterwarnings("ignore::RuntimeWarning")]
 
-TINY = {"consensus": {"rounds": 3, "warmup_rounds": 0}, "end": {"kind": "duration", "duration_s": 3.0}}
+RUN_S = 3.0
 STEPS = 30
 RUN_TIMEOUT_S = 90.0
 GARBAGE_PERIOD_S = 0.02
@@ -68,10 +67,6 @@ POOL = 24  # fuzzed messages per topic, sent in turn
 FAR_FUTURE = 1_000_000  # steps: never reached by a 10-step run
 ROBOT_KINDS = ("gps", "detections", "reception", "consensus")
 WORLD_KINDS = ("cmd_vel", "estimate", "target estimate", "goal", "cell", "mode", "cell stages")
-
-
-def tiny_scenario():
-    return with_robot_count(load_scenario("default", overrides=TINY), 3)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -276,42 +271,15 @@ class Garbage(Node):
 # The runs
 
 
-def run_system(scenario, out, context, garbage: bool, corrupt=None):
-    """Run world + robots (+ garbage) on one executor; return (world, robots, garbage, finished, wall s)."""
-    sim = Parameter("use_sim_time", value=True)
-    world = WorldNode(scenario, context=context, parameter_overrides=[sim, Parameter("out", value=str(out))])
-    robots = [RobotNode(robot_config(scenario, i), context=context, parameter_overrides=[sim]) for i in scenario.robot_ids]
-    if corrupt is not None:
-        corrupt(robots)
-    executor = make_executor(context=context)
-    junk = Garbage(scenario, context=context) if garbage else None
-    try:
-        for node in robots:
-            executor.add_node(node)
-        # The robots match each other and the world's topics first: the garbage node's
-        # publishers must not stand in for a peer that is not there yet.
-        assert spin_until(executor, lambda: all(r._announced for r in robots), 30.0), "robots never matched"
-        if junk is not None:
-            executor.add_node(junk)
-            assert spin_until(executor, junk.matched, 30.0), "the garbage node never matched"
-            junk.send()
-            junk.create_timer(GARBAGE_PERIOD_S, junk.send)
-        executor.add_node(world)
-        t0 = time.monotonic()
-        finished = spin_until(executor, lambda: world.finished and all(r.finished for r in robots), RUN_TIMEOUT_S)
-        wall_s = time.monotonic() - t0
-    finally:
-        executor.shutdown()
-    return world, robots, junk, finished, wall_s
-
-
 @pytest.fixture(scope="module")
 def garbage_run(context, tmp_path_factory):
-    scenario = tiny_scenario()
+    scenario = tiny_scenario(RUN_S)
     out = tmp_path_factory.mktemp("garbage_run")
-    world, robots, junk, finished, wall_s = run_system(scenario, out, context, garbage=True)
-    yield scenario, world, robots, junk, finished, wall_s, out
-    for node in [world, *robots, junk]:
+    run = run_system(scenario, out, context, intruder=Garbage, period_s=GARBAGE_PERIOD_S, send_at_once=True,
+                     robots_first=True, observe_graph=False, round_timeout_s=None, command_timeout_s=None,
+                     timeout_s=RUN_TIMEOUT_S)
+    yield scenario, run.world, run.robots, run.intruder, run.finished, run.wall_s, out
+    for node in run.nodes():
         node.destroy_node()
 
 
@@ -362,7 +330,7 @@ def test_a_flood_on_one_topic_leaves_the_others_warnings_alone():
     ctx = Context()
     domain = 1 + (int(os.environ.get("ROS_DOMAIN_ID", "0")) + 50) % 200
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-    scenario = tiny_scenario()
+    scenario = tiny_scenario(RUN_S)
     robot = RobotNode(robot_config(scenario, 1), context=ctx)
     lines: list[str] = []
     robot.rejections._warn = lines.append
@@ -434,10 +402,12 @@ def test_a_non_finite_estimate_in_a_robot_node_never_reaches_cmd_vel(tmp_path):
     ctx = Context()
     domain = 1 + (int(os.environ.get("ROS_DOMAIN_ID", "0")) + 100) % 200
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-    scenario = tiny_scenario()
+    scenario = tiny_scenario(RUN_S)
     try:
-        world, robots, _, finished, _ = run_system(scenario, tmp_path, ctx, garbage=False, corrupt=_corrupt_robot_node)
-        assert finished
+        run = run_system(scenario, tmp_path, ctx, round_timeout_s=None, command_timeout_s=None,
+                         corrupt=_corrupt_robot_node, timeout_s=RUN_TIMEOUT_S)
+        world, robots = run.world, run.robots
+        assert run.finished
         robot = next(r for r in robots if r.robot_id == CORRUPT_ROBOT)
         twists = [(m.twist.linear.x, m.twist.linear.y, m.twist.angular.z) for m in robot.sent_commands]
         assert len(twists) == STEPS and np.all(np.isfinite(twists))
@@ -462,7 +432,7 @@ def test_a_non_finite_estimate_in_a_robot_node_never_reaches_cmd_vel(tmp_path):
 def test_a_rejoining_robots_command_is_counted_apart_and_not_applied(context, tmp_path):
     # Not a bad message: a restarted robot ran the step it was re-sent; the world takes it back at
     # the next step. It must neither be applied nor show up among the rejections.
-    scenario = tiny_scenario()
+    scenario = tiny_scenario(RUN_S)
     world = WorldNode(scenario, context=context,
                       parameter_overrides=[Parameter("use_sim_time", value=True), Parameter("out", value=str(tmp_path))])
     try:

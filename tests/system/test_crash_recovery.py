@@ -27,10 +27,11 @@ from encircle_world.recording_recovery import complete_records_end, mcap_file
 from encircle_world.run_folder import replace_atomically
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
-from test_launcher import launcher_env, tiny_scenario
 
 from encircle_msgs_py import topics
 from encircle_world import cli
+from tests.support.processes import launcher_env
+from tests.support.scenarios import tiny_scenario
 
 RUN_TIMEOUT_S = 150
 KILL_AT_STEP = 100
@@ -145,6 +146,7 @@ def _child_pid(parent: int, marker: bytes) -> int | None:
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_a_world_killed_mid_run_leaves_checkpoints_and_a_recording_that_repairs(tmp_path, capsys):
     """SIGKILL the world of a small ROS run right after step 100: nothing before it is lost."""
     scenario_path = tmp_path / "tiny.yaml"
@@ -229,6 +231,7 @@ def test_a_disk_that_fills_stops_a_harness_run_cleanly(small_disk, tmp_path, cap
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_a_disk_that_fills_stops_a_ros_run_cleanly(small_disk, tmp_path):
     scenario_path = tmp_path / "tiny.yaml"
     scenario_path.write_text(resolved_yaml(tiny_scenario(30.0)))

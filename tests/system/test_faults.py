@@ -31,6 +31,8 @@ from encircle_world.harness import run_harness  # noqa: E402
 from encircle_world.launcher import EXIT_DEGRADED, EXIT_FAILED, EXIT_OK  # noqa: E402
 from encircle_world.recording import read_recording  # noqa: E402
 
+from tests.support.processes import alive, launcher_env  # noqa: E402
+
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 START_TIMEOUT_S = 90.0  # until the lockstep starts (processes import rclpy and discover each other)
@@ -46,12 +48,6 @@ def fault_scenario(duration_s: float, **overrides):
     """Four linear robots starting near the circle (table2_linear), exact flooding consensus: fast in ROS."""
     return with_robot_count(load_scenario("table2_linear", overrides={
         "consensus": {"method": "flooding"}, "end": {"kind": "duration", "duration_s": duration_s}, **overrides}), 4)
-
-
-def launcher_env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}  # the launcher picks a private one
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    return env
 
 
 def start_launcher(tmp_path: Path, scenario, *options: str) -> tuple[subprocess.Popen, Path]:
@@ -95,13 +91,6 @@ def node_pid(launcher_pid: int, pattern: str) -> int:
         if ppid == launcher_pid and re.search(pattern, cmdline):
             return int(entry.name)
     raise AssertionError(f"no child of {launcher_pid} matches {pattern!r}")
-
-
-def alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def log_time_s(log: Path, text: str) -> float:

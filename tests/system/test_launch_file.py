@@ -16,7 +16,7 @@ from encircle_msgs_py.scenario import load_scenario
 
 from encircle_world import launcher
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 LAUNCH_FILE = ROOT / "src" / "encircle_world" / "launch" / "encircle.launch.py"
 
 

@@ -30,9 +30,10 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from encircle_msgs_py.scenario import load_scenario, resolved_yaml  # noqa: E402
-from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
+from encircle_msgs_py.scenario import resolved_yaml  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
+
+from tests.support.scenarios import tiny_scenario  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -134,11 +135,6 @@ def namespaces():
         assert not any(name in left for name in [ns.bridge, *ns.names.values()]), left
 
 
-def tiny_scenario():
-    overrides = {"consensus": {"rounds": 3, "warmup_rounds": 0}, "end": {"kind": "duration", "duration_s": 1.0}}
-    return with_robot_count(load_scenario("default", overrides=overrides), 3)
-
-
 def _launch(ns: Namespaces, role: str, scenario_path: Path, out: Path, *part: str) -> subprocess.Popen:
     peers = ";".join(ns.address.values())  # every host, this one included (its processes meet by unicast too)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("ROS_", "FASTDDS_", "FASTRTPS_"))}
@@ -152,7 +148,7 @@ def _launch(ns: Namespaces, role: str, scenario_path: Path, out: Path, *part: st
                "--mode", "ros", "--scenario", str(scenario_path), "--out", str(out), "--quiet", *part]
     log = open(out.parent / f"{role}.out", "w")  # noqa: SIM115 — closed with the process
     return subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True, cwd=Path(__file__).resolve().parent.parent)
+                            start_new_session=True, cwd=Path(__file__).resolve().parents[2])
 
 
 def _stop(process: subprocess.Popen) -> None:
@@ -165,6 +161,7 @@ def _stop(process: subprocess.Popen) -> None:
             process.wait(timeout=5)
 
 
+@pytest.mark.slow
 def test_the_world_and_the_robots_run_in_three_network_namespaces(namespaces, tmp_path):
     scenario = tiny_scenario()
     scenario_path = tmp_path / "tiny.yaml"
@@ -245,6 +242,7 @@ def _probe(ns: Namespaces, peers: str | None, seconds: float = 6.0) -> str:
     return listener.stdout.strip()
 
 
+@pytest.mark.slow
 def test_without_static_peers_the_namespaces_do_not_find_each_other(namespaces):
     """The control: multicast really is dropped, so the run above found its peers by unicast only."""
     assert _probe(namespaces, None) == "silence"

@@ -1,7 +1,7 @@
 """Every package.xml declares, by a real rosdep key, every package its modules import.
 
 ``rosdep install --from-paths src`` on a ROS 2 Jazzy install then brings everything the nodes
-need. The keys are in ``tests/rosdep_keys.py``, each checked against ros/rosdistro.
+need. The keys are in ``tests/support/rosdep_keys.py``, each checked against ros/rosdistro.
 """
 
 from __future__ import annotations
@@ -13,10 +13,9 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from rosdep_keys import NO_ROSDEP_KEY, PYTHON_KEYS, ROS_PACKAGES, TEST_KEYS, rosdep_key  # noqa: E402
+from tests.support.rosdep_keys import NO_ROSDEP_KEY, PYTHON_KEYS, ROS_PACKAGES, TEST_KEYS, rosdep_key
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("encircle_msgs_py", "encircle_agent", "encircle_world")
 
 
@@ -54,7 +53,7 @@ def test_every_import_is_declared_with_its_rosdep_key(package):
             unknown.append(f"{name} (in {', '.join(sorted(files))})")
         elif key not in runtime:
             missing.append(f"<exec_depend>{key}</exec_depend> for {name} (in {', '.join(sorted(files))})")
-    assert not unknown, f"{package}: add these imports to tests/rosdep_keys.py, checked against rosdistro: {unknown}"
+    assert not unknown, f"{package}: add these imports to tests/support/rosdep_keys.py, checked against rosdistro: {unknown}"
     assert not missing, f"{package}/package.xml misses {missing}"
 
 

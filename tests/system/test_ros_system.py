@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 from collections import defaultdict
-from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
@@ -19,11 +18,8 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
-from encircle_agent.robot_node import ConsensusInbox, RobotNode, make_executor, spin_until  # noqa: E402
+from encircle_agent.robot_node import RobotNode, make_executor, spin_until  # noqa: E402
 from encircle_msgs_py.records import Reception  # noqa: E402
-from encircle_msgs_py.robot_config import RobotConfig, robot_config  # noqa: E402
-from encircle_msgs_py.scenario import load_scenario  # noqa: E402
-from encircle_msgs_py.scenario.loader import with_robot_count  # noqa: E402
 from encircle_world.harness import run_harness  # noqa: E402
 from encircle_world.world_node import WorldNode  # noqa: E402
 from geometry_msgs.msg import (  # noqa: E402
@@ -43,22 +39,13 @@ from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, MultiAr
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from encircle_msgs_py import codecs, qos, topics  # noqa: E402
+from tests.support.scenarios import tiny_scenario  # noqa: E402
+from tests.support.system_run import RUN_TIMEOUT_S, run_system, shipped_config, system_nodes  # noqa: E402
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-TINY = {"consensus": {"rounds": 3, "warmup_rounds": 0}, "end": {"kind": "duration", "duration_s": 1.0}}
-RUN_TIMEOUT_S = 60.0
 NS = 1_000_000_000
 OFF_GRID_NS = 123  # the stamp of every malformed message the probe sends
-
-
-def tiny_scenario(n_robots: int = 3, **overrides):
-    return with_robot_count(load_scenario("default", overrides={**TINY, **overrides}), n_robots)
-
-
-def shipped_config(scenario, robot_id: int) -> RobotConfig:
-    """Return a robot's config as the launcher ships it: written to YAML and read back."""
-    return RobotConfig.from_yaml(robot_config(scenario, robot_id).to_yaml())
 
 
 def _probe_qos(durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
@@ -114,7 +101,7 @@ class Probe(Node):
     def matched(self) -> bool:
         return all(s.get_publisher_count() >= 1 for s in self.subs)
 
-    def send_junk(self) -> None:
+    def send(self) -> None:
         """Publish one malformed message of each kind the nodes decode."""
         dims = [MultiArrayDimension(label="bogus", size=2, stride=0)]
         self._junk_packet.publish(Float64MultiArray(layout=MultiArrayLayout(dim=dims), data=[float("nan")] * 2))
@@ -135,78 +122,17 @@ class Probe(Node):
         self.junk_sent += 1
 
 
-@dataclass
-class SystemRun:
-    scenario: object
-    world: WorldNode
-    robots: list[RobotNode]
-    probe: Probe
-    subscriptions: dict[str, set[str]] = field(default_factory=dict)  # robot node → topics, from the graph
-    own_subscriptions: dict[str, set[str]] = field(default_factory=dict)  # robot node → topics, from the node
-    finished: bool = False
-
-
-def system_nodes(scenario, out, context, round_timeout_s: float = 2.0, command_timeout_s: float = 10.0,
-                 shared_inbox: bool = False, team: str = "/", remaps: tuple[tuple[str, str], ...] = ()):
-    """Return a run's world node and robot nodes, in team namespace ``team``, every node with ``remaps``."""
-    sim = Parameter("use_sim_time", value=True)
-    remaps = (*remaps, *((("/clock", topics.in_team(topics.CLOCK, team)),) if team != "/" else ()))
-    cli = ["--ros-args", *[a for old, new in remaps for a in ("-r", f"{old}:={new}")]] if remaps else None
-    world = WorldNode(scenario, context=context, namespace=team, cli_args=cli, parameter_overrides=[
-        sim, Parameter("out", value=str(out)), Parameter("command_timeout_s", value=command_timeout_s)])
-    robots = [RobotNode(shipped_config(scenario, i), own_inbox=not shared_inbox, context=context,
-                        namespace=topics.in_team(topics.robot_namespace(i), team), cli_args=cli,
-                        parameter_overrides=[sim, Parameter("round_timeout_s", value=round_timeout_s)])
-              for i in scenario.robot_ids]
-    return world, robots
-
-
-def run_system(scenario, out, context, with_probe: bool = True, round_timeout_s: float = 2.0,
-               command_timeout_s: float = 10.0, stop_robot_at_step: int | None = None,
-               shared_inbox: bool = False) -> SystemRun:
-    """Run the world and one node per robot on one executor until the world is done.
-
-    ``shared_inbox``: the robots share one consensus subscription (``ConsensusInbox``), as in
-    ``robot_node --all``.
-    """
-    world, robots = system_nodes(scenario, out, context, round_timeout_s=round_timeout_s,
-                                 command_timeout_s=command_timeout_s, shared_inbox=shared_inbox)
-    if shared_inbox:
-        ConsensusInbox(robots)
-    probe = Probe(scenario.robot_ids, context=context) if with_probe else None
-    executor = make_executor(context=context)
-    run = SystemRun(scenario, world, robots, probe)
-    try:
-        for node in robots + ([probe] if probe else []):
-            executor.add_node(node)
-        if probe is not None:  # the probe must hear step 0: match it before the world spins
-            assert spin_until(executor, probe.matched, 20.0), "the probe never matched the system"
-            junk = probe.create_timer(0.05, probe.send_junk)
-        executor.add_node(world)
-        if stop_robot_at_step is not None:
-            assert spin_until(executor, lambda: world.world.step >= stop_robot_at_step, RUN_TIMEOUT_S)
-            executor.remove_node(robots[-1])  # it goes silent mid-run
-        done = spin_until(executor, lambda: world.finished and all(
-            r.finished for r in robots if stop_robot_at_step is None or r is not robots[-1]), RUN_TIMEOUT_S)
-        run.finished = done
-        if probe is not None:
-            junk.cancel()
-            for r in robots:
-                run.subscriptions[r.get_name()] = {
-                    name for name, _ in probe.get_subscriber_names_and_types_by_node(r.get_name(), r.get_namespace())}
-                run.own_subscriptions[r.get_name()] = {s.topic_name for s in r.subscriptions}
-            spin_until(executor, lambda: False, 0.2)  # let the latched summary reach the probe
-    finally:
-        executor.shutdown()
-    return run
+def probe(scenario, context) -> Probe:
+    """The intruder of the module's run: it records every topic and keeps sending malformed messages."""
+    return Probe(scenario.robot_ids, context=context)
 
 
 @pytest.fixture(scope="module")
 def system(context, tmp_path_factory):
     scenario = tiny_scenario()
-    run = run_system(scenario, tmp_path_factory.mktemp("ros_run"), context)
+    run = run_system(scenario, tmp_path_factory.mktemp("ros_run"), context, intruder=probe)
     yield run
-    for node in [run.world, *run.robots, run.probe]:
+    for node in run.nodes():
         node.destroy_node()
 
 
@@ -217,7 +143,7 @@ def harness(system):
 
 def _on_grid(system, name: str) -> list[int | None]:
     """Return a topic's stamps, without the probe's malformed messages (mode has no stamp)."""
-    return [s for s in system.probe.stamps[name] if s != OFF_GRID_NS]
+    return [s for s in system.intruder.stamps[name] if s != OFF_GRID_NS]
 
 
 def _steps(system) -> int:
@@ -240,24 +166,24 @@ def test_every_topic_carries_one_message_per_step(system):
                      topics.target_estimate(i), topics.goal(i), topics.cell(i), topics.mode(i)]
     for name in per_step:
         assert len(_on_grid(system, name)) == steps, name
-    links = [m for m in system.probe.messages[topics.RADIO_LINKS]
+    links = [m for m in system.intruder.messages[topics.RADIO_LINKS]
              if not isinstance(codecs.decode_link_table(m, system.scenario.dt_s), codecs.Rejection)]
     assert len(links) == steps
     for i in ids:  # each robot's reception is its part of the link table, nothing more
-        receptions = [r for m in system.probe.messages[topics.reception(i)]
+        receptions = [r for m in system.intruder.messages[topics.reception(i)]
                       if not isinstance(r := codecs.decode_reception(m, i, system.scenario.dt_s), codecs.Rejection)]
         assert receptions == [Reception.of(codecs.decode_link_table(m, system.scenario.dt_s), i) for m in links]
     rounds = system.scenario.consensus.rounds
-    packets = [codecs.decode_consensus_packet(m) for m in system.probe.messages[topics.RADIO_CONSENSUS]]
+    packets = [codecs.decode_consensus_packet(m) for m in system.intruder.messages[topics.RADIO_CONSENSUS]]
     good = {(p.sender_id, p.step, p.round) for p in packets if not isinstance(p, codecs.Rejection)}
     assert good == {(i, k, r) for i in ids for k in range(steps) for r in range(rounds)}
-    assert system.probe.messages[topics.WORLD_MARKERS]
-    assert len(system.probe.messages[topics.ROBOTS_SHUTDOWN]) == 1
-    assert {codecs.decode_ready(m) for m in system.probe.messages[topics.ROBOT_READY]} == set(ids)
+    assert system.intruder.messages[topics.WORLD_MARKERS]
+    assert len(system.intruder.messages[topics.ROBOTS_SHUTDOWN]) == 1
+    assert {codecs.decode_ready(m) for m in system.intruder.messages[topics.ROBOT_READY]} == set(ids)
 
 
 def test_the_summary_is_the_metrics_json_of_the_run_folder(system):
-    summary = json.loads(system.probe.messages[topics.WORLD_SUMMARY][-1].data)
+    summary = json.loads(system.intruder.messages[topics.WORLD_SUMMARY][-1].data)
     on_disk = json.loads((system.world.run_dir / "metrics.json").read_text())
     assert summary == on_disk
     assert "interrupted" not in on_disk
@@ -269,10 +195,10 @@ def test_world_inputs_are_stamped_t_k_and_outputs_t_k_plus_1(system):
     steps = _steps(system)
     inputs = [k * dt_ns for k in range(steps)]
     for name in [topics.CLOCK, topics.WORLD_STEP, topics.gps(2), topics.detections(3)]:
-        assert system.probe.stamps[name] == inputs, name
+        assert system.intruder.stamps[name] == inputs, name
     outputs = [(k + 1) * dt_ns for k in range(steps)]
-    assert system.probe.stamps[topics.WORLD_TRUTH] == outputs
-    assert system.probe.stamps[topics.WORLD_METRICS] == outputs
+    assert system.intruder.stamps[topics.WORLD_TRUTH] == outputs
+    assert system.intruder.stamps[topics.WORLD_METRICS] == outputs
 
 
 def test_every_command_answers_the_step_it_was_computed_for(system, harness):
@@ -281,7 +207,7 @@ def test_every_command_answers_the_step_it_was_computed_for(system, harness):
     for i in system.scenario.robot_ids:
         assert _on_grid(system, topics.cmd_vel(i)) == [k * dt_ns for k in range(steps)], i
         for name in (topics.estimate(i), topics.cell(i), topics.goal(i)):
-            assert system.probe.stamps[name] == [k * dt_ns for k in range(steps)], name
+            assert system.intruder.stamps[name] == [k * dt_ns for k in range(steps)], name
     # The world applied, at step k, exactly the command the harness computes at step k.
     np.testing.assert_array_equal(system.world.trajectories()["commands"], harness.commands)
 
@@ -312,7 +238,7 @@ def test_the_ros_run_reproduces_the_harness_trajectories(system, harness):
 
 
 def test_malformed_messages_are_dropped_without_harm(system):
-    assert system.probe.junk_sent >= 1
+    assert system.intruder.junk_sent >= 1
     assert system.finished  # and the trajectories still equal the harness's (test above)
 
 
@@ -327,8 +253,8 @@ def other_domain():
 
 
 def test_a_silent_robot_is_declared_failed_and_the_others_go_on(other_domain, tmp_path):
-    scenario = tiny_scenario(end={"kind": "duration", "duration_s": 0.6})
-    run = run_system(scenario, tmp_path, other_domain, with_probe=False, round_timeout_s=0.1,
+    scenario = tiny_scenario(0.6)
+    run = run_system(scenario, tmp_path, other_domain, round_timeout_s=0.1,
                      command_timeout_s=1.0, stop_robot_at_step=2)
     try:
         assert run.finished
@@ -348,7 +274,7 @@ def test_a_silent_robot_is_declared_failed_and_the_others_go_on(other_domain, tm
 
 
 def test_the_markers_draw_bodies_target_formation_obstacles_cells_and_goals(system):
-    arrays = system.probe.messages[topics.WORLD_MARKERS]
+    arrays = system.intruder.messages[topics.WORLD_MARKERS]
     namespaces = {m.ns for a in arrays for m in a.markers}
     assert namespaces == {"robots", "headings", "target", "formation", "obstacles", "extended", "cells", "goals"}
     first = {m.ns for m in arrays[0].markers}
@@ -361,8 +287,8 @@ def test_the_markers_draw_bodies_target_formation_obstacles_cells_and_goals(syst
 
 @pytest.mark.parametrize("shared_inbox", [False, True], ids=["own_subscriptions", "shared_inbox"])
 def test_a_flooding_run_reproduces_the_harness_bit_for_bit(other_domain, tmp_path, shared_inbox):
-    scenario = tiny_scenario(4, consensus={"method": "flooding"})
-    run = run_system(scenario, tmp_path, other_domain, with_probe=False, shared_inbox=shared_inbox)
+    scenario = tiny_scenario(n_robots=4, consensus={"method": "flooding"})
+    run = run_system(scenario, tmp_path, other_domain, shared_inbox=shared_inbox)
     try:
         assert run.finished
         harness = run_harness(scenario)
@@ -382,7 +308,7 @@ def test_a_robot_declared_failed_rejoins_when_it_comes_back(other_domain, tmp_pa
     # either a new node of robot 3 comes up (a restarted process: new incarnation, EKF from the
     # prior), or the stalled node itself resumes, sees that it was failed and starts over from
     # the prior. Either way the world takes it back.
-    scenario = tiny_scenario(end={"kind": "duration", "duration_s": 2.0})
+    scenario = tiny_scenario(2.0)
     sim = Parameter("use_sim_time", value=True)
     world = WorldNode(scenario, context=other_domain, parameter_overrides=[
         sim, Parameter("out", value=str(tmp_path)), Parameter("command_timeout_s", value=1.0)])
@@ -431,7 +357,7 @@ def test_two_teams_in_their_own_namespaces_share_a_domain_and_each_reproduces_th
     """A team in /team_a and one in /team_b (robots in <team>/robot_<i>, the second with its
     consensus topic remapped) on one domain: had either heard the other's readies, commands or
     packets (the same robot ids), its run would differ from the harness or stall."""
-    scenario = tiny_scenario(3, consensus={"method": "flooding"})
+    scenario = tiny_scenario(n_robots=3, consensus={"method": "flooding"})
     teams = {"/team_a": (), "/team_b": (("/team_b/radio/consensus", "/team_b/radio/packets"),)}
     runs = {team: system_nodes(scenario, tmp_path / team.strip("/"), other_domain, team=team, remaps=remaps)
             for team, remaps in teams.items()}
