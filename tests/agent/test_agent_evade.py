@@ -4,6 +4,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 from encircle_agent.cell import CellParams, ObstacleShape, build_cell
 from encircle_agent.evade import EvadeParams, check_command
 from encircle_agent.tracking import mover_velocity, velocity_samples
@@ -185,6 +186,7 @@ def test_the_full_margin_holds_at_an_obstacles_corners_too():
     assert gaps.min() <= margin * 1.02  # and not much more
 
 
+@pytest.mark.slow  # a whole harness run: seconds
 def test_the_avoidance_runs_in_the_closed_loop_and_its_horizon_switches_it_off():
     """default, 30 % packet loss, seed 3: a run where a unicycle meets the target after a corner.
 

@@ -22,6 +22,8 @@ from matplotlib import image as mpimg  # noqa: E402
 
 from encircle_world import cli  # noqa: E402
 
+pytestmark = pytest.mark.slow  # the module's fixture runs every experiment on its tiny configuration
+
 SIZES = {"fig5": (1300, 550), "table1": (1200, 500), "table2": (1200, 800), "table3": (1200, 800),
          "fig7": (1200, 600), "loss": (1200, 800)}
 

@@ -146,6 +146,7 @@ def test_run_recorded_writes_the_whole_run_folder(tmp_path):
     assert load_scenario(tmp_path / "run" / "scenario.yaml") == tiny_scenario(**ALL_ROBOTS)
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_harness_mode_leaves_a_complete_recording(tmp_path):
     out = tmp_path / "run"
     command = [sys.executable, "-m", "encircle_world.cli", "run", "--mode", "harness", "--duration", "120",

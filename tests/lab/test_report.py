@@ -35,6 +35,8 @@ from encircle_world import cli  # noqa: E402
 from encircle_world import recording as recording_module  # noqa: E402
 from encircle_world import report as report_module  # noqa: E402
 
+pytestmark = pytest.mark.slow  # the module's fixture records a run and draws its whole report
+
 SHORT = {"end": {"kind": "duration", "duration_s": 3.0}, "consensus": {"rounds": 3}}
 PLOTS = ["scene.png", "localisation_R3.png", "target_error.png", "cell_construction.png", "formation_errors.png"]
 

@@ -17,6 +17,8 @@ from matplotlib import image as mpimg  # noqa: E402
 
 from encircle_world import cli  # noqa: E402
 
+pytestmark = pytest.mark.slow  # the module's fixture runs a tiny safety sweep
+
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):

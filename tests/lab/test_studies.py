@@ -39,6 +39,7 @@ def _without_provenance(folder: Path, name: str) -> tuple[dict, str]:
     return data, text.split("\n## Provenance")[0]
 
 
+@pytest.mark.slow
 def test_a_tiny_experiment_on_a_dask_cluster_equals_the_local_pool_bit_for_bit(cluster, tmp_path):
     assert cli.main(["experiment", "table2", *TINY, "--jobs", "1", "--out", str(tmp_path / "local")]) == 0
     assert cli.main(["experiment", "table2", *TINY, "--cluster", cluster, "--out", str(tmp_path / "dask")]) == 0
@@ -59,6 +60,7 @@ def _broken_run() -> RunSpec:
     return RunSpec(_table_task, text, "table2_linear", 7, text)
 
 
+@pytest.mark.slow
 def test_a_run_that_raises_on_the_cluster_is_reported_with_its_scenario_and_seed(cluster, tmp_path):
     with Study(tmp_path, cluster=cluster, progress=False, retries=0) as study, pytest.raises(RunsFailed) as err:
         study.run("table2", [_broken_run()])
@@ -157,6 +159,7 @@ def _die_once(marker: str) -> str:
     return "answered"
 
 
+@pytest.mark.slow
 def test_a_run_whose_worker_dies_is_given_to_another_worker(cluster, tmp_path):
     import cloudpickle
 

@@ -524,6 +524,7 @@ def mutated_shipped(draw):
     return path.stem, data
 
 
+@pytest.mark.slow  # 300 mutated scenarios through the command: seconds
 @settings(max_examples=300, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(case=mutated_shipped())
