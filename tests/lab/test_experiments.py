@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from encircle_world.experiments import (  # noqa: E402
+from encircle_lab.experiments import (  # noqa: E402
     EXPERIMENTS,
     FIG5_PAPER_MEAN_M,
     FIG7_CASES,
@@ -20,7 +20,7 @@ from encircle_world.experiments import (  # noqa: E402
 )
 from matplotlib import image as mpimg  # noqa: E402
 
-from encircle_world import cli  # noqa: E402
+from encircle_lab import cli  # noqa: E402
 
 pytestmark = pytest.mark.slow  # the module's fixture runs every experiment on its tiny configuration
 

@@ -11,7 +11,7 @@ import pytest
 import yaml
 from encircle_msgs_py.scenario import resolved_yaml
 
-from encircle_world import cli
+from encircle_lab import cli
 from tests.support.scenarios import tiny_scenario
 
 RUN_TIMEOUT_S = 120

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+from encircle_lab.harness import InMemoryRadio
 from encircle_msgs_py.records import ConsensusPacket, LinkTable
-from encircle_world.harness import InMemoryRadio
 
 
 class RecordingRadio(InMemoryRadio):

@@ -11,7 +11,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from encircle_agent.robot_node import ConsensusInbox, RobotNode, make_executor, spin_until
+from encircle_agent.robot_node import ConsensusInbox, RobotNode
+from encircle_msgs_py.node_runtime import make_executor, spin_until
 from encircle_msgs_py.robot_config import RobotConfig, robot_config
 from encircle_world.world_node import WorldNode
 from rclpy.node import Node

@@ -154,7 +154,7 @@ import pytest
 from tests.support.system_run import run_system
 
 def _command(path):
-    return ["python", "-m", "encircle_world.cli", "run", "--mode", "ros", "--scenario", path]
+    return ["python", "-m", "encircle_lab.cli", "run", "--mode", "ros", "--scenario", path]
 
 def _launch(path):
     command = _command(path)

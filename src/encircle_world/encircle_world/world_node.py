@@ -51,7 +51,8 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from encircle_agent.robot_node import (
+from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
+from encircle_msgs_py.node_runtime import (
     SPIN_SLICE_S,
     StopRequest,
     declare_float,
@@ -59,11 +60,10 @@ from encircle_agent.robot_node import (
     publisher_count,
     spin_until,
 )
-from encircle_agent.step_profile import StepProfile, cpu_s, profile_dir
-from encircle_msgs_py.codecs import CellPolygon, GoalPoint, Rejection
 from encircle_msgs_py.records import Command, Reception
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
+from encircle_msgs_py.step_profile import StepProfile, cpu_s, profile_dir
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseArray, PoseWithCovarianceStamped, TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -76,10 +76,10 @@ from visualization_msgs.msg import MarkerArray
 from encircle_msgs_py import codecs, qos, topics
 
 from .checkpoint import CHECKPOINT_STEPS, CheckpointSchedule
-from .launcher import format_progress, format_stopped
 from .metrics import json_ready
 from .recording import RECORDING_DIR, Recorder, step_stamp_ns, summary_message, wants_cell_stages, world_watch
-from .run_folder import default_run_dir, write_metrics, write_scenario, write_trajectories
+from .run_files import default_run_dir, write_metrics, write_scenario, write_trajectories
+from .status_lines import format_progress, format_stopped
 from .world import World
 
 COMMAND_TIMEOUT_S = 10.0

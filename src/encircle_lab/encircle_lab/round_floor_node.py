@@ -10,7 +10,7 @@ on the same machine and process layout. ``plain``: typed messages, as plain rclp
 
 Run (hosting nodes 1..3 of a team of 15, results to a JSON file)::
 
-    python -m encircle_world.round_floor --team 15 --ids 1,2,3 --rounds 200 --doubles 127 --out f.json
+    python -m encircle_lab.round_floor_node --team 15 --ids 1,2,3 --rounds 200 --doubles 127 --out f.json
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from encircle_agent.robot_node import SPIN_SLICE_S, make_executor, spin_until
-from encircle_agent.step_profile import cpu_s, peak_memory_mb
 from encircle_msgs_py.cdr import pack_multiarray
+from encircle_msgs_py.node_runtime import SPIN_SLICE_S, make_executor, spin_until
+from encircle_msgs_py.step_profile import cpu_s, peak_memory_mb
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
