@@ -139,7 +139,7 @@ def relative_covariance(det: Detection, position: np.ndarray, heading: float | N
 
     ``project_detection`` with P's position rows zeroed: J P Jᵀ is then σ_θ²·j jᵀ with j = ∂z/∂θ,
     written out here without the zero products (they add exact zeros, so the bits are the
-    projection's; tests/test_agent_relative.py compares the two).
+    projection's; tests/agent/test_agent_relative.py compares the two).
     """
     cam = np.asarray(det.covariance_m2, dtype=float)
     P = np.asarray(cov, dtype=float)

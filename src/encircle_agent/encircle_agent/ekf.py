@@ -68,7 +68,7 @@ class _Filter:
     costs ~0.2 ms a step in that generality, a fifth of a robot's step budget; a 2- or
     3-state filter with H = [I₂ | 0] needs only the arithmetic. The products are filterpy's,
     term for term (``numpy.dot`` in the same association, ``scipy.linalg.inv`` of S), so the
-    estimates are the same bits; tests/test_agent_ekf.py runs both on random sequences.
+    estimates are the same bits; tests/agent/test_agent_ekf.py runs both on random sequences.
     """
 
     def __init__(self, dim_x: int, unicycle: bool) -> None:

@@ -4,7 +4,7 @@ Every coverage radius λ (eq. 10–12), every mode test on the target's covarian
 and every generator's pull asks for λmax of a 2×2 block, tens of thousands of times per run.
 ``numpy.linalg.eigvalsh`` pays a LAPACK call and its checks for each; for [[a, b], [b, d]]
 the answer is (a + d)/2 + √(((a − d)/2)² + b²), which numpy evaluates over a whole stack at
-once. The two agree to a few ulp (tests/test_agent_cell.py checks them against each other).
+once. The two agree to a few ulp (tests/agent/test_agent_cell.py checks them against each other).
 """
 
 from __future__ import annotations

@@ -7,8 +7,6 @@ would hand it (ready announcements, decoded commands, timer ticks) on a fake ste
 import numpy as np
 import pytest
 from encircle_msgs_py.records import Command
-from encircle_msgs_py.scenario import load_scenario
-from encircle_msgs_py.scenario.loader import with_robot_count
 from encircle_world.world import World
 from encircle_world.world_lockstep import (
     APPLIED,
@@ -32,7 +30,8 @@ from encircle_world.world_lockstep import (
     WriteOutputs,
 )
 
-TINY = {"consensus": {"rounds": 3, "warmup_rounds": 0}, "end": {"kind": "duration", "duration_s": 1.0}}
+from tests.support.scenarios import tiny_scenario
+
 TIMEOUT_S = 10.0
 
 
@@ -60,7 +59,7 @@ def command(robot_id: int, step: int, vx: float = 0.1) -> Command:
 
 def started(realtime: bool = False, now: FakeClock | None = None) -> WorldLockstep:
     """Return a lockstep whose three robots announced ready and whose run began (step 0's inputs out)."""
-    lockstep = WorldLockstep(World(with_robot_count(load_scenario("default", overrides=TINY), 3)),
+    lockstep = WorldLockstep(World(tiny_scenario()),
                              command_timeout_s=TIMEOUT_S, realtime=realtime, now=now or FakeClock())
     for i in lockstep.ids:
         lockstep.on_ready(i, incarnation=1000 + i)
@@ -81,7 +80,7 @@ def step_with(lockstep: WorldLockstep, commands: dict[int, Command]) -> list:
 
 def test_the_run_starts_once_every_robot_is_ready_and_matched():
     now = FakeClock()
-    lockstep = WorldLockstep(World(with_robot_count(load_scenario("default", overrides=TINY), 3)), now=now)
+    lockstep = WorldLockstep(World(tiny_scenario()), now=now)
     assert lockstep.on_ready(1, 5) == [Log("info", "robot 1 ready (1/3)")]
     assert lockstep.on_ready(1, 5) == []  # said once
     assert lockstep.on_tick(lambda: ["robot 2 not ready"], heard) == []
@@ -95,7 +94,7 @@ def test_the_run_starts_once_every_robot_is_ready_and_matched():
 
 def test_a_run_that_never_starts_ends_with_status_3():
     now = FakeClock()
-    lockstep = WorldLockstep(World(with_robot_count(load_scenario("default", overrides=TINY), 3)),
+    lockstep = WorldLockstep(World(tiny_scenario()),
                              start_timeout_s=60.0, now=now)
     now.t_s += 59.0
     assert lockstep.on_tick(lambda: ["robot 1 not ready"], heard) == []

@@ -26,13 +26,11 @@ from encircle_agent.robot_lockstep import (
 from encircle_lab.harness import run_harness
 from encircle_msgs_py.records import TARGET_ID, Reception
 from encircle_msgs_py.robot_config import robot_config
-from encircle_msgs_py.scenario import load_scenario
-from encircle_msgs_py.scenario.loader import with_robot_count
 from encircle_world.world import World
 
 from encircle_msgs_py import codecs
+from tests.support.scenarios import tiny_scenario
 
-TINY = {"consensus": {"rounds": 3, "warmup_rounds": 0}, "end": {"kind": "duration", "duration_s": 1.0}}
 ROUND_TIMEOUT_S = 2.0
 
 
@@ -46,8 +44,6 @@ class FakeClock:
         return self.t_s
 
 
-def tiny_scenario(n_robots: int = 3):
-    return with_robot_count(load_scenario("default", overrides=TINY), n_robots)
 
 
 def make_lockstep(scenario, robot_id: int, now: FakeClock, drops: list | None = None, **kwargs) -> RobotLockstep:
@@ -121,7 +117,7 @@ def test_three_robots_run_steps_and_command_what_the_harness_commands():
 
 @pytest.mark.parametrize("order", ["rdg", "dgr", "grd"])
 def test_a_step_begins_only_once_all_three_inputs_are_held_whatever_their_order(order):
-    scenario = tiny_scenario(1)
+    scenario = tiny_scenario(n_robots=1)
     now = FakeClock()
     team = Team(scenario, now)
     robot = team.robots[1]
@@ -135,7 +131,7 @@ def test_a_step_begins_only_once_all_three_inputs_are_held_whatever_their_order(
 
 
 def test_inputs_of_the_next_step_are_held_until_this_one_is_done():
-    scenario = tiny_scenario(2)
+    scenario = tiny_scenario(n_robots=2)
     team = Team(scenario, FakeClock())
     team.deliver(1)  # robot 1 begins step 0 and waits for robot 2's round 0
     assert team.robots[1].step == 0 and not team.outputs(1)
@@ -155,7 +151,7 @@ def test_inputs_of_the_next_step_are_held_until_this_one_is_done():
 
 
 def test_stale_and_current_stamps_are_ignored():
-    scenario = tiny_scenario(1)
+    scenario = tiny_scenario(n_robots=1)
     team = Team(scenario, FakeClock())
     robot = team.robots[1]
     gps, dets, rec = team.inputs(1)
@@ -170,7 +166,7 @@ def test_stale_and_current_stamps_are_ignored():
 
 
 def test_inputs_stamped_with_the_step_in_progress_are_dropped():
-    scenario = tiny_scenario(2)
+    scenario = tiny_scenario(n_robots=2)
     team = Team(scenario, FakeClock())
     robot = team.robots[1]
     team.deliver(1)  # step 0 in progress: robot 2 has not sent its round 0
@@ -181,7 +177,7 @@ def test_inputs_stamped_with_the_step_in_progress_are_dropped():
 
 
 def test_a_robot_late_by_steps_skips_to_the_newest_complete_step():
-    scenario = tiny_scenario(1)
+    scenario = tiny_scenario(n_robots=1)
     team = Team(scenario, FakeClock())
     robot = team.robots[1]
     held = []
@@ -206,7 +202,7 @@ def test_far_future_stamps_are_bounded_and_never_push_out_the_next_step():
     assert len(buffer) == MAX_PENDING_STEPS and buffer[1] == "next"
     assert max(buffer) == 1000 + MAX_PENDING_STEPS - 2  # the farthest went first
 
-    scenario = tiny_scenario(1)
+    scenario = tiny_scenario(n_robots=1)
     team = Team(scenario, FakeClock())
     robot = team.robots[1]
     gps, dets, rec = team.inputs(1)
@@ -218,7 +214,7 @@ def test_far_future_stamps_are_bounded_and_never_push_out_the_next_step():
 
 
 def test_a_missing_packet_is_resent_once_then_the_robot_goes_on_without_its_sender():
-    scenario = tiny_scenario(2)
+    scenario = tiny_scenario(n_robots=2)
     now = FakeClock()
     team = Team(scenario, now)
     robot = team.robots[1]
@@ -248,7 +244,7 @@ def test_a_missing_packet_is_resent_once_then_the_robot_goes_on_without_its_send
 
 
 def test_a_heard_senders_resend_of_an_earlier_round_restarts_the_timeout():
-    scenario = tiny_scenario(2)
+    scenario = tiny_scenario(n_robots=2)
     now = FakeClock()
     team = Team(scenario, now)
     one, two = team.robots[1], team.robots[2]
@@ -270,7 +266,7 @@ def test_a_heard_senders_resend_of_an_earlier_round_restarts_the_timeout():
 
 
 def test_declared_failed_the_robot_starts_over_announces_and_rejoins_standing_still():
-    scenario = tiny_scenario(1)
+    scenario = tiny_scenario(n_robots=1)
     now = FakeClock()
     team = Team(scenario, now)
     robot = team.robots[1]
@@ -302,7 +298,7 @@ def test_declared_failed_the_robot_starts_over_announces_and_rejoins_standing_st
 
 
 def test_a_new_process_that_finds_itself_failed_asks_to_rejoin_once():
-    scenario = tiny_scenario(1)
+    scenario = tiny_scenario(n_robots=1)
     now = FakeClock()
     robot = make_lockstep(scenario, 1, now)
     world = World(scenario)
@@ -317,7 +313,7 @@ def test_a_new_process_that_finds_itself_failed_asks_to_rejoin_once():
 
 
 def test_shutdown_orders_before_the_run_or_for_a_past_step_are_dropped():
-    scenario = tiny_scenario(1)
+    scenario = tiny_scenario(n_robots=1)
     now = FakeClock()
     team = Team(scenario, now)
     robot = team.robots[1]
@@ -333,7 +329,7 @@ def test_shutdown_orders_before_the_run_or_for_a_past_step_are_dropped():
 
 
 def test_a_silent_world_ends_the_robot_with_status_1():
-    scenario = tiny_scenario(1)
+    scenario = tiny_scenario(n_robots=1)
     now = FakeClock()
     robot = make_lockstep(scenario, 1, now, world_timeout_s=30.0)
     now.t_s += 45.0

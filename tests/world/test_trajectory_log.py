@@ -5,17 +5,11 @@ from types import SimpleNamespace
 import numpy as np
 from encircle_lab.harness import run_harness
 from encircle_msgs_py.records import Command
-from encircle_msgs_py.scenario import load_scenario
-from encircle_msgs_py.scenario.loader import with_robot_count
 from encircle_world.robot_outputs import RobotOutputs
 from encircle_world.trajectory_log import TRAJECTORY_FIELDS, TrajectoryLog
 from encircle_world.world import World
 
-TINY = {"consensus": {"rounds": 3, "warmup_rounds": 0}, "end": {"kind": "duration", "duration_s": 1.0}}
-
-
-def tiny_scenario(n_robots: int = 3):
-    return with_robot_count(load_scenario("default", overrides=TINY), n_robots)
+from tests.support.scenarios import tiny_scenario
 
 
 def test_outputs_logged_in_any_order_land_at_their_step_and_missing_ones_are_nan():
