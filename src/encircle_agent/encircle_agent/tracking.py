@@ -23,9 +23,9 @@ and for a track followed fewer than ``MIN_STATIC_UPDATES`` times, otherwise ‖v
 largest standard deviation of the velocity), capped at the bound. Why not a plain static label:
 a unicycle's heading drift (reference noise, ~0.03 rad a step) makes an obstacle 8 m away
 jitter by ~0.25 m a step, about a 10 km/h mover's step, and its track then tells a mover from a
-static obstacle only slowly; measured in this project (crowded, reference noise, seed 1), a
-robot's track of a random walk at full speed had ‖v̂‖ ≈ 0.3 m/s with σ_v ≈ 0.7 m/s after 13
-steps, which a static label after 5 updates let through as standing still.
+static obstacle only slowly: a track of a random walk at full speed can show ‖v̂‖ well under
+its σ_v after a dozen steps, which a static label after a few updates would let through as
+standing still.
 
 Written by hand over numpy: filterpy's KalmanFilter holds one state; a bank of a few filters
 with a shared motion is a handful of batched array operations, and the association is scipy's.
@@ -227,10 +227,9 @@ VELOCITY_WINDOW_STEPS = 10
 VELOCITY_NOISE_SHARE = 0.25
 """The fit takes the fewest recent estimates whose noise leaves a velocity error under this
 share of the mover's top speed. A velocity from two consecutive fused estimates ~1 m off
-(paper noise) points anywhere (crowded, paper noise, seed 16: a unicycle predicted the
-target passing beside it while it ran it down); one from ten lags a corner by half a second
-(default, reference noise, seed 14: estimates 5 cm off, the target turned onto a robot that
-predicted it going on straight). The slope of n samples with noise σ has error
+(paper noise) points anywhere, so a robot can predict the target passing beside it while it
+runs it down; one from ten lags a corner by half a second, so with estimates a few cm off a
+robot predicts a turning target going on straight. The slope of n samples with noise σ has error
 σ·√(12 / (n³ − n)) / dt."""
 
 
