@@ -133,6 +133,7 @@ class Agent:
         self.stamp_s = 0.0
         self._measured: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._seen: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # robots and target: z, C relative to x̂
+        self._seen_target_camera: np.ndarray | None = None
         self._obstacle_generators: list[Generator] = []
         self._obstacle_shapes: list[ObstacleShape] = []
         # Per roster robot (ascending): the last step its packet was heard (by this robot or,
@@ -191,6 +192,7 @@ class Agent:
         cov = self.estimator.covariance
         self._measured = {}
         self._seen = {}
+        self._seen_target_camera = None  # the target's detection seen from x̂ (no heading part)
         self._moving_obstacles = {}
         self._obstacle_generators = []
         self._obstacle_shapes = []
@@ -214,6 +216,7 @@ class Agent:
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
                 self._seen[TARGET_ID] = (z, relative_covariance(det, position, heading, cov))
+                self._seen_target_camera = self._bounds.seen_from_here(det.covariance_m2, det.frame, heading)
             else:
                 self.dropped.append(f"{det.kind} {det.entity_id}: not in the roster")
         self._add_obstacles(obstacles, position, heading, cov)
@@ -403,7 +406,8 @@ class Agent:
             if np.linalg.norm(target_pos - position) <= self.spec.comm_range_m:
                 target_bounds = True
                 self._bounds.bound_by(generators, self._seen.get(TARGET_ID), target_pos, target_cov, "target",
-                                      position, pos_cov, self._target_speed_mps * self.dt_s)
+                                      position, pos_cov, self._target_speed_mps * self.dt_s,
+                                      self._seen_target_camera if TARGET_ID in self._seen else None)
         movers = {}
         if target_bounds:
             movers[TARGET_ID] = (target_pos, _sigma(target_cov), self._target_speed_mps)

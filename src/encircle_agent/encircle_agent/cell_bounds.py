@@ -88,7 +88,7 @@ class CellBounds:
 
     def bound_by(self, generators: list[Generator], seen: tuple[np.ndarray, np.ndarray] | None, z: np.ndarray,
                  cov: np.ndarray, kind: str, position: np.ndarray, pos_cov: np.ndarray,
-                 max_step_m: float = 0.0) -> None:
+                 max_step_m: float = 0.0, seen_camera_cov: np.ndarray | None = None) -> None:
         """Add the generators of one robot or the target: its fused block and, if ``seen``, its detection.
 
         ``seen``: this step's detection of it relative to x̂ (z, C), None if the camera did not see it.
@@ -109,6 +109,16 @@ class CellBounds:
         no valid bisector: its half-plane is put through x̂ facing a direction its errors make
         arbitrary, and with three such the cell is a sliver. It is left out where the
         detection, which does not flip, stands in for it.
+
+        ``seen_camera_cov`` (the target, ``cell.target_bound: detection``): the detection's
+        covariance seen from x̂ (``seen_from_here``: the camera's and the truth's drift, no
+        heading part). Where the detection is used, it alone bounds the cell with it. Relative
+        to x̂ the detection's error is the camera's: the world seen from x̂ and the unicycle's
+        command are turned alike by θ̂'s error, so the true step toward the target along the
+        line of sight is the planned one (the same argument as for obstacles, ``seen_from_here``),
+        and the target's own step is a disc (v_T·Δt). The fused block would add λ_T + 2λ_P for
+        errors that cancel here, and its half-plane, not the detection's, then ends the cell
+        0.5–1 m short of the circle: the Gaussian of eq. 15 truncated there puts the goal outside.
         """
         fused = Generator(z, cov, kind, max_step_m=max_step_m)
         seen = seen if self.config.mission.cell.detection_bound else None
@@ -120,6 +130,9 @@ class CellBounds:
         fused_pull = self.pull(cov) + 2.0 * lam_p
         if self.pull(c_rel) > fused_pull:
             generators.append(fused)
+            return
+        if kind == "target" and seen_camera_cov is not None and self.config.mission.cell.target_bound == "detection":
+            generators.append(Generator(z_rel, seen_camera_cov, kind, max_step_m=max_step_m, relative=True))
             return
         relative = Generator(z_rel, c_rel, kind, max_step_m=max_step_m, relative=True)
         gap = float(np.linalg.norm(np.asarray(z, float) - position)) - fused_pull - max_step_m

@@ -226,6 +226,14 @@ class CellSpec(Strict):
     relative to x̂ (no λ_P pull), besides its fused block. It guards against an unconverged
     consensus (50 robots) and against blocks whose uncertainty exceeds the distance (the
     paper's σ: the fused half-plane then flips and points anywhere). False: the paper's cell."""
+    target_bound: Literal["detection", "both"] = "detection"
+    """Beyond the paper, with ``detection_bound``: how a target seen this step bounds the cell.
+    ``detection``: by its detection alone, relative to x̂, with the camera's covariance and the
+    truth's one-step drift: x̂'s error cancels in a relative measurement, and so does θ̂'s (the
+    world seen from x̂ and the unicycle's command are turned alike), so the fused block's
+    λ_T + 2λ_P pull would only hold the robot, and with it the goal of eq. 15, off the circle.
+    ``both``: the detection (with the heading's part) and the fused block, the cell never larger
+    than the paper's. Unseen, the target bounds the cell by its fused block either way."""
     obstacle_margin: Literal["relative", "paper"] = "relative"
     """How far an extended obstacle is inflated. ``paper``: δ + λ_P + λ_CAM (§IV-D), with the
     inflation scaled down in tenths while x̂ lies inside it (docs/original_implementation.md §6.5), which lets a
