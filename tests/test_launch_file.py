@@ -56,11 +56,11 @@ def test_run_ros_starts_exactly_the_node_specs(monkeypatch, tmp_path):
     world = started[-1][1]
     assert world[:3] == [sys.executable, "-m", "encircle_world.world_node"]
     assert world[3:] == ["--ros-args", "-p", f"scenario:={run / 'scenario.yaml'}", "-p", f"out:={run}",
-                         "-p", "use_sim_time:=true", "-p", "progress:=true", "-p", "realtime:=false",
+                         "-p", "progress:=true", "-p", "realtime:=false",
                          "-p", "command_timeout_s:=12.0"]
     # A robot node gets its own configuration file, never the scenario (docs/robot_config.md).
-    assert started[0][1][3:] == ["--ros-args", "-p", f"config:={run / 'robot_configs' / 'robot_1.yaml'}",
-                                 "-p", "use_sim_time:=true"]
+    # No use_sim_time: no node reads the ROS clock, and it would subscribe each one to /clock.
+    assert started[0][1][3:] == ["--ros-args", "-p", f"config:={run / 'robot_configs' / 'robot_1.yaml'}"]
 
 
 def test_robots_in_one_process_is_one_node_spec(monkeypatch, tmp_path):

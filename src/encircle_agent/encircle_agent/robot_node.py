@@ -172,12 +172,19 @@ class RobotNode(Node):
             return True
         return False
 
+    def _delivered(self, kind: str) -> None:
+        """Count a message handed to a subscription, for the benchmark (``bench``'s deliveries)."""
+        if self.profile is not None:
+            self.profile.delivered(kind)
+
     def _on_gps(self, msg: PoseWithCovarianceStamped) -> None:
+        self._delivered("inputs")
         fix = codecs.decode_gps_fix(msg, self.robot_id, self.dt_s)
         if not self._rejected(fix, "gps"):
             self._execute(self.lockstep.on_gps(fix))
 
     def _on_detections(self, msg: DiagnosticArray) -> None:
+        self._delivered("inputs")
         dets = codecs.decode_detections(msg, self.robot_id, self.dt_s, self.roster)
         if self._rejected(dets, "detections"):
             return
@@ -186,15 +193,20 @@ class RobotNode(Node):
         self._execute(self.lockstep.on_detections(dets))
 
     def _on_reception(self, msg: DiagnosticArray) -> None:
+        self._delivered("inputs")
         reception = codecs.decode_reception(msg, self.robot_id, self.dt_s, self._roster_set)
         if not self._rejected(reception, "reception"):
             self._execute(self.lockstep.on_reception(reception))
 
     def _on_packet(self, msg: bytes) -> None:
         if codecs.packet_sender(msg) != self.robot_id:  # not our own packet, echoed by the shared topic
+            self._delivered("packets")
             self._execute(self.lockstep.on_packet(msg))
+        else:
+            self._delivered("own_echo")
 
     def _on_shutdown(self, msg: Header) -> None:
+        self._delivered("shutdown")
         step = codecs.decode_step(msg, self.dt_s)
         if not self._rejected(step, "shutdown"):
             self._execute(self.lockstep.on_shutdown(step))
@@ -292,6 +304,8 @@ class ConsensusInbox:
 
     def _on_packet(self, msg: bytes) -> None:
         sender = codecs.packet_sender(msg)
+        if any(node.robot_id == sender for node in self.nodes):
+            self.nodes[0]._delivered("own_echo")  # a packet of this process, back from DDS
         for node in self.nodes:
             if node.robot_id != sender:
                 node._on_packet(msg)
@@ -359,7 +373,9 @@ def main(args: list[str] | None = None) -> int:
         folder = profile_dir()
         for node in nodes:
             if folder is not None and node.profile is not None:
-                node.profile.write(folder, gave_up=sum(node.gave_up.values()))
+                # use_sim_time makes rclpy subscribe the node to /clock (one delivery a step).
+                node.profile.write(folder, gave_up=sum(node.gave_up.values()),
+                                   clock_subscribed=bool(node.get_parameter("use_sim_time").value))
             node.destroy_node()
         rclpy.try_shutdown()
     return code

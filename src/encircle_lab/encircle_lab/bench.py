@@ -11,7 +11,8 @@ and, for each ROS layout, the raw rclpy round barrier (``round_floor_node``) wit
 team and process layout, measured in the same run. Per case it reports steps/s and the
 real-time factor (steps/s · dt), the median time per robot-step of each stage (EKF, consensus,
 cell, planning, control, messaging), consensus rounds and payload bytes per step, memory per
-process, and for ROS the messaging time per step over the floor's time for as many rounds.
+process, and for ROS the messaging time per step over the floor's time for as many rounds, and
+the deliveries per robot-step by kind (``DELIVERY_KINDS``: what the subscriptions were handed).
 ``--scale`` adds ``crowded`` with 50 robots run to its end (ROS with several robots per process,
 and the harness).
 
@@ -64,6 +65,10 @@ SCALE_ROBOTS = 50
 SCALE_GROUPS = 5
 START_GRACE_S = 120.0  # discovery and start-up of a ROS case, on top of its steps
 FLOOR_ROUNDS = 200
+# Messages handed to subscriptions per robot-step: a robot's inputs (GPS, detections, reception),
+# /clock (one per subscriber and step), others' packets, its own packets echoed back by the shared
+# topic, and at the world the commands and the robots' watch outputs (estimate ... cell stages).
+DELIVERY_KINDS = ("inputs", "clock", "packets", "own_echo", "commands", "watch")
 
 
 # -- scenario ----------------------------------------------------------------------------------
@@ -284,8 +289,43 @@ def run_ros_case(robots: int, method: str, steps: int | None, layout: str, folde
         "collisions": int(metrics.get("collisions", -1)), "gave_up": gave_up,
         "robot_cpu_ms_per_step": 1e3 * sum(cpu_by_process.values()) if cpu_by_process else float("nan"),
         "world_cpu_ms_per_step": world_cpu_ms,
+        "deliveries": deliveries_per_robot_step(rows, world_profile, len(scenario.robot_ids)),
     })
     return out
+
+
+def deliveries_per_robot_step(robot_rows: Sequence[Mapping], world_profile: Mapping, robots: int) -> dict:
+    """Return the mean deliveries per robot-step by kind (``DELIVERY_KINDS``), from step 1 on.
+
+    The robots count theirs per step; the world counts its own at each step's start
+    (``step_deliveries``, cumulative) and the /clock readers in the graph (``clock_subscribers``).
+    """
+    rows = [r for r in robot_rows if r.get("step", 0) >= 1 and "deliveries" in r]
+    out = {kind: statistics.fmean([r["deliveries"].get(kind, 0) for r in rows]) if rows else float("nan")
+           for kind in ("inputs", "packets", "own_echo")}
+    out["clock"] = world_profile.get("clock_subscribers", float("nan")) / robots
+    marks = world_profile.get("step_deliveries", [])
+    if len(marks) >= 3 and robots:
+        steps = len(marks) - 2  # from step 1's start to the run's end
+        for kind in ("commands", "watch"):
+            out[kind] = (marks[-1].get(kind, 0) - marks[1].get(kind, 0)) / (steps * robots)
+    else:
+        out.update(commands=float("nan"), watch=float("nan"))
+    return {kind: out[kind] for kind in DELIVERY_KINDS}
+
+
+def format_deliveries(cases: Sequence[Mapping]) -> str:
+    """Return a Markdown table of the ROS cases' deliveries per robot-step."""
+    lines = ["| layout | method | N | " + " | ".join(DELIVERY_KINDS) + " |", "|" + "---|" * (3 + len(DELIVERY_KINDS))]
+    for c in cases:
+        if "deliveries" in c:
+            d = c["deliveries"]
+            lines.append(f"| {c['layout']} | {c['method']} | {c['robots']} | "
+                         + " | ".join(_fmt(d.get(k), 1) for k in DELIVERY_KINDS) + " |")
+    lines.append("")
+    lines.append("Messages handed to subscriptions per robot-step (means from step 1): inputs, /clock, packets "
+                 "and own echo at the robot, commands and watch outputs at the world.")
+    return "\n".join(lines)
 
 
 def scenario_steps(scenario: Scenario) -> int:
@@ -498,6 +538,9 @@ def main_from_args(args: argparse.Namespace) -> int:
     print(f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gb']} GiB, Python {m['python']}, "
           f"executor {m['executor']}")
     print(format_table(results["cases"]))
+    if any("deliveries" in c for c in results["cases"]):
+        print()
+        print(format_deliveries(results["cases"]))
     if results["scale"]:
         print()
         print(format_table(results["scale"]))

@@ -146,7 +146,9 @@ def _team_remaps(namespace: str) -> tuple[tuple[str, str], ...]:
 def world_spec(scenario_path: Path, run_dir: Path, realtime: bool = False,
                params: Mapping[str, object] | None = None, progress: bool = True, namespace: str = "/") -> NodeSpec:
     """Return the world node (``params``: more node parameters, e.g. command_timeout_s), in ``namespace``."""
-    base = {"scenario": scenario_path, "out": run_dir, "use_sim_time": True, "progress": progress,
+    # No use_sim_time: no node reads the ROS clock (stamps are t_k from the step, deadlines on the
+    # steady clock), and with it rclpy would subscribe every node to /clock, one more delivery a step.
+    base = {"scenario": scenario_path, "out": run_dir, "progress": progress,
             "realtime": realtime}
     remaps = () if namespace == "/" else (("__ns", namespace), *_team_remaps(namespace))
     return NodeSpec("world", "encircle_world", "world_node", "encircle_world.world_node", (),
@@ -164,7 +166,7 @@ def robot_spec(configs: Path, robot_id: int | None, params: Mapping[str, object]
     which = () if robot_id is not None else (("--ids", ",".join(str(i) for i in ids)) if ids else ("--all",))
     which += () if namespace == "/" else ("--team-namespace", namespace)
     config = configs if robot_id is None else config_path(configs, robot_id)
-    base = {"config": config, "use_sim_time": True}
+    base = {"config": config}  # no use_sim_time: see world_spec
     return NodeSpec("robots" if robot_id is None else f"robot_{robot_id}", "encircle_agent", "robot_node",
                     "encircle_agent.robot_node", which, _param_items(base, params), _team_remaps(namespace))
 

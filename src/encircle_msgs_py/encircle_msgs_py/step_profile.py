@@ -1,8 +1,9 @@
 """Per-step timing of a node, for the benchmark (``encircle bench``); off unless asked for.
 
 A node whose environment sets ``ENCIRCLE_PROFILE_DIR`` keeps one row per step (the agent's
-stage times, the consensus phase's wall time, codec time, rounds, bytes sent) and writes them
-with its peak memory and CPU time to ``<dir>/<name>.json`` when it exits.
+stage times, the consensus phase's wall time, codec time, rounds, bytes sent, and the messages
+its subscriptions were handed by kind, ``deliveries``) and writes them with its peak memory and
+CPU time to ``<dir>/<name>.json`` when it exits.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import json
 import os
 import resource
 import time
+from collections import Counter
 from pathlib import Path
 
 PROFILE_ENV = "ENCIRCLE_PROFILE_DIR"
@@ -43,7 +45,12 @@ class StepProfile:
         self._bytes = 0
         self._packets = 0
         self._phase_start_s = 0.0
+        self._deliveries: Counter[str] = Counter()
         self.marks: dict[str, float] = {}
+
+    def delivered(self, kind: str) -> None:
+        """Count one message a subscription was handed (``kind``: inputs, packets, own_echo, ...)."""
+        self._deliveries[kind] += 1
 
     def add_codec(self, seconds: float) -> None:
         """Charge encode/decode time to the step in progress (or the next one)."""
@@ -60,11 +67,12 @@ class StepProfile:
         """Close a step: ``consensus_end_s`` is the perf_counter time the consensus finished."""
         row = {"step": step, **stages, "consensus_wall": consensus_end_s - self._phase_start_s,
                "codec": self._codec_s, "rounds": rounds, "bytes_sent": self._bytes, "packets_sent": self._packets,
-               "wall_end": time.perf_counter(), "cpu_end": cpu_s()}
+               "deliveries": dict(self._deliveries), "wall_end": time.perf_counter(), "cpu_end": cpu_s()}
         self.rows.append(row)
         self._codec_s = 0.0
         self._bytes = 0
         self._packets = 0
+        self._deliveries = Counter()
 
     def write(self, folder: Path, **extra: object) -> Path:
         """Write the rows, the peak memory and ``extra`` to ``<folder>/<name>.json``."""

@@ -148,14 +148,19 @@ class Recorder:
 
     def write(self, topic: str, msg: Any, stamp_ns: int) -> None:
         """Record ``msg`` on ``topic`` at ``stamp_ns`` (sim time in nanoseconds)."""
+        if not self.closed:
+            self.write_serialized(topic, ros_type_name(msg), codecs.serialize(msg), stamp_ns)
+
+    def write_serialized(self, topic: str, type_name: str, raw: bytes, stamp_ns: int) -> None:
+        """Record CDR bytes of type ``type_name`` (``pkg/msg/Type``) as they came off the wire, like ``ros2 bag record``."""
         if self.closed:
             return
         conn = self._connections.get(topic)
         if conn is None:
-            conn = self._writer.add_connection(topic, ros_type_name(msg), typestore=TYPESTORE,
+            conn = self._writer.add_connection(topic, type_name, typestore=TYPESTORE,
                                                offered_qos_profiles=(offered_qos(topic),))
             self._connections[topic] = conn
-        self._guarded(lambda: self._writer.write(conn, int(stamp_ns), codecs.serialize(msg)))
+        self._guarded(lambda: self._writer.write(conn, int(stamp_ns), raw))
         if not self.closed:
             self.counts[topic] += 1
 

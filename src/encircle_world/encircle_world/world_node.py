@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -49,6 +49,7 @@ from geometry_msgs.msg import PointStamped, PolygonStamped, PoseArray, PoseWithC
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header, String
@@ -58,7 +59,7 @@ from encircle_msgs_py import codecs, qos, topics
 
 from .checkpoint import CHECKPOINT_STEPS, CheckpointSchedule
 from .metrics import json_ready
-from .recording import RECORDING_DIR, Recorder, step_stamp_ns, summary_message, world_watch
+from .recording import RECORDING_DIR, Recorder, ros_type_name, step_stamp_ns, summary_message, world_watch
 from .robot_outputs import RobotOutputs
 from .run_files import default_run_dir, write_scenario
 from .run_on_disk import RunOnDisk
@@ -144,15 +145,24 @@ class WorldNode(Node):
         self._cmd_sub = {i: self.create_subscription(TwistStamped, here(topics.cmd_vel(i)),
                                                      lambda m, i=i: self._on_command(i, m), qos.COMMAND)
                          for i in self.ids}
+        # The watch outputs come in serialised and wait in a queue: the world records the bytes
+        # as they came (no decode and re-encode) and decodes them after the next step's inputs
+        # went out, off the lockstep's critical path (``_drain_outputs``).
+        self._pending_outputs: deque[tuple[str, int, bytes]] = deque()
+        self._watch_types = {name: ros_type_name(kind()) for name, kind in WATCH_OUTPUTS.items()}
         for i in self.ids:
             for name, kind in WATCH_OUTPUTS.items():
                 self.create_subscription(kind, here(getattr(topics, name)(i)),
-                                         lambda m, i=i, name=name: self._on_output(name, i, m), qos.WATCH)
+                                         lambda m, i=i, name=name: self._on_output(name, i, m), qos.WATCH,
+                                         raw=True)
+        self.deliveries: Counter[str] = Counter()  # messages handed to the subscriptions, by kind
 
         self.lockstep = WorldLockstep(self.world, command_timeout_s=self.command_timeout_s,
                                       start_timeout_s=self.start_timeout_s, realtime=self.realtime)
         self._step_wall_s: list[float] = []  # perf_counter time each step's inputs went out
         self._step_cpu_s: list[float] = []  # and the process's CPU time then
+        self._step_deliveries: list[dict[str, int]] = []  # and the deliveries so far
+        self.clock_subscribers = 0  # /clock readers in the graph at step 1 (each takes one message a step)
         self._step_inputs: dict[int, tuple] = {}  # robot → (gps, detections, reception) messages of the step
         self._links_msg = None
         self.trajectory = TrajectoryLog(self.world)
@@ -174,16 +184,19 @@ class WorldNode(Node):
     # -- messages in: decode, hand the record to the lockstep ------------------------------------------
 
     def _on_ready(self, msg: Header) -> None:
+        self.deliveries["ready"] += 1
         robot_id = codecs.decode_ready(msg, self.ids)
         if not self._rejected(robot_id, "ready"):
             self._execute(self.lockstep.on_ready(robot_id, codecs.nanoseconds_from_stamp(msg.stamp)))
 
     def _on_command(self, robot_id: int, msg: TwistStamped) -> None:
+        self.deliveries["commands"] += 1
         command = codecs.decode_command(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
         if not self._rejected(command, f"cmd_vel of robot {robot_id}"):
             self._execute(self.lockstep.on_command(robot_id, command), command_msg=msg)
 
     def _on_tick(self) -> None:
+        self._drain_outputs()  # the finish waits for every robot's last outputs (all_heard)
         self._execute(self.lockstep.on_tick(self._unmatched, self.outputs.all_heard))
 
     def _on_realtime_tick(self) -> None:
@@ -249,6 +262,9 @@ class WorldNode(Node):
         k = inputs.step
         self._step_wall_s.append(time.perf_counter())
         self._step_cpu_s.append(cpu_s())
+        self._step_deliveries.append(dict(self.deliveries))
+        if k == 1:
+            self.clock_subscribers = self._clock_pub.get_subscription_count()
         self._clock_pub.publish(codecs.encode_clock(codecs.sim_time_s(k, self.dt_s)))
         self._step_inputs = {}
         for i in self.ids:
@@ -272,8 +288,19 @@ class WorldNode(Node):
                 pub.publish(msg)
 
     def _after_step(self, commands: Mapping[int, Command]) -> None:
-        """Log, publish and keep the step just applied; then the lockstep goes on (or the run stops)."""
+        """Log, publish and keep the step just applied; then the lockstep goes on (or the run stops).
+
+        When the next step simply starts, its inputs go out first: the robots compute step k + 1
+        while the world decodes and records step k's outputs, publishes its watch topics and
+        flushes the recording (none of which changes what step k + 1's inputs hold). Otherwise
+        (the run ends, a robot rejoins) everything of step k comes first, as before.
+        """
         self.trajectory.step_done(commands)
+        following = self.lockstep.next_step()
+        if len(following) == 1 and isinstance(following[0], PublishInputs):
+            self._execute(following)
+            following = []
+        self._drain_outputs()
         self._publish_watch()
         self.disk.after_step()
         if self.world.step % LOG_EVERY_STEPS == 0:  # a heartbeat in world.log, for whoever reads it later
@@ -284,7 +311,7 @@ class WorldNode(Node):
         if self.disk.write_error:
             self._stop_on_write_error()
         else:
-            self._execute(self.lockstep.next_step())
+            self._execute(following)
 
     # -- what the world publishes after a step ------------------------------------------------------
 
@@ -317,6 +344,7 @@ class WorldNode(Node):
         return self.outputs.mode_counts(self.world.live_ids)
 
     def _end_run(self) -> None:
+        self._drain_outputs()
         summary = json_ready(self.world.metrics.summary())
         message = summary_message(summary)
         self._summary_pub.publish(message)
@@ -334,8 +362,20 @@ class WorldNode(Node):
             return True
         return False
 
-    def _on_output(self, name: str, robot_id: int, msg: object) -> None:
-        """Decode a robot's watch output, note it (``RobotOutputs``) and record it stamped with its step."""
+    def _on_output(self, name: str, robot_id: int, raw: bytes) -> None:
+        """Queue a robot's serialised watch output for ``_drain_outputs``; nothing else on the critical path."""
+        self.deliveries["watch"] += 1
+        self._pending_outputs.append((name, robot_id, raw))
+
+    def _drain_outputs(self) -> None:
+        """Decode, note and record every queued watch output, in arrival order (a mode's step is its count)."""
+        while self._pending_outputs:
+            name, robot_id, raw = self._pending_outputs.popleft()
+            self._take_output(name, robot_id, raw)
+
+    def _take_output(self, name: str, robot_id: int, raw: bytes) -> None:
+        """Decode a robot's watch output, note it (``RobotOutputs``) and record its bytes stamped with its step."""
+        msg = deserialize_message(raw, WATCH_OUTPUTS[name])
         if name == "estimate":
             record = codecs.decode_estimate(msg, robot_id, self.dt_s, self._specs[robot_id].dynamics)
         elif name == "mode":
@@ -345,7 +385,10 @@ class WorldNode(Node):
         if not self._rejected(record, f"{name.replace('_', ' ')} of robot {robot_id}"):
             if name == "mode":
                 self.world.metrics.smoothness.record_mode(robot_id, record.mode)  # mode_switches_per_10s
-            self._log_output(robot_id, name, msg, self.outputs.add(name, robot_id, record))
+            step = self.outputs.add(name, robot_id, record)
+            if self.recorder is not None:
+                self.recorder.write_serialized(getattr(topics, name)(robot_id), self._watch_types[name], raw,
+                                               step_stamp_ns(step, self.dt_s))
 
     # -- the recording -------------------------------------------------------------------------------
 
@@ -371,6 +414,7 @@ class WorldNode(Node):
         """Write ``metrics.json`` (+ ``metrics.md``) and ``trajectories.npz`` once; return the folder."""
         if self.disk.written:
             return self.run_dir
+        self._drain_outputs()
         if not self.disk.write_final(interrupted):
             self.get_logger().error(f"could not write the run's final files: {self.disk.write_error}; "
                                     f"metrics.json holds step {self.checkpoints.last_step} (the last checkpoint)")
@@ -382,7 +426,9 @@ class WorldNode(Node):
         if folder is not None:  # for the benchmark: when each step began, on the wall clock
             self._step_wall_s.append(time.perf_counter())
             self._step_cpu_s.append(cpu_s())
+            self._step_deliveries.append(dict(self.deliveries))
             StepProfile("world").write(folder, step_start_s=self._step_wall_s, step_start_cpu_s=self._step_cpu_s,
+                                       step_deliveries=self._step_deliveries, clock_subscribers=self.clock_subscribers,
                                        steps=self.world.step)
         self.close_recording()
         return self.run_dir
