@@ -50,7 +50,7 @@ from encircle_msgs_py.records import AgentReport, Command
 from encircle_msgs_py.robot_config import CONFIG_FOLDER, write_robot_configs
 from encircle_msgs_py.scenario import Scenario, load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
-from encircle_msgs_py.step_profile import PROFILE_ENV, peak_memory_mb
+from encircle_msgs_py.step_profile import CPROFILE_ENV, PROFILE_ENV, peak_memory_mb
 from encircle_world.run_files import write_scenario
 from encircle_world.world import World
 
@@ -223,7 +223,7 @@ def _wait_all(children: Sequence[Child], timeout_s: float) -> bool:
 
 
 def run_ros_case(robots: int, method: str, steps: int | None, layout: str, folder: Path,
-                 step_budget_s: float = 5.0, scenario: Scenario | None = None) -> dict:
+                 step_budget_s: float = 5.0, scenario: Scenario | None = None, cprofile_world: bool = False) -> dict:
     """Run the world and the robots as ROS processes for ``steps`` steps and return their figures."""
     scenario = scenario if scenario is not None else bench_scenario(robots, method, steps)
     run_dir = folder / f"{layout}-{method}-n{robots}"
@@ -233,6 +233,8 @@ def run_ros_case(robots: int, method: str, steps: int | None, layout: str, folde
     logs.mkdir(parents=True, exist_ok=True)
     env = ros_environment()
     env[PROFILE_ENV] = str(profile)
+    if cprofile_world:
+        env[CPROFILE_ENV] = str(run_dir / "cprofile")
     env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
     path = run_dir / "scenario.yaml"
     groups = _groups(scenario.robot_ids, layout)
@@ -450,7 +452,7 @@ def format_table(cases: Sequence[Mapping]) -> str:
 
 def run_bench(robots: Sequence[int], layouts: Sequence[str], methods: Sequence[str], steps: int,
               ros_steps: Mapping[str, int], scale: bool, floor: bool, folder: Path,
-              log=print, scale_ros_steps: int | None = None) -> dict:
+              log=print, scale_ros_steps: int | None = None, cprofile_world: bool = False) -> dict:
     """Run every case and return the results (``cases``, ``floors``, ``scale``, ``machine``)."""
     out: dict = {"machine": machine(), "scenario": SCENARIO, "cases": [], "floors": [], "scale": []}
     for n in robots:
@@ -465,7 +467,7 @@ def run_bench(robots: Sequence[int], layouts: Sequence[str], methods: Sequence[s
                 if layout == "harness":
                     case = run_harness_case(n, method, steps)
                 else:
-                    case = run_ros_case(n, method, ros_steps[method], layout, folder)
+                    case = run_ros_case(n, method, ros_steps[method], layout, folder, cprofile_world=cprofile_world)
                     for f in floors:
                         attach_floor(case, f)
                 out["cases"].append(case)
@@ -514,6 +516,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-floor", action="store_true", help="skip the raw round-barrier floor")
     parser.add_argument("--json", type=Path, help="also write the results to this file")
     parser.add_argument("--keep", type=Path, help="keep the ROS run folders here (default: a temporary folder)")
+    parser.add_argument("--cprofile-world", action="store_true",
+                        help="run each ROS case's world node under cProfile (<run folder>/cprofile/world.prof; "
+                             "slows the world: profile in a run of its own, not beside timed cases)")
 
 
 def main_from_args(args: argparse.Namespace) -> int:
@@ -533,7 +538,7 @@ def main_from_args(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="encircle-bench-") as tmp:
         folder = args.keep if args.keep is not None else Path(tmp)
         results = run_bench(robots, layouts, methods, args.steps, ros_steps, args.scale, not args.no_floor,
-                            folder, log, args.scale_ros_steps)
+                            folder, log, args.scale_ros_steps, args.cprofile_world)
     m = results["machine"]
     print(f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gb']} GiB, Python {m['python']}, "
           f"executor {m['executor']}")

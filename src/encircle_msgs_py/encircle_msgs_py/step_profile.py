@@ -8,6 +8,7 @@ CPU time to ``<dir>/<name>.json`` when it exits.
 
 from __future__ import annotations
 
+import cProfile
 import json
 import os
 import resource
@@ -16,12 +17,32 @@ from collections import Counter
 from pathlib import Path
 
 PROFILE_ENV = "ENCIRCLE_PROFILE_DIR"
+CPROFILE_ENV = "ENCIRCLE_CPROFILE_DIR"  # a folder: the world node runs under cProfile, stats to <dir>/world.prof
 
 
 def profile_dir() -> Path | None:
     """Return the profile folder named by ``ENCIRCLE_PROFILE_DIR``, or None when profiling is off."""
     value = os.environ.get(PROFILE_ENV, "")
     return Path(value) if value else None
+
+
+def start_cprofile() -> cProfile.Profile | None:
+    """Return a running ``cProfile.Profile`` when ``ENCIRCLE_CPROFILE_DIR`` is set, else None."""
+    if not os.environ.get(CPROFILE_ENV):
+        return None
+    profiler = cProfile.Profile()
+    profiler.enable()
+    return profiler
+
+
+def dump_cprofile(profiler: cProfile.Profile | None, name: str) -> None:
+    """Stop ``profiler`` and write its stats to ``<ENCIRCLE_CPROFILE_DIR>/<name>.prof`` (``pstats`` reads them)."""
+    if profiler is None:
+        return
+    profiler.disable()
+    folder = Path(os.environ[CPROFILE_ENV])
+    folder.mkdir(parents=True, exist_ok=True)
+    profiler.dump_stats(str(folder / f"{name}.prof"))
 
 
 def peak_memory_mb() -> float:

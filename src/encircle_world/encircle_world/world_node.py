@@ -44,7 +44,7 @@ from encircle_msgs_py.node_runtime import (
 from encircle_msgs_py.records import Command, Reception
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
-from encircle_msgs_py.step_profile import StepProfile, cpu_s, profile_dir
+from encircle_msgs_py.step_profile import StepProfile, cpu_s, dump_cprofile, profile_dir, start_cprofile
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseArray, PoseWithCovarianceStamped, TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -441,6 +441,7 @@ def main(args: list[str] | None = None) -> int:
     node: WorldNode | None = None
     executor = None
     code = 0
+    profiler = start_cprofile()  # ENCIRCLE_CPROFILE_DIR: where the world's serial time goes (bench)
     try:
         node = WorldNode()
         executor = make_executor()
@@ -464,6 +465,7 @@ def main(args: list[str] | None = None) -> int:
             node.close_recording()
             node.destroy_node()
         rclpy.try_shutdown()
+        dump_cprofile(profiler, "world")
     return code
 
 
