@@ -110,7 +110,7 @@ def test_the_launcher_runs_the_system_and_writes_the_run_folder(tmp_path, extra,
     scenario = tiny_scenario(1.0)
     for i in scenario.robot_ids:
         assert load_robot_config(config_path(out / CONFIG_FOLDER, i)) == robot_config(scenario, i)
-    assert robot_command(out / CONFIG_FOLDER, 2)[-4:-2] == ["-p", f"config:={config_path(out / CONFIG_FOLDER, 2)}"]
+    assert robot_command(out / CONFIG_FOLDER, 2)[-2:] == ["-p", f"config:={config_path(out / CONFIG_FOLDER, 2)}"]
     assert not any("scenario" in part for part in robot_command(out / CONFIG_FOLDER, None, ids=[1, 2]))
     assert metrics["design_envelope"] == {"inside": True, "violations": []}
     assert "- design envelope: inside" in result.stdout  # the printed summary, as in harness mode
