@@ -151,15 +151,18 @@ class Recorder:
         if not self.closed:
             self.write_serialized(topic, ros_type_name(msg), codecs.serialize(msg), stamp_ns)
 
+    def open_topic(self, topic: str, type_name: str) -> None:
+        """Add ``topic``'s connection now (rosbags writes its QoS as YAML: ~15 ms each), not at its first message."""
+        if not self.closed and topic not in self._connections:
+            self._connections[topic] = self._writer.add_connection(topic, type_name, typestore=TYPESTORE,
+                                                                   offered_qos_profiles=(offered_qos(topic),))
+
     def write_serialized(self, topic: str, type_name: str, raw: bytes, stamp_ns: int) -> None:
         """Record CDR bytes of type ``type_name`` (``pkg/msg/Type``) as they came off the wire, like ``ros2 bag record``."""
         if self.closed:
             return
-        conn = self._connections.get(topic)
-        if conn is None:
-            conn = self._writer.add_connection(topic, type_name, typestore=TYPESTORE,
-                                               offered_qos_profiles=(offered_qos(topic),))
-            self._connections[topic] = conn
+        self.open_topic(topic, type_name)
+        conn = self._connections[topic]
         self._guarded(lambda: self._writer.write(conn, int(stamp_ns), raw))
         if not self.closed:
             self.counts[topic] += 1

@@ -15,7 +15,12 @@ Recording (``record``, default on): the run folder's ``recording/`` (MCAP, ``rec
 holds what the world publishes (truth, markers, metrics, summary) and what it receives from
 the robots (cmd_vel, estimate, target_estimate, goal, cell, mode, cell_stages), each stamped
 with its step's sim time; at the end the world waits (at most ``FINISH_LINGER_S``) for every
-live robot's outputs of the last step, and the recording is closed on interruption too.
+live robot's outputs of the last step, and the recording is closed on interruption too. The
+robots' watch outputs arrive serialised, are recorded as those bytes (as ``ros2 bag record``
+does) and are decoded only after the next step's inputs went out (``_after_step``).
+
+No node sets ``use_sim_time``: stamps are t_k from the step and deadlines use the steady
+clock, so nothing subscribes to ``/clock`` (which the world still publishes, for tools).
 
 Run: ``python -m encircle_world.world_node --ros-args -p scenario:=<path|name> -p out:=<dir>``
 (or ``ros2 run encircle_world world_node ...``).
@@ -156,6 +161,14 @@ class WorldNode(Node):
                                          lambda m, i=i, name=name: self._on_output(name, i, m), qos.WATCH,
                                          raw=True)
         self.deliveries: Counter[str] = Counter()  # messages handed to the subscriptions, by kind
+        if self.recorder is not None:
+            # Every robot topic's connection before the run, so that no step pays for its first message.
+            produced = {name: t for name, t in self._watch_types.items()
+                        if name != "cell_stages" or self.cell_stage_steps > 0}
+            for i in self.ids:
+                self.recorder.open_topic(topics.cmd_vel(i), ros_type_name(TwistStamped()))
+                for name, type_name in produced.items():
+                    self.recorder.open_topic(getattr(topics, name)(i), type_name)
 
         self.lockstep = WorldLockstep(self.world, command_timeout_s=self.command_timeout_s,
                                       start_timeout_s=self.start_timeout_s, realtime=self.realtime)
