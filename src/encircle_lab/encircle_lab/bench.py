@@ -11,7 +11,8 @@ and, for each ROS layout, the raw rclpy round barrier (``round_floor_node``) wit
 team and process layout, measured in the same run. Per case it reports steps/s and the
 real-time factor (steps/s · dt), the median time per robot-step of each stage (EKF, consensus,
 cell, planning, control, messaging), consensus rounds and payload bytes per step, memory per
-process, and for ROS the messaging time per step over the floor's time for as many rounds.
+process, and for ROS the messaging time per step over the floor's time for as many rounds, and
+the deliveries per robot-step by kind (``DELIVERY_KINDS``: what the subscriptions were handed).
 ``--scale`` adds ``crowded`` with 50 robots run to its end (ROS with several robots per process,
 and the harness).
 
@@ -49,7 +50,7 @@ from encircle_msgs_py.records import AgentReport, Command
 from encircle_msgs_py.robot_config import CONFIG_FOLDER, write_robot_configs
 from encircle_msgs_py.scenario import Scenario, load_scenario
 from encircle_msgs_py.scenario.loader import with_robot_count
-from encircle_msgs_py.step_profile import PROFILE_ENV, peak_memory_mb
+from encircle_msgs_py.step_profile import CPROFILE_ENV, PROFILE_ENV, peak_memory_mb
 from encircle_world.run_files import write_scenario
 from encircle_world.world import World
 
@@ -64,6 +65,10 @@ SCALE_ROBOTS = 50
 SCALE_GROUPS = 5
 START_GRACE_S = 120.0  # discovery and start-up of a ROS case, on top of its steps
 FLOOR_ROUNDS = 200
+# Messages handed to subscriptions per robot-step: a robot's inputs (GPS, detections, reception),
+# /clock (one per subscriber and step), others' packets, its own packets echoed back by the shared
+# topic, and at the world the commands and the robots' watch outputs (estimate ... cell stages).
+DELIVERY_KINDS = ("inputs", "clock", "packets", "own_echo", "commands", "watch")
 
 
 # -- scenario ----------------------------------------------------------------------------------
@@ -218,7 +223,7 @@ def _wait_all(children: Sequence[Child], timeout_s: float) -> bool:
 
 
 def run_ros_case(robots: int, method: str, steps: int | None, layout: str, folder: Path,
-                 step_budget_s: float = 5.0, scenario: Scenario | None = None) -> dict:
+                 step_budget_s: float = 5.0, scenario: Scenario | None = None, cprofile_world: bool = False) -> dict:
     """Run the world and the robots as ROS processes for ``steps`` steps and return their figures."""
     scenario = scenario if scenario is not None else bench_scenario(robots, method, steps)
     run_dir = folder / f"{layout}-{method}-n{robots}"
@@ -228,6 +233,8 @@ def run_ros_case(robots: int, method: str, steps: int | None, layout: str, folde
     logs.mkdir(parents=True, exist_ok=True)
     env = ros_environment()
     env[PROFILE_ENV] = str(profile)
+    if cprofile_world:
+        env[CPROFILE_ENV] = str(run_dir / "cprofile")
     env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
     path = run_dir / "scenario.yaml"
     groups = _groups(scenario.robot_ids, layout)
@@ -284,8 +291,43 @@ def run_ros_case(robots: int, method: str, steps: int | None, layout: str, folde
         "collisions": int(metrics.get("collisions", -1)), "gave_up": gave_up,
         "robot_cpu_ms_per_step": 1e3 * sum(cpu_by_process.values()) if cpu_by_process else float("nan"),
         "world_cpu_ms_per_step": world_cpu_ms,
+        "deliveries": deliveries_per_robot_step(rows, world_profile, len(scenario.robot_ids)),
     })
     return out
+
+
+def deliveries_per_robot_step(robot_rows: Sequence[Mapping], world_profile: Mapping, robots: int) -> dict:
+    """Return the mean deliveries per robot-step by kind (``DELIVERY_KINDS``), from step 1 on.
+
+    The robots count theirs per step; the world counts its own at each step's start
+    (``step_deliveries``, cumulative) and the /clock readers in the graph (``clock_subscribers``).
+    """
+    rows = [r for r in robot_rows if r.get("step", 0) >= 1 and "deliveries" in r]
+    out = {kind: statistics.fmean([r["deliveries"].get(kind, 0) for r in rows]) if rows else float("nan")
+           for kind in ("inputs", "packets", "own_echo")}
+    out["clock"] = world_profile.get("clock_subscribers", float("nan")) / robots
+    marks = world_profile.get("step_deliveries", [])
+    if len(marks) >= 3 and robots:
+        steps = len(marks) - 2  # from step 1's start to the run's end
+        for kind in ("commands", "watch"):
+            out[kind] = (marks[-1].get(kind, 0) - marks[1].get(kind, 0)) / (steps * robots)
+    else:
+        out.update(commands=float("nan"), watch=float("nan"))
+    return {kind: out[kind] for kind in DELIVERY_KINDS}
+
+
+def format_deliveries(cases: Sequence[Mapping]) -> str:
+    """Return a Markdown table of the ROS cases' deliveries per robot-step."""
+    lines = ["| layout | method | N | " + " | ".join(DELIVERY_KINDS) + " |", "|" + "---|" * (3 + len(DELIVERY_KINDS))]
+    for c in cases:
+        if "deliveries" in c:
+            d = c["deliveries"]
+            lines.append(f"| {c['layout']} | {c['method']} | {c['robots']} | "
+                         + " | ".join(_fmt(d.get(k), 1) for k in DELIVERY_KINDS) + " |")
+    lines.append("")
+    lines.append("Messages handed to subscriptions per robot-step (means from step 1): inputs, /clock, packets "
+                 "and own echo at the robot, commands and watch outputs at the world.")
+    return "\n".join(lines)
 
 
 def scenario_steps(scenario: Scenario) -> int:
@@ -410,7 +452,7 @@ def format_table(cases: Sequence[Mapping]) -> str:
 
 def run_bench(robots: Sequence[int], layouts: Sequence[str], methods: Sequence[str], steps: int,
               ros_steps: Mapping[str, int], scale: bool, floor: bool, folder: Path,
-              log=print, scale_ros_steps: int | None = None) -> dict:
+              log=print, scale_ros_steps: int | None = None, cprofile_world: bool = False) -> dict:
     """Run every case and return the results (``cases``, ``floors``, ``scale``, ``machine``)."""
     out: dict = {"machine": machine(), "scenario": SCENARIO, "cases": [], "floors": [], "scale": []}
     for n in robots:
@@ -425,7 +467,7 @@ def run_bench(robots: Sequence[int], layouts: Sequence[str], methods: Sequence[s
                 if layout == "harness":
                     case = run_harness_case(n, method, steps)
                 else:
-                    case = run_ros_case(n, method, ros_steps[method], layout, folder)
+                    case = run_ros_case(n, method, ros_steps[method], layout, folder, cprofile_world=cprofile_world)
                     for f in floors:
                         attach_floor(case, f)
                 out["cases"].append(case)
@@ -474,6 +516,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-floor", action="store_true", help="skip the raw round-barrier floor")
     parser.add_argument("--json", type=Path, help="also write the results to this file")
     parser.add_argument("--keep", type=Path, help="keep the ROS run folders here (default: a temporary folder)")
+    parser.add_argument("--cprofile-world", action="store_true",
+                        help="run each ROS case's world node under cProfile (<run folder>/cprofile/world.prof; "
+                             "slows the world: profile in a run of its own, not beside timed cases)")
 
 
 def main_from_args(args: argparse.Namespace) -> int:
@@ -493,11 +538,14 @@ def main_from_args(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="encircle-bench-") as tmp:
         folder = args.keep if args.keep is not None else Path(tmp)
         results = run_bench(robots, layouts, methods, args.steps, ros_steps, args.scale, not args.no_floor,
-                            folder, log, args.scale_ros_steps)
+                            folder, log, args.scale_ros_steps, args.cprofile_world)
     m = results["machine"]
     print(f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gb']} GiB, Python {m['python']}, "
           f"executor {m['executor']}")
     print(format_table(results["cases"]))
+    if any("deliveries" in c for c in results["cases"]):
+        print()
+        print(format_deliveries(results["cases"]))
     if results["scale"]:
         print()
         print(format_table(results["scale"]))
