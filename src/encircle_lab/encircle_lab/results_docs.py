@@ -30,8 +30,11 @@ from .provenance import PACKAGES, package_dir, repo_root
 BLOCK = re.compile(r"(<!-- results:(?P<name>[a-z0-9-]+) -->)(?P<body>.*?)(<!-- /results -->)", re.S)
 RESULT_FILES = {"fig5": "fig5/fig5.json", "table1": "table1/table1.json", "table2": "table2/table2.json",
                 "table3": "table3/table3.json", "fig7": "fig7/fig7.json", "loss": "loss/loss.json",
-                "safety": "safety/safety.json", "bench": "bench/bench.json"}
-OWN_SOURCES = {"bench": (("encircle_lab.bench",), "encircle_lab.bench", True)}
+                "safety": "safety/safety.json", "bench": "bench/bench.json",
+                "soak": "soak/soak.json"}
+OWN_SOURCES = {"bench": (("encircle_lab.bench",), "encircle_lab.bench", True),
+               "soak": (("encircle_lab.launcher", "encircle_world.world_node", "encircle_agent.robot_node"),
+                        "encircle_lab.soak", True)}
 """Results made by a command other than ``experiment`` (``bench --json results/bench/bench.json``)."""
 DOC_FILES = ("README.md", "docs/*.md")
 
@@ -262,6 +265,28 @@ def block_safety(results: Path) -> str:
     return "\n".join(rows) + "\n\n" + text
 
 
+def block_soak(results: Path) -> str:
+    """Return the soak's samples every five minutes and its verdict (``soak --out``'s soak.json)."""
+    data = load(results, "soak")
+    samples = data["samples"]
+    names = sorted(samples[0]["rss_mb"], key=lambda n: (n != "launcher", n != "world", n))
+    rows = ["| minute | step | steps/s | recorded msgs/s | " + " | ".join(f"{n} RSS [MB]" for n in names) + " |",
+            "|---" * (4 + len(names)) + "|"]
+    marks = [s for s in samples if round(s["t_s"] / 60) % 5 == 0 or s is samples[-1]]
+    for s in marks:
+        rows.append(f"| {s['t_s'] / 60:.0f} | {s['steps']} | {s['steps_per_s']:.2f} | {s['messages_per_s']:.0f} | "
+                    + " | ".join(f"{s['rss_mb'][n]:.1f}" for n in names) + " |")
+    c = data["config"]
+    base = next((s for s in samples if s["t_s"] >= 60 * c["warmup_min"]), samples[0])
+    last = samples[-1]
+    growth = max(names, key=lambda n: (last["rss_mb"][n] - base["rss_mb"][n]) / base["rss_mb"][n])
+    g = 100 * (last["rss_mb"][growth] - base["rss_mb"][growth]) / base["rss_mb"][growth]
+    verdict = "passed" if not data["problems"] else "failed: " + "; ".join(data["problems"])
+    return ("\n".join(rows) + f"\n\n{c['minutes']:g} minutes of `{c['scenario']}`, judged from minute "
+            f"{c['warmup_min']:g}: {verdict}; the largest growth is the {growth}'s, +{g:.1f} % "
+            f"({made(data)})." + (f" It was {c['note']}." if c.get("note") else ""))
+
+
 def block_bench(results: Path) -> str:
     """Return the benchmark's cases as a table (``bench --json``), with where it was made."""
     data = load(results, "bench")
@@ -282,7 +307,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "glance": block_glance, "safety-headline": block_safety_headline, "fig5": block_fig5, "table1": block_table1,
     "table2": block_table2, "table3": block_table3, "tables-safety": block_tables_safety, "fig7": block_fig7,
     "table2-rows": block_table2_rows, "table3-rows": block_table3_rows,
-    "loss": block_loss, "safety-intro": block_safety_intro, "safety": block_safety, "bench": block_bench,
+    "loss": block_loss, "safety-intro": block_safety_intro, "safety": block_safety, "bench": block_bench, "soak": block_soak,
 }
 BLOCK_SOURCES = {"glance": tuple(n for n, *_ in GLANCE if n), "safety-headline": ("safety",),
                  "tables-safety": ("table2", "table3"), "safety-intro": ("safety",),

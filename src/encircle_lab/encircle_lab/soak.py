@@ -34,6 +34,7 @@ from mcap.stream_reader import StreamReader
 from encircle_msgs_py import topics
 
 from . import recording_recovery as recovery
+from .provenance import provenance
 
 RSS_GROWTH_LIMIT = 0.10
 RATE_DROP_LIMIT = 0.10
@@ -152,6 +153,13 @@ def format_sample(s: Sample) -> str:
             f"{s.messages_per_s:.0f} recorded messages/s; RSS MB: {memory}")
 
 
+def _command(minutes: float, sample_s: float, warmup_min: float, scenario: str, robots: int | None) -> str:
+    """Return the soak's command line as a user types it (its provenance)."""
+    line = f"encircle soak --minutes {minutes:g} --sample-s {sample_s:g} --warmup-minutes {warmup_min:g}"
+    line += f" --scenario {scenario}" if scenario != "default" else ""
+    return line + (f" --robots {robots}" if robots is not None else "")
+
+
 def run_soak(minutes: float, sample_s: float = 60.0, warmup_min: float = WARMUP_MIN, scenario: str = "default",
              robots: int | None = None, out: Path | None = None) -> int:
     """Run the soak (module docstring); return 0 if it passed, 1 if it failed, 3 if the run never started."""
@@ -171,6 +179,7 @@ def run_soak(minutes: float, sample_s: float = 60.0, warmup_min: float = WARMUP_
             command += ["--robots", str(robots)]
         print(f"soak: {minutes:g} min of {scenario!r} with its target path looped, a sample every "
               f"{sample_s:g} s, judged from minute {warmup_min:g}; run folder {out}", file=sys.stderr)
+        started, started_utc = time.time(), time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime())
         launcher = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                     start_new_session=True)
         samples = _watch(launcher, out, minutes * 60.0, sample_s)
@@ -179,7 +188,12 @@ def run_soak(minutes: float, sample_s: float = 60.0, warmup_min: float = WARMUP_
         print("soak: the run never started (no step recorded)", file=sys.stderr)
         return 3
     problems = judge(samples, warmup_min * 60.0)
-    summary = {"samples": [s.__dict__ for s in samples], "problems": problems}
+    # Where and on what code it ran, and how loaded the machine was: a step rate means little without it.
+    config = {"minutes": minutes, "sample_s": sample_s, "warmup_min": warmup_min, "scenario": scenario,
+              "robots": robots, "load_average_end": list(os.getloadavg())}
+    summary = {"samples": [s.__dict__ for s in samples], "problems": problems, "config": config,
+               "provenance": provenance(_command(minutes, sample_s, warmup_min, scenario, robots), started_utc, time.time() - started,
+                                        {"kind": "local", "jobs": 1}, {"total": 1, "cached": 0}, out)}
     (out / "soak.json").write_text(json.dumps(summary, indent=2) + "\n")
     for p in problems:
         print(f"soak: FAIL: {p}", file=sys.stderr)
