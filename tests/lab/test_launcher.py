@@ -95,6 +95,13 @@ CTRL_C_MOMENTS = {"startup": (60.0, None), "discovery": (60.0, "world up"), "mid
                   "near_end": (3.0, "run ended at t")}
 
 
+def _is_robot(pid: int) -> bool:
+    try:
+        return b"encircle_agent.robot_node" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+
+
 @pytest.mark.parametrize("moment", list(CTRL_C_MOMENTS))
 @pytest.mark.slow
 def test_ctrl_c_at_any_moment_stops_every_process_and_leaves_a_readable_folder(tmp_path, moment):
@@ -111,8 +118,11 @@ def test_ctrl_c_at_any_moment_stops_every_process_and_leaves_a_readable_folder(t
             assert launcher.poll() is None, launcher.communicate()[1][-3000:]
             assert time.monotonic() < deadline, f"never reached {moment}"
             nodes.update(children_of(launcher.pid))
-            if moment == "discovery" and held is None and nodes:
-                held = min(nodes)  # the first robot spawned
+            robots = [pid for pid in nodes if _is_robot(pid)]
+            if moment == "discovery" and held is None and robots:
+                # A robot, found by its command line: pids wrap (pid_max), so the smallest pid
+                # is not always the first spawned, and holding the world would stop the cue.
+                held = robots[0]
                 os.kill(held, signal.SIGSTOP)
             time.sleep(0.02)
         if held is not None:
