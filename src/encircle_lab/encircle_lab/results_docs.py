@@ -31,7 +31,7 @@ BLOCK = re.compile(r"(<!-- results:(?P<name>[a-z0-9-]+) -->)(?P<body>.*?)(<!-- /
 RESULT_FILES = {"fig5": "fig5/fig5.json", "table1": "table1/table1.json", "table2": "table2/table2.json",
                 "table3": "table3/table3.json", "fig7": "fig7/fig7.json", "loss": "loss/loss.json",
                 "safety": "safety/safety.json", "bench": "bench/bench.json",
-                "soak": "soak/soak.json"}
+                "soak": "soak/soak.json", "benchmark": "benchmark/benchmark.json"}
 OWN_SOURCES = {"bench": (("encircle_lab.bench",), "encircle_lab.bench", True),
                "soak": (("encircle_lab.launcher", "encircle_world.world_node", "encircle_agent.robot_node"),
                         "encircle_lab.soak", True)}
@@ -80,6 +80,8 @@ GLANCE = (  # name or None, figures, what, details
     ("safety", "`results/safety/safety.png`", "clearances over every shipped scenario, both noise conventions",
      "`results/safety/summary.md`"),
     ("loss", "`results/loss/loss.png`", "fusion and formation under radio packet loss", "`results/loss/loss.md`"),
+    ("benchmark", "`results/benchmark/benchmark.md`", "the scoreboard of generated scenes, both noise conventions",
+     "[docs/benchmark.md](docs/benchmark.md)"),
 )
 
 
@@ -265,6 +267,16 @@ def block_safety(results: Path) -> str:
     return "\n".join(rows) + "\n\n" + text
 
 
+def block_benchmark(results: Path) -> str:
+    """Return the generated scenes' scoreboard (``experiment benchmark``), with where it was made."""
+    from .scene_benchmark import scoreboard_table
+
+    data = load(results, "benchmark")
+    rows = [line for line in scoreboard_table(data).splitlines() if line.startswith("|")]
+    return ("\n".join(rows) + f"\n\nScenes 0..{data['config']['seeds'] - 1}, each under both noise conventions "
+            f"({made(data)}; [`results/benchmark/benchmark.md`](../results/benchmark/benchmark.md)).")
+
+
 def block_soak(results: Path) -> str:
     """Return the soak's samples every five minutes and its verdict (``soak --out``'s soak.json)."""
     data = load(results, "soak")
@@ -307,7 +319,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "glance": block_glance, "safety-headline": block_safety_headline, "fig5": block_fig5, "table1": block_table1,
     "table2": block_table2, "table3": block_table3, "tables-safety": block_tables_safety, "fig7": block_fig7,
     "table2-rows": block_table2_rows, "table3-rows": block_table3_rows,
-    "loss": block_loss, "safety-intro": block_safety_intro, "safety": block_safety, "bench": block_bench, "soak": block_soak,
+    "loss": block_loss, "safety-intro": block_safety_intro, "safety": block_safety, "bench": block_bench, "soak": block_soak, "benchmark": block_benchmark,
 }
 BLOCK_SOURCES = {"glance": tuple(n for n, *_ in GLANCE if n), "safety-headline": ("safety",),
                  "tables-safety": ("table2", "table3"), "safety-intro": ("safety",),
