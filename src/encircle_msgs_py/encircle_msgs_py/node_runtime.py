@@ -1,26 +1,31 @@
 """The node runtime every encircle node shares: executor, spin loop, stop signal, parameters, QoS.
 
 ROS plumbing only, no protocol: the robot node, the world node and the round floor run their
-executors with ``make_executor`` and ``spin_until``, turn signals into a polled flag with
-``StopRequest`` and read float parameters with ``declare_float``. It lives in the contract
+executors with ``make_executor`` and ``spin_until`` (their ``main`` with ``run_nodes``), turn signals into a polled flag with
+``StopRequest``, read float parameters with ``declare_float``, log a lockstep's lines with
+``log_line`` and drop a codec's rejections with ``dropped``. It lives in the contract
 package so that ``encircle_agent`` and ``encircle_world`` share it without importing each other.
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.task import Future
 
 from . import qos
+from .codecs import Rejection
+from .rejections import RejectionLog
 from .robot_config import RobotConfig
 
 
@@ -109,3 +114,65 @@ def declare_float(node: Node, name: str, default: float) -> float:
     """Declare a float parameter that also accepts an integer value; return its value."""
     value = node.declare_parameter(name, float(default), ParameterDescriptor(dynamic_typing=True)).value
     return float(value)
+
+
+def log_line(logger, level: str, message: str) -> None:
+    """Log ``message`` on an rclpy logger at ``level`` (``debug``, ``info``, ``warning``, ``error``)."""
+    # One call site per severity: rclpy's logger refuses a call site whose severity changes.
+    if level == "error":
+        logger.error(message)
+    elif level == "warning":
+        logger.warning(message)
+    elif level == "debug":
+        logger.debug(message)
+    else:
+        logger.info(message)
+
+
+def dropped(rejections: RejectionLog, record: object, what: str) -> bool:
+    """Return whether a decoded ``record`` is a ``Rejection``; drop it then, with a throttled warning."""
+    if isinstance(record, Rejection):
+        rejections.drop(what, record.reason)
+        return True
+    return False
+
+
+def run_nodes(args: Sequence[str], make_nodes: Callable[[], Sequence[Node]], prog: str,
+              errors: tuple[type[Exception], ...], on_interrupt: Callable[[Sequence[Node]], None] | None = None,
+              on_exit: Callable[[Sequence[Node]], None] | None = None) -> int:
+    """Run a node process: init rclpy, make the nodes, spin until all are ``finished`` or a signal came.
+
+    Return the nodes' largest ``exit_code``; 0 after a signal (``on_interrupt`` runs first), 2
+    after one of ``errors`` (printed as ``<prog>: <error>``). ``on_exit`` runs before the nodes
+    are destroyed, whatever happened.
+    """
+    stop = StopRequest().install()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    nodes: Sequence[Node] = []
+    executor = None
+    code = 0
+    try:
+        nodes = make_nodes()
+        executor = make_executor()
+        for node in nodes:
+            executor.add_node(node)
+        spin_until(executor, lambda: stop.requested or all(n.finished for n in nodes), slice_s=SPIN_SLICE_S)
+        if stop.requested:
+            raise KeyboardInterrupt
+        code = max(n.exit_code for n in nodes)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+        if on_interrupt is not None:
+            on_interrupt(nodes)
+    except errors as err:
+        print(f"{prog}: {err}", file=sys.stderr)
+        code = 2
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if on_exit is not None:
+            on_exit(nodes)
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -157,6 +157,17 @@ class Recorder:
             self._connections[topic] = self._writer.add_connection(topic, type_name, typestore=TYPESTORE,
                                                                    offered_qos_profiles=(offered_qos(topic),))
 
+    def open_robot_topics(self, robot_ids: tuple[int, ...], watch_types: Mapping[str, str], cell_stages: bool) -> None:
+        """Open every robot topic's connection before the run, so that no step pays for its first message.
+
+        ``watch_types``: each watch output's type name (``pkg/msg/Type``); ``cell_stages``: whether they come.
+        """
+        produced = {name: t for name, t in watch_types.items() if name != "cell_stages" or cell_stages}
+        for i in robot_ids:
+            self.open_topic(topics.cmd_vel(i), "geometry_msgs/msg/TwistStamped")
+            for name, type_name in produced.items():
+                self.open_topic(getattr(topics, name)(i), type_name)
+
     def write_serialized(self, topic: str, type_name: str, raw: bytes, stamp_ns: int) -> None:
         """Record CDR bytes of type ``type_name`` (``pkg/msg/Type``) as they came off the wire, like ``ros2 bag record``."""
         if self.closed:

@@ -4,12 +4,17 @@ The world node draws the markers and the progress line from the latest cell, goa
 each robot, logs the per-step estimates, target estimates and goals into ``trajectories.npz``
 (``TrajectoryLog``), and at the end of a run waits until every live robot's outputs of the last
 step are in (``all_heard``). No ROS here: the node hands in decoded records.
+
+The watch outputs come in serialised and wait in a ``WatchQueue``: the world records the bytes
+as they came (as ``ros2 bag record`` does: no decode and re-encode) and decodes them only after
+the next step's inputs went out, off the lockstep's critical path. The node hands the queue its
+decoder and its recorder as functions.
 """
 
 from __future__ import annotations
 
-from collections import Counter
-from collections.abc import Collection, Sequence
+from collections import Counter, deque
+from collections.abc import Callable, Collection, Sequence
 
 import numpy as np
 
@@ -73,3 +78,38 @@ class RobotOutputs:
     def mode_counts(self, live_ids: Collection[int]) -> Counter:
         """Return the robots per mode, as last reported (``failed`` for robots the world failed)."""
         return Counter(self.modes.get(i, "search") if i in live_ids else "failed" for i in self.ids)
+
+
+class WatchQueue:
+    """The robots' serialised watch outputs, waiting to be decoded, noted and recorded (module docstring).
+
+    ``decode(name, robot_id, raw)`` returns the record, or None for a message it dropped;
+    ``on_mode(robot_id, mode)`` hears every mode (the smoothness metric); ``record(name,
+    robot_id, raw, step)`` records the bytes stamped with the step they answer.
+    """
+
+    def __init__(self, outputs: RobotOutputs, decode: Callable[[str, int, bytes], object | None],
+                 on_mode: Callable[[int, str], None],
+                 record: Callable[[str, int, bytes, int], None] | None = None) -> None:
+        self.outputs = outputs
+        self.decode = decode
+        self.on_mode = on_mode
+        self.record = record
+        self.pending: deque[tuple[str, int, bytes]] = deque()
+
+    def put(self, name: str, robot_id: int, raw: bytes) -> None:
+        """Queue robot ``robot_id``'s serialised output ``name``; nothing else on the critical path."""
+        self.pending.append((name, robot_id, raw))
+
+    def drain(self) -> None:
+        """Decode, note and record every queued output, in arrival order (a mode's step is its count)."""
+        while self.pending:
+            name, robot_id, raw = self.pending.popleft()
+            record = self.decode(name, robot_id, raw)
+            if record is None:
+                continue
+            if name == "mode":
+                self.on_mode(robot_id, record.mode)  # mode_switches_per_10s
+            step = self.outputs.add(name, robot_id, record)
+            if self.record is not None:
+                self.record(name, robot_id, raw, step)

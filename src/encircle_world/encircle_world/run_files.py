@@ -57,6 +57,20 @@ def write_scenario(run_dir: Path, scenario: Scenario) -> None:
         raise RunFolderError(f"--out {run_dir}: cannot be written ({err.strerror or err})") from None
 
 
+def open_run_dir(run_dir: Path, scenario: Scenario, recording_dir: str | None) -> None:
+    """Make ``run_dir`` the run's folder: refuse one holding an earlier recording, write scenario.yaml.
+
+    ``recording_dir``: the recording's folder name when the run records, else None.
+    """
+    if recording_dir is not None and (run_dir / recording_dir).exists():
+        # The launcher refuses such a folder first; started alone, the world refuses it too
+        # rather than mixing its files with an earlier run's.
+        raise ValueError(f"out {run_dir}: holds an earlier run's {recording_dir}/; "
+                         "name a new folder (encircle run --force replaces one)")
+    if not (run_dir / "scenario.yaml").exists():
+        write_scenario(run_dir, scenario)
+
+
 def replace_atomically(path: Path, write: Callable[[IO[bytes]], None]) -> None:
     """Write ``path`` through ``write`` into a temporary file beside it, then rename it over ``path``.
 

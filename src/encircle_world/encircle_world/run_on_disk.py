@@ -141,6 +141,21 @@ class RunOnDisk:
                 f"{cost_s / steps * 1e3:.3f} ms of {run_s / steps * 1e3:.1f} ms = "
                 f"{100 * cost_s / run_s:.2f} % of the run's wall time")
 
+    def stopped_line(self) -> str:
+        """Return why the run stops after a failed write, and what the folder holds."""
+        return (f"the run folder stopped taking writes at step {self.world.step}: {self.write_error}; "
+                f"run stopped, metrics.json holds step {self.checkpoints.last_step} (the last checkpoint)")
+
+    def final_failed_line(self) -> str:
+        """Return why the final files are missing, and what the folder holds instead."""
+        return (f"could not write the run's final files: {self.write_error}; "
+                f"metrics.json holds step {self.checkpoints.last_step} (the last checkpoint)")
+
+    def give_up(self) -> None:
+        """Take no more writes after a failed one and close the recording: what is on disk stays readable."""
+        self.written = True  # a final write would fail too, or leave a half file: keep the checkpoint
+        self.close()
+
     def close(self) -> None:
         """Close the recording (complete and readable); safe to call twice."""
         if self.recorder is not None:

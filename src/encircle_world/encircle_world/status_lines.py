@@ -2,7 +2,7 @@
 
 The launcher (``encircle_lab.launcher``) reads the world's stdout pipe and shows these lines
 as the progress bar and as the reason a run stopped early; everything else the world says
-goes to its log.
+goes to its log (its heartbeat: ``format_heartbeat``).
 """
 
 from __future__ import annotations
@@ -16,6 +16,14 @@ def format_progress(t_s: float, modes: Mapping[str, int], clearance_m: float) ->
     """Return the world's progress line: ``ENCIRCLE_PROGRESS t_s=1.2 clearance_m=0.53 modes=keep:2``."""
     mode_text = ",".join(f"{m}:{n}" for m, n in sorted(modes.items()))
     return f"{PROGRESS_PREFIX} t_s={t_s!r} clearance_m={clearance_m!r} modes={mode_text}"
+
+
+def format_heartbeat(step: int, t_s: float, modes: Mapping[str, int], clearance_m: float,
+                     checkpoint_written: bool) -> str:
+    """Return the world log's line every ``LOG_EVERY_STEPS`` steps, for whoever reads the log later."""
+    saved = " (checkpoint written)" if checkpoint_written else ""
+    return (f"step {step} done (t = {t_s:.1f} s){saved}: {dict(sorted(modes.items()))}, min clearance "
+            f"{clearance_m:.2f} m")
 
 
 STOPPED_PREFIX = "ENCIRCLE_STOPPED"

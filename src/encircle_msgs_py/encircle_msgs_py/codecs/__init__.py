@@ -38,7 +38,8 @@ heading (a linear robot) marks its yaw variance (index 35) with ``UNKNOWN_VARIAN
 other consumers read as "no information"). Decoders also accept the -1 of older recordings.
 
 The codecs live in one module per family (``wire``: what they share; ``stamps``, ``poses``,
-``detections``, ``links``, ``consensus``, ``robot_outputs``, ``announcements``, ``cell_stages``);
+``detections``, ``links``, ``consensus``, ``robot_outputs``, ``announcements``, ``cell_stages``,
+``watch``: the robots' serialised watch outputs, decoded by topic name);
 every name is imported from here as ``encircle_msgs_py.codecs.<name>``.
 """
 
@@ -114,6 +115,7 @@ from .stamps import (
     stamp_from_seconds,
     step_from_stamp,
 )
+from .watch import WATCH_OUTPUTS, decode_watch_output
 from .wire import (
     MAX_ABS_COVARIANCE,
     MAX_ABS_INFORMATION,
@@ -167,6 +169,7 @@ __all__ = [
     "STRETCH",
     "SYMMETRY_TOLERANCE",
     "UNKNOWN_VARIANCE",
+    "WATCH_OUTPUTS",
     "command_frame",
     "decode_cell",
     "decode_cell_stages",
@@ -184,6 +187,7 @@ __all__ = [
     "decode_reception",
     "decode_step",
     "decode_target_estimate",
+    "decode_watch_output",
     "detections_frame_id",
     "encode_cell",
     "encode_cell_stages",
