@@ -221,3 +221,15 @@ def test_no_two_modules_import_each_other():
 
     for path in graph:
         visit(path, [])
+
+
+NODE_MAX_LINES = 320  # a node is ROS wiring only (docs/architecture.md, "The nodes"); more means logic crept in
+
+
+def test_every_node_file_stays_thin():
+    nodes = [path for package in PACKAGES for path in _modules(package) if path.name.endswith("_node.py")]
+    assert nodes, "no *_node.py found"
+    for path in nodes:
+        lines = len(path.read_text().splitlines())
+        assert lines <= NODE_MAX_LINES, (f"{path.relative_to(ROOT)} has {lines} lines (at most {NODE_MAX_LINES}): "
+                                         "move what is not ROS wiring into a core module beside it")

@@ -1,11 +1,12 @@
 """Which robots one robot process hosts: the configs named by the node's parameters and options.
 
 No ROS here: the robot node hands in its ``config``, ``robot_id``, ``scenario`` and ``seed``
-parameters and its ``--all`` / ``--ids`` options.
+parameters and its ``--all`` / ``--ids`` / ``--team-namespace`` options (``parse_options``).
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from encircle_msgs_py.robot_config import (
@@ -60,3 +61,14 @@ def read_configs(config: str, robot_id: int, scenario: str, seed: int, all_robot
         raise ValueError("set the config parameter (--ros-args -p config:=<file>), or robot_id with scenario "
                          "(-p robot_id:=<id> -p scenario:=<path|name>), or pass --all")
     return list(configs_from_scenario(scenario, seed=None if seed < 0 else seed, robot_ids=ids).values())
+
+
+def parse_options(argv: list[str]) -> argparse.Namespace:
+    """Return the robot node's own options (``--all``, ``--ids``, ``--team-namespace``) from ``argv`` without ROS args."""
+    parser = argparse.ArgumentParser(
+        prog="robot_node", description="The robot node: one agent core behind its ROS 2 topics, in lockstep with the world.")
+    parser.add_argument("--all", action="store_true", help="host every robot of the scenario in this process")
+    parser.add_argument("--ids", default="", help="host these robots (comma-separated ids) in this process")
+    parser.add_argument("--team-namespace", default="/", metavar="NS",
+                        help="the team's namespace: robot i in NS/robot_<i>, the shared topics under NS (default /)")
+    return parser.parse_args(argv)

@@ -1,56 +1,33 @@
 """The robot node: one agent core behind its ROS 2 topics, in lockstep with the world.
 
-A thin adapter (docs/architecture.md, "One time step k"): it buffers the world's inputs by step,
-drives ``Agent``'s consensus rounds from ``/radio/consensus`` through its radio layer
-(``radio_layer.py``, docs/radio.md) and publishes the command and the watch topics. The protocol
-(start-up, step k, re-sends, rejoin, end) is ``RobotLockstep`` (``robot_lockstep.py``, no ROS):
-the node decodes each message, hands the record to it from subscription callbacks and a 100 ms
-timer on the steady clock, and carries out the actions it returns; no callback ever blocks.
-
-A robot knows only its own configuration (``encircle_msgs_py.robot_config``). Run one robot:
-``python -m encircle_agent.robot_node --ros-args -p config:=<run>/robot_configs/robot_1.yaml``
-(what ``encircle run`` does; or ``ros2 run encircle_agent robot_node ...``). By hand from a
-scenario: ``-p robot_id:=1 -p scenario:=<path|name> [-p seed:=K]``: the node cuts the robot's
-configuration from it and drops the scenario at once. Several robots in one process and one
-executor: ``--ids 1,2,3`` or ``--all`` (every robot of the scenario, or every config file of
-the folder ``-p config:=<run>/robot_configs``).
-Several robots in one process share one ``/radio/consensus`` subscription
-(``ConsensusInbox``): each packet is taken from DDS once and handed to every node of the
-process but its sender, instead of once per node.
+ROS wiring only (docs/architecture.md, "The nodes"): the protocol is ``RobotLockstep``
+(``robot_lockstep.py``), the consensus rounds its ``RadioLayer`` (``radio_layer.py``), which
+robots a process hosts ``hosted_robots.py``. A robot knows only its own configuration. Run:
+``python -m encircle_agent.robot_node --ros-args -p config:=<run>/robot_configs/robot_1.yaml``.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from encircle_msgs_py.codecs import Rejection
 from encircle_msgs_py.node_runtime import (
-    SPIN_SLICE_S,
-    StopRequest,
     consensus_qos,
     declare_float,
-    make_executor,
+    dropped,
+    log_line,
     publisher_count,
-    spin_until,
+    run_nodes,
 )
 from encircle_msgs_py.records import TARGET_ID
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
-from encircle_msgs_py.robot_config import (
-    RobotConfig,
-    RobotConfigError,
-    ScenarioError,
-)
+from encircle_msgs_py.robot_config import RobotConfig, RobotConfigError, ScenarioError
 from encircle_msgs_py.step_profile import StepProfile, profile_dir
 from encircle_msgs_py.transforms import tf_message_type, transform_from_estimate
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseWithCovarianceStamped, TwistStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64MultiArray, Header, String
@@ -58,21 +35,9 @@ from visualization_msgs.msg import MarkerArray
 
 from encircle_msgs_py import codecs, qos, topics
 
-from .hosted_robots import read_configs
+from . import robot_lockstep as protocol
+from .hosted_robots import parse_options, read_configs
 from .radio_layer import RadioLayer
-from .robot_lockstep import (
-    MAX_PENDING_STEPS,
-    REJOIN_HOLD_STEPS,
-    ROUND_TIMEOUT_S,
-    WORLD_TIMEOUT_S,
-    Action,
-    AnnounceReady,
-    Drop,
-    Log,
-    PublishOutputs,
-    RobotLockstep,
-    SendPacket,
-)
 
 TICK_S = 0.1  # deadlines only (round timeout 2 s, ready every 0.5 s): the inputs drive the steps
 
@@ -91,9 +56,9 @@ class RobotNode(Node):
         self.team_namespace = topics.team_of(self.get_namespace())
         self.consensus_topic = topics.in_team(topics.RADIO_CONSENSUS, self.team_namespace)
         self.declare_parameter("robot_id", robot_id)
-        round_timeout_s = declare_float(self, "round_timeout_s", ROUND_TIMEOUT_S)
-        world_timeout_s = declare_float(self, "world_timeout_s", WORLD_TIMEOUT_S)
-        rejoin_hold_steps = int(self.declare_parameter("rejoin_hold_steps", REJOIN_HOLD_STEPS).value)
+        round_timeout_s = declare_float(self, "round_timeout_s", protocol.ROUND_TIMEOUT_S)
+        world_timeout_s = declare_float(self, "world_timeout_s", protocol.WORLD_TIMEOUT_S)
+        rejoin_hold_steps = int(self.declare_parameter("rejoin_hold_steps", protocol.REJOIN_HOLD_STEPS).value)
         cell_stage_steps = int(self.declare_parameter("cell_stage_steps", codecs.CELL_STAGE_STEPS).value)
         self.config = config
         self.roster = config.team.ids
@@ -140,12 +105,12 @@ class RobotNode(Node):
         radio = RadioLayer(
             self.robot_id, self.roster, lambda raw: codecs.peek_packet(raw, flooding),
             lambda raws: codecs.decode_packets(raws, flooding, self._roster_set, self._entities),
-            MAX_PENDING_STEPS * (rounds + 2),  # (step, round) boxes held, like the inputs
+            protocol.MAX_PENDING_STEPS * (rounds + 2),  # (step, round) boxes held, like the inputs
             lambda reason: self.rejections.drop("consensus", reason), clock)
         # Averaging (mdw, metropolis) and flooding packets share the topic with their own layouts.
         # They go out and come in serialised: no rclpy message objects on the hot path (cdr.py).
         encode = codecs.serialize_flood_packet if flooding else codecs.serialize_consensus_packet
-        self.lockstep = RobotLockstep(config, radio, encode, round_timeout_s=round_timeout_s,
+        self.lockstep = protocol.RobotLockstep(config, radio, encode, round_timeout_s=round_timeout_s,
                                       world_timeout_s=world_timeout_s, rejoin_hold_steps=rejoin_hold_steps,
                                       cell_stage_steps=cell_stage_steps, clock=clock, profile=self.profile)
         self._timer = self.create_timer(TICK_S, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -165,13 +130,6 @@ class RobotNode(Node):
 
     # -- messages in: decode, hand the record to the lockstep ------------------------------------------
 
-    def _rejected(self, record: object, what: str) -> bool:
-        """Drop a rejected message with a per-topic throttled warning (``RejectionLog``)."""
-        if isinstance(record, Rejection):
-            self.rejections.drop(what, record.reason)
-            return True
-        return False
-
     def _delivered(self, kind: str) -> None:
         """Count a message handed to a subscription, for the benchmark (``bench``'s deliveries)."""
         if self.profile is not None:
@@ -180,13 +138,13 @@ class RobotNode(Node):
     def _on_gps(self, msg: PoseWithCovarianceStamped) -> None:
         self._delivered("inputs")
         fix = codecs.decode_gps_fix(msg, self.robot_id, self.dt_s)
-        if not self._rejected(fix, "gps"):
+        if not dropped(self.rejections, fix, "gps"):
             self._execute(self.lockstep.on_gps(fix))
 
     def _on_detections(self, msg: DiagnosticArray) -> None:
         self._delivered("inputs")
         dets = codecs.decode_detections(msg, self.robot_id, self.dt_s, self.roster)
-        if self._rejected(dets, "detections"):
+        if dropped(self.rejections, dets, "detections"):
             return
         for reason in dets.dropped:  # a malformed stretch is dropped alone
             self.rejections.drop("detections stretch", reason)
@@ -195,7 +153,7 @@ class RobotNode(Node):
     def _on_reception(self, msg: DiagnosticArray) -> None:
         self._delivered("inputs")
         reception = codecs.decode_reception(msg, self.robot_id, self.dt_s, self._roster_set)
-        if not self._rejected(reception, "reception"):
+        if not dropped(self.rejections, reception, "reception"):
             self._execute(self.lockstep.on_reception(reception))
 
     def _on_packet(self, msg: bytes) -> None:
@@ -208,7 +166,7 @@ class RobotNode(Node):
     def _on_shutdown(self, msg: Header) -> None:
         self._delivered("shutdown")
         step = codecs.decode_step(msg, self.dt_s)
-        if not self._rejected(step, "shutdown"):
+        if not dropped(self.rejections, step, "shutdown"):
             self._execute(self.lockstep.on_shutdown(step))
 
     def _on_tick(self) -> None:
@@ -216,32 +174,23 @@ class RobotNode(Node):
 
     # -- actions out ----------------------------------------------------------------------------------
 
-    def _execute(self, actions: list[Action]) -> None:
+    def _execute(self, actions: list[protocol.Action]) -> None:
         for action in actions:
-            if isinstance(action, SendPacket):
+            if isinstance(action, protocol.SendPacket):
                 self._consensus_pub.publish(action.raw)
-            elif isinstance(action, PublishOutputs):
+            elif isinstance(action, protocol.PublishOutputs):
                 self._publish_outputs(action)
-            elif isinstance(action, AnnounceReady):
+            elif isinstance(action, protocol.AnnounceReady):
                 self._ready_pub.publish(codecs.encode_ready(self.robot_id, self.incarnation_s))
                 if action.first:
                     n = len(self._robots_discovered()) if self.lockstep.joining else len(self.roster)
                     self.get_logger().info(f"robot {self.robot_id}: matched {n} robots and the world; ready")
-            elif isinstance(action, Log):
-                self._log(action)
-            elif isinstance(action, Drop):
+            elif isinstance(action, protocol.Log):
+                log_line(self.get_logger(), action.level, action.message)
+            elif isinstance(action, protocol.Drop):
                 self.rejections.drop(action.what, action.reason)
 
-    def _log(self, line: Log) -> None:
-        # One call site per severity: rclpy's logger refuses a call site whose severity changes.
-        if line.level == "error":
-            self.get_logger().error(line.message)
-        elif line.level == "warning":
-            self.get_logger().warning(line.message)
-        else:
-            self.get_logger().info(line.message)
-
-    def _publish_outputs(self, out: PublishOutputs) -> None:
+    def _publish_outputs(self, out: protocol.PublishOutputs) -> None:
         """Publish the step's command, watch topics, TF and (when due) cell stages (Fig. 6)."""
         self._cmd_pub.publish(codecs.encode_command(out.command, self.dynamics))
         watch = codecs.encode_report(out.report)
@@ -339,46 +288,23 @@ def _make_nodes(all_robots: bool, some: str = "", team: str = "/") -> list[Robot
 def main(args: list[str] | None = None) -> int:
     """Run one robot node, or every robot of the scenario in one executor with ``--all``."""
     argv = sys.argv if args is None else args
-    parser = argparse.ArgumentParser(prog="robot_node", description=__doc__.splitlines()[0])
-    parser.add_argument("--all", action="store_true", help="host every robot of the scenario in this process")
-    parser.add_argument("--ids", default="", help="host these robots (comma-separated ids) in this process")
-    parser.add_argument("--team-namespace", default="/", metavar="NS",
-                        help="the team's namespace: robot i in NS/robot_<i>, the shared topics under NS (default /)")
-    options = parser.parse_args(remove_ros_args(argv)[1:])
+    options = parse_options(remove_ros_args(argv)[1:])
     try:
         topics.check_namespace(options.team_namespace)
     except ValueError as err:
         print(f"robot_node: --team-namespace: {err}", file=sys.stderr)
         return 2
-    stop = StopRequest().install()
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    nodes: list[RobotNode] = []
-    executor = None
-    code = 0
-    try:
-        nodes = _make_nodes(options.all, options.ids, options.team_namespace)
-        executor = make_executor()
-        for node in nodes:
-            executor.add_node(node)
-        spin_until(executor, lambda: stop.requested or all(n.finished for n in nodes), slice_s=SPIN_SLICE_S)
-        code = 0 if stop.requested else max(n.exit_code for n in nodes)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
-    except (ScenarioError, RobotConfigError, ValueError) as err:
-        print(f"robot_node: {err}", file=sys.stderr)
-        code = 2
-    finally:
-        if executor is not None:
-            executor.shutdown()
+
+    def write_profiles(nodes: list[RobotNode]) -> None:
         folder = profile_dir()
         for node in nodes:
             if folder is not None and node.profile is not None:
                 # use_sim_time makes rclpy subscribe the node to /clock (one delivery a step).
                 node.profile.write(folder, gave_up=sum(node.gave_up.values()),
                                    clock_subscribed=bool(node.get_parameter("use_sim_time").value))
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+
+    return run_nodes(argv, lambda: _make_nodes(options.all, options.ids, options.team_namespace), "robot_node",
+                     (ScenarioError, RobotConfigError, ValueError), on_exit=write_profiles)
 
 
 if __name__ == "__main__":

@@ -69,6 +69,10 @@ def ros_type_name(msg: Any) -> str:
     return f"{module[0]}/msg/{type(msg).__name__}"
 
 
+# The robots' watch outputs' type names (``pkg/msg/Type``), by topic name: the world records their bytes.
+WATCH_TYPES = {name: ros_type_name(kind()) for name, kind in codecs.WATCH_OUTPUTS.items()}
+
+
 class _StepChunkedMcap(McapWriter):
     """rosbags' MCAP storage, whose chunk can also be closed on demand (``flush``), not only at 1 MiB.
 
@@ -157,12 +161,12 @@ class Recorder:
             self._connections[topic] = self._writer.add_connection(topic, type_name, typestore=TYPESTORE,
                                                                    offered_qos_profiles=(offered_qos(topic),))
 
-    def open_robot_topics(self, robot_ids: tuple[int, ...], watch_types: Mapping[str, str], cell_stages: bool) -> None:
+    def open_robot_topics(self, robot_ids: tuple[int, ...], cell_stages: bool) -> None:
         """Open every robot topic's connection before the run, so that no step pays for its first message.
 
-        ``watch_types``: each watch output's type name (``pkg/msg/Type``); ``cell_stages``: whether they come.
+        ``cell_stages``: whether the robots publish their cell stages.
         """
-        produced = {name: t for name, t in watch_types.items() if name != "cell_stages" or cell_stages}
+        produced = {name: t for name, t in WATCH_TYPES.items() if name != "cell_stages" or cell_stages}
         for i in robot_ids:
             self.open_topic(topics.cmd_vel(i), "geometry_msgs/msg/TwistStamped")
             for name, type_name in produced.items():

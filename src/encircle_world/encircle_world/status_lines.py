@@ -8,6 +8,10 @@ goes to its log (its heartbeat: ``format_heartbeat``).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the launcher reads these lines without loading the world
+    from .world import World
 
 PROGRESS_PREFIX = "ENCIRCLE_PROGRESS"
 
@@ -18,12 +22,11 @@ def format_progress(t_s: float, modes: Mapping[str, int], clearance_m: float) ->
     return f"{PROGRESS_PREFIX} t_s={t_s!r} clearance_m={clearance_m!r} modes={mode_text}"
 
 
-def format_heartbeat(step: int, t_s: float, modes: Mapping[str, int], clearance_m: float,
-                     checkpoint_written: bool) -> str:
+def format_heartbeat(world: World, modes: Mapping[str, int], checkpoint_written: bool) -> str:
     """Return the world log's line every ``LOG_EVERY_STEPS`` steps, for whoever reads the log later."""
     saved = " (checkpoint written)" if checkpoint_written else ""
-    return (f"step {step} done (t = {t_s:.1f} s){saved}: {dict(sorted(modes.items()))}, min clearance "
-            f"{clearance_m:.2f} m")
+    return (f"step {world.step} done (t = {world.t_s:.1f} s){saved}: {dict(sorted(modes.items()))}, min clearance "
+            f"{float(world.last_clearance.min_clearance_m):.2f} m")
 
 
 STOPPED_PREFIX = "ENCIRCLE_STOPPED"

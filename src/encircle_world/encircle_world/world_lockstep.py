@@ -6,7 +6,11 @@ have passed) and answers each with the actions the node carries out (publish ste
 re-send them to robot j, record a command, the step was applied, robot j declared failed or
 taken back, the run ended, write the run folder). After ``StepApplied`` the node publishes the
 step's results and puts them on disk, then calls ``next_step`` (or ``stop`` when the disk
-failed). Deadlines use ``now()`` (the node: ``time.monotonic``).
+failed). When ``next_step`` simply starts the next step (its only action is ``PublishInputs``),
+the node carries that out first: the robots compute step k + 1 while the world decodes and
+records step k's outputs, publishes its watch topics and flushes the recording (none of which
+changes what step k + 1's inputs hold). Otherwise (the run ends, a robot rejoins) everything of
+step k comes first. Deadlines use ``now()`` (the node: ``time.monotonic``).
 
 1. Start-up: wait (``start_timeout_s``) until every robot announced ready on
    ``/robots/ready`` and the world's own per-robot topics are matched.

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from encircle_msgs_py.node_runtime import declare_float, dropped, log_line, publisher_count, run_nodes
-from encircle_msgs_py.records import Command, Reception
+from encircle_msgs_py.records import Command
 from encircle_msgs_py.rejections import WARN_PERIOD_S, RejectionLog
 from encircle_msgs_py.scenario import Scenario, ScenarioError, load_scenario
 from encircle_msgs_py.step_profile import dump_cprofile, start_cprofile
@@ -33,7 +33,7 @@ from encircle_msgs_py import codecs, qos, topics
 from . import world_lockstep as protocol
 from .checkpoint import CHECKPOINT_STEPS, CheckpointSchedule
 from .metrics import json_ready
-from .recording import RECORDING_DIR, Recorder, ros_type_name, step_stamp_ns, summary_message, world_watch
+from .recording import RECORDING_DIR, WATCH_TYPES, Recorder, step_stamp_ns, summary_message, world_watch
 from .robot_outputs import RobotOutputs, WatchQueue
 from .run_files import default_run_dir, open_run_dir
 from .run_on_disk import RunOnDisk
@@ -43,7 +43,6 @@ from .trajectory_log import TrajectoryLog
 from .world import World
 
 TICK_S = 0.05  # deadlines only: steps are driven by the commands
-WATCH_OUTPUTS = codecs.WATCH_OUTPUTS
 LOG_EVERY_STEPS = 50
 
 
@@ -73,66 +72,57 @@ class WorldNode(Node):
         self._specs = {i: scenario.robot(i) for i in self.ids}
         self._radii = {i: s.radius_m for i, s in self._specs.items()}
         self._extended = {o.id: np.asarray(o.polygon_m, dtype=float) for o in scenario.extended_obstacles}
-        n = len(self.ids)
         self.recorder = Recorder(self.run_dir) if record else None
         self.rejections = RejectionLog(self.get_logger().warning, WARN_PERIOD_S)
 
         # Every name relative: the world lives in its team's namespace (``-r __ns:=/team_a``; default /).
         here = topics.relative
+        def per_robot(kind: type, topic) -> dict:
+            return {i: self.create_publisher(kind, here(topic(i)), qos.SENSOR) for i in self.ids}
+
         self._clock_pub = self.create_publisher(ClockMsg, here(topics.CLOCK), qos.SENSOR)
-        self._gps_pub = {i: self.create_publisher(PoseWithCovarianceStamped, here(topics.gps(i)), qos.SENSOR)
-                         for i in self.ids}
-        self._detections_pub = {i: self.create_publisher(DiagnosticArray, here(topics.detections(i)), qos.SENSOR)
-                                for i in self.ids}
+        self._gps_pub = per_robot(PoseWithCovarianceStamped, topics.gps)
+        self._detections_pub = per_robot(DiagnosticArray, topics.detections)
         self._links_pub = self.create_publisher(DiagnosticArray, here(topics.RADIO_LINKS), qos.SENSOR)
-        self._reception_pub = {i: self.create_publisher(DiagnosticArray, here(topics.reception(i)), qos.SENSOR)
-                               for i in self.ids}
+        self._reception_pub = per_robot(DiagnosticArray, topics.reception)
         self._step_pub = self.create_publisher(Header, here(topics.WORLD_STEP), qos.STEP)
-        self._truth_pub = self.create_publisher(PoseArray, here(topics.WORLD_TRUTH), qos.WATCH)
-        self._markers_pub = self.create_publisher(MarkerArray, here(topics.WORLD_MARKERS), qos.LATCHED)
-        self._metrics_pub = self.create_publisher(DiagnosticArray, here(topics.WORLD_METRICS), qos.WATCH)
+        self._watch_pubs = {topic: self.create_publisher(kind, here(topic), profile) for topic, kind, profile in (
+            (topics.WORLD_TRUTH, PoseArray, qos.WATCH), (topics.WORLD_MARKERS, MarkerArray, qos.LATCHED),
+            (topics.WORLD_METRICS, DiagnosticArray, qos.WATCH))}
         self._summary_pub = self.create_publisher(String, here(topics.WORLD_SUMMARY), qos.LATCHED)
         self._shutdown_pub = self.create_publisher(Header, here(topics.ROBOTS_SHUTDOWN), qos.LATCHED)
-        self._ready_sub = self.create_subscription(Header, here(topics.ROBOT_READY), self._on_ready, qos.READY(n))
+        self._ready_sub = self.create_subscription(Header, here(topics.ROBOT_READY), self._on_ready, qos.READY(len(self.ids)))
         self._cmd_sub = {i: self.create_subscription(TwistStamped, here(topics.cmd_vel(i)),
-                                                     lambda m, i=i: self._on_command(i, m), qos.COMMAND)
-                         for i in self.ids}
-        # The watch outputs come in serialised and wait in ``WatchQueue`` (robot_outputs.py).
-        self._watch_types = {name: ros_type_name(kind()) for name, kind in WATCH_OUTPUTS.items()}
-        for i in self.ids:
-            for name, kind in WATCH_OUTPUTS.items():
+                                                     lambda m, i=i: self._on_command(i, m), qos.COMMAND) for i in self.ids}
+        for i in self.ids:  # serialised: they wait in ``WatchQueue`` (robot_outputs.py)
+            for name, kind in codecs.WATCH_OUTPUTS.items():
                 self.create_subscription(kind, here(getattr(topics, name)(i)),
-                                         lambda m, i=i, name=name: self._on_output(name, i, m), qos.WATCH,
-                                         raw=True)
+                                         lambda m, i=i, name=name: self._on_output(name, i, m), qos.WATCH, raw=True)
         self.deliveries: Counter[str] = Counter()  # messages handed to the subscriptions, by kind
         if self.recorder is not None:
-            self.recorder.open_robot_topics(self.ids, self._watch_types, self.cell_stage_steps > 0)
+            self.recorder.open_robot_topics(self.ids, self.cell_stage_steps > 0)
 
         self.lockstep = protocol.WorldLockstep(self.world, command_timeout_s=self.command_timeout_s,
-                                      start_timeout_s=self.start_timeout_s, realtime=self.realtime)
+                                               start_timeout_s=self.start_timeout_s, realtime=self.realtime)
         self.step_times = StepTimes()  # when each step's inputs went out, for the benchmark
         self.clock_subscribers = 0  # /clock readers in the graph at step 1 (each takes one message a step)
-        self._step_inputs: dict[int, tuple] = {}  # robot → (gps, detections, reception) messages of the step
-        self._links_msg = None
+        self._sent: codecs.StepInputs | None = None  # the messages of the step in progress, for re-sends
         self.trajectory = TrajectoryLog(self.world)
         # What the robots published, for markers, progress and trajectories.npz.
         self.outputs = RobotOutputs(self.ids, self.trajectory, self.cell_stage_steps, self.realtime)
         self.watch = WatchQueue(self.outputs, self._decode_output, self.world.metrics.smoothness.record_mode,
                                 None if self.recorder is None else self._record_output)
         self.disk = RunOnDisk(self.run_dir, self.world, self.trajectory, self.checkpoints, self.recorder)
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._timer = self.create_timer(TICK_S, self._on_tick, clock=steady)
-        self._steady = steady
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = self.create_timer(TICK_S, self._on_tick, clock=self._steady)
         self._tick_timer = None  # real time: the step timer, from the start of the run
-        self.get_logger().info(f"world up: scenario {scenario.name!r}, seed {scenario.seed}, {n} robots, "
+        self.get_logger().info(f"world up: scenario {scenario.name!r}, seed {scenario.seed}, {len(self.ids)} robots, "
                                f"{'real time' if self.realtime else 'lockstep'}; run folder {self.run_dir}")
 
     # What the lockstep knows, as the node's attributes (tests and the launcher read them).
     finished = property(lambda self: self.lockstep.finished)
     exit_code = property(lambda self: self.lockstep.exit_code)
     rejoin_commands_ignored = property(lambda self: self.lockstep.rejoin_commands_ignored)
-
-    # -- messages in: decode, hand the record to the lockstep ------------------------------------------
 
     def _on_ready(self, msg: Header) -> None:
         self.deliveries["ready"] += 1
@@ -150,9 +140,6 @@ class WorldNode(Node):
         self.watch.drain()  # the finish waits for every robot's last outputs (all_heard)
         self._execute(self.lockstep.on_tick(self._unmatched, self.outputs.all_heard))
 
-    def _on_realtime_tick(self) -> None:
-        self._execute(self.lockstep.on_realtime_tick())
-
     def _unmatched(self) -> list[str]:
         """Return what still keeps the run from starting (empty when every peer is matched)."""
         missing = [f"robot {i} not ready" for i in self.ids if i not in self.lockstep.ready]
@@ -165,8 +152,6 @@ class WorldNode(Node):
                 missing.append(f"{topics.cmd_vel(i)} has no publisher")
         return missing
 
-    # -- actions out ----------------------------------------------------------------------------------
-
     def _execute(self, actions: list, command_msg: TwistStamped | None = None) -> None:
         logger = self.get_logger()
         for action in actions:
@@ -175,7 +160,7 @@ class WorldNode(Node):
             elif isinstance(action, protocol.ResendInputs):
                 self._resend_inputs(action.robot_id)
             elif isinstance(action, protocol.AcceptCommand):
-                self._log_output(action.robot_id, "cmd_vel", command_msg, action.step)
+                self._record(topics.cmd_vel(action.robot_id), command_msg, action.step)
             elif isinstance(action, protocol.StepApplied):
                 self._after_step(action.commands)
             elif isinstance(action, protocol.DeclaredFailed):
@@ -185,7 +170,8 @@ class WorldNode(Node):
                 self.outputs.rejoined(action.robot_id, action.step)
                 logger.info(f"robot {action.robot_id} rejoined at step {action.step}")
             elif isinstance(action, protocol.StartRealtime):
-                self._tick_timer = self.create_timer(self.dt_s, self._on_realtime_tick, clock=self._steady)
+                self._tick_timer = self.create_timer(
+                    self.dt_s, lambda: self._execute(self.lockstep.on_realtime_tick()), clock=self._steady)
             elif isinstance(action, protocol.EndRun):
                 self._end_run()
             elif isinstance(action, protocol.WriteOutputs):
@@ -197,37 +183,30 @@ class WorldNode(Node):
 
     def _publish_step(self, inputs: protocol.PublishInputs) -> None:
         """Publish step k's clock, sensor readings, link table and announcement, all stamped t_k."""
-        k = inputs.step
         self.step_times.mark(self.deliveries)
-        if k == 1:
+        if inputs.step == 1:
             self.clock_subscribers = self._clock_pub.get_subscription_count()
-        self._clock_pub.publish(codecs.encode_clock(codecs.sim_time_s(k, self.dt_s)))
-        self._step_inputs = {}
+        sent = self._sent = codecs.encode_step_inputs(inputs.step, self.dt_s, self.ids, inputs.gps, inputs.detections, inputs.links)
+        self._clock_pub.publish(sent.clock)
         for i in self.ids:
-            # Each robot's radio is told whom it hears, and nothing of the others' links.
-            reception = codecs.encode_reception(Reception.of(inputs.links, i))
-            if i in inputs.gps:
-                self._step_inputs[i] = (codecs.encode_gps_fix(inputs.gps[i]),
-                                        codecs.encode_detections(inputs.detections[i]), reception)
-                self._gps_pub[i].publish(self._step_inputs[i][0])
-                self._detections_pub[i].publish(self._step_inputs[i][1])
-            self._reception_pub[i].publish(reception)
-        self._links_msg = codecs.encode_link_table(inputs.links)
-        self._links_pub.publish(self._links_msg)
-        self._step_pub.publish(codecs.encode_step(k, self.dt_s))
+            if i in sent.gps:
+                self._gps_pub[i].publish(sent.gps[i])
+                self._detections_pub[i].publish(sent.detections[i])
+            self._reception_pub[i].publish(sent.receptions[i])
+        self._links_pub.publish(sent.links)
+        self._step_pub.publish(sent.step)
 
     def _resend_inputs(self, robot_id: int) -> None:
-        gps, detections, reception = self._step_inputs.get(robot_id, (None, None, None))
-        for pub, msg in ((self._gps_pub[robot_id], gps), (self._detections_pub[robot_id], detections),
-                         (self._reception_pub[robot_id], reception), (self._links_pub, self._links_msg)):
-            if msg is not None:
-                pub.publish(msg)
+        """Re-send the step's inputs to ``robot_id`` (a live one's, that is) and the link table."""
+        if (sent := self._sent) is not None:
+            if robot_id in sent.gps:
+                for pub, msgs in ((self._gps_pub, sent.gps), (self._detections_pub, sent.detections),
+                                  (self._reception_pub, sent.receptions)):
+                    pub[robot_id].publish(msgs[robot_id])
+            self._links_pub.publish(sent.links)
 
     def _after_step(self, commands: Mapping[int, Command]) -> None:
-        """Log, publish and keep the step just applied; then the lockstep goes on (or the run stops).
-
-        A plain next step's inputs go out first (world_lockstep.py, "After ``StepApplied``").
-        """
+        """Log, publish and keep the step just applied, then go on (a plain next step's inputs first: world_lockstep.py)."""
         self.trajectory.step_done(commands)
         following = self.lockstep.next_step()
         if len(following) == 1 and isinstance(following[0], protocol.PublishInputs):
@@ -237,26 +216,19 @@ class WorldNode(Node):
         self._publish_watch()
         self.disk.after_step()
         if self.world.step % LOG_EVERY_STEPS == 0:
-            self.get_logger().info(format_heartbeat(self.world.step, self.world.t_s, self.mode_counts(),
-                                                    float(self.world.last_clearance.min_clearance_m),
-                                                    self.checkpoints.last_step == self.world.step))
+            self.get_logger().info(format_heartbeat(self.world, self.mode_counts(), self.checkpoints.last_step == self.world.step))
         if self.disk.write_error:
             self._stop_on_write_error()
         else:
             self._execute(following)
 
-    # -- what the world publishes after a step ------------------------------------------------------
-
     def _publish_watch(self) -> None:
         modes = self.mode_counts()
         watch = world_watch(self.world, self._radii, self.scenario.formation.radius_m, self.outputs.cells, self.outputs.goals,
                             modes, self._extended)
-        publishers = {topics.WORLD_TRUTH: self._truth_pub, topics.WORLD_MARKERS: self._markers_pub,
-                      topics.WORLD_METRICS: self._metrics_pub}
-        stamp_ns = step_stamp_ns(self.world.step, self.dt_s)
         for topic, msg in watch.items():
-            publishers[topic].publish(msg)
-            self._log(topic, msg, stamp_ns)
+            self._watch_pubs[topic].publish(msg)
+            self._record(topic, msg, self.world.step)
         if self.progress:
             print(format_progress(self.world.t_s, modes, float(self.world.last_clearance.min_clearance_m)), flush=True)
 
@@ -278,12 +250,10 @@ class WorldNode(Node):
         summary = json_ready(self.world.metrics.summary())
         message = summary_message(summary)
         self._summary_pub.publish(message)
-        self._log(topics.WORLD_SUMMARY, message, step_stamp_ns(self.world.step, self.dt_s))
+        self._record(topics.WORLD_SUMMARY, message, self.world.step)
         self._shutdown_pub.publish(codecs.encode_step(self.world.step, self.dt_s))
         self.get_logger().info(f"run ended at t = {self.world.t_s:.2f} s ({self.world.step} steps): "
                                f"{summary['collisions']} collisions, min clearance {summary['min_clearance_m']}")
-
-    # -- the robots' watch topics -------------------------------------------------------------------
 
     def _on_output(self, name: str, robot_id: int, raw: bytes) -> None:
         self.deliveries["watch"] += 1
@@ -295,24 +265,16 @@ class WorldNode(Node):
         return None if dropped(self.rejections, record, f"{name.replace('_', ' ')} of robot {robot_id}") else record
 
     def _record_output(self, name: str, robot_id: int, raw: bytes, step: int) -> None:
-        self.recorder.write_serialized(getattr(topics, name)(robot_id), self._watch_types[name], raw,
-                                       step_stamp_ns(step, self.dt_s))
+        self.recorder.write_serialized(getattr(topics, name)(robot_id), WATCH_TYPES[name], raw, step_stamp_ns(step, self.dt_s))
 
-    # -- the recording -------------------------------------------------------------------------------
-
-    def _log(self, topic: str, msg: object, stamp_ns: int) -> None:
+    def _record(self, topic: str, msg: object, step: int) -> None:
+        """Record ``msg`` on ``topic`` stamped t_step (the step it answers or, for the world's, its step)."""
         if self.recorder is not None:
-            self.recorder.write(topic, msg, stamp_ns)
-
-    def _log_output(self, robot_id: int, name: str, msg: object, step: int) -> None:
-        """Record a robot's output of step ``step`` on its topic, stamped t_step."""
-        self._log(getattr(topics, name)(robot_id), msg, step_stamp_ns(step, self.dt_s))
+            self.recorder.write(topic, msg, step_stamp_ns(step, self.dt_s))
 
     def close_recording(self) -> None:
         """Close the recording (complete and readable); safe to call twice."""
         self.disk.close()
-
-    # -- the run folder ------------------------------------------------------------------------------
 
     def trajectories(self) -> dict[str, np.ndarray]:
         """Return the run so far: the truth per step (T+1), the applied commands and estimates (T)."""
@@ -320,17 +282,16 @@ class WorldNode(Node):
 
     def write_outputs(self, interrupted: bool = False) -> Path:
         """Write ``metrics.json`` (+ ``metrics.md``) and ``trajectories.npz`` once; return the folder."""
-        if self.disk.written:
-            return self.run_dir
-        self.watch.drain()
-        if not self.disk.write_final(interrupted):
-            self.get_logger().error(self.disk.final_failed_line())
-            print(format_stopped(self.disk.write_error), flush=True)
-            self.lockstep.exit_code = 1
-        if self.world.step:
-            self.get_logger().info(self.disk.cost_line(time.monotonic() - self.lockstep.run_started_s))
-        self.step_times.write(self.deliveries, self.clock_subscribers, self.world.step)
-        self.close_recording()
+        if not self.disk.written:
+            self.watch.drain()
+            if not self.disk.write_final(interrupted):
+                self.get_logger().error(self.disk.final_failed_line())
+                print(format_stopped(self.disk.write_error), flush=True)
+                self.lockstep.exit_code = 1
+            if self.world.step:
+                self.get_logger().info(self.disk.cost_line(time.monotonic() - self.lockstep.run_started_s))
+            self.step_times.write(self.deliveries, self.clock_subscribers, self.world.step)
+            self.close_recording()
         return self.run_dir
 
 
@@ -340,8 +301,7 @@ def main(args: list[str] | None = None) -> int:
     def interrupted(nodes: list[WorldNode]) -> None:
         for node in nodes:
             folder = node.write_outputs(interrupted=True)
-            print(f"world: interrupted at step {node.world.step}; wrote {folder / 'metrics.json'}",
-                  file=sys.stderr)
+            print(f"world: interrupted at step {node.world.step}; wrote {folder / 'metrics.json'}", file=sys.stderr)
 
     def close(nodes: list[WorldNode]) -> None:
         for node in nodes:
@@ -350,8 +310,7 @@ def main(args: list[str] | None = None) -> int:
     profiler = start_cprofile()  # ENCIRCLE_CPROFILE_DIR: where the world's serial time goes (bench)
     try:
         return run_nodes(sys.argv if args is None else args, lambda: [WorldNode()], "world_node",
-                         (ScenarioError, ValueError), on_interrupt=interrupted,
-                         on_exit=close)
+                         (ScenarioError, ValueError), on_interrupt=interrupted, on_exit=close)
     finally:
         dump_cprofile(profiler, "world")
 

@@ -39,7 +39,8 @@ other consumers read as "no information"). Decoders also accept the -1 of older 
 
 The codecs live in one module per family (``wire``: what they share; ``stamps``, ``poses``,
 ``detections``, ``links``, ``consensus``, ``robot_outputs``, ``announcements``, ``cell_stages``,
-``watch``: the robots' serialised watch outputs, decoded by topic name);
+``step_inputs``: the world's messages of a step, ``watch``: the robots' serialised watch
+outputs, decoded by topic name);
 every name is imported from here as ``encircle_msgs_py.codecs.<name>``.
 """
 
@@ -115,6 +116,7 @@ from .stamps import (
     stamp_from_seconds,
     step_from_stamp,
 )
+from .step_inputs import StepInputs, encode_step_inputs
 from .watch import WATCH_OUTPUTS, decode_watch_output
 from .wire import (
     MAX_ABS_COVARIANCE,
@@ -167,6 +169,7 @@ __all__ = [
     "ReportMessages",
     "STAMP_TOLERANCE_NS",
     "STRETCH",
+    "StepInputs",
     "SYMMETRY_TOLERANCE",
     "UNKNOWN_VARIANCE",
     "WATCH_OUTPUTS",
@@ -205,6 +208,7 @@ __all__ = [
     "encode_reception",
     "encode_report",
     "encode_step",
+    "encode_step_inputs",
     "encode_summary",
     "encode_target_estimate",
     "nanoseconds_from_stamp",
