@@ -362,6 +362,34 @@ def test_reception_round_trips_and_tells_only_its_robots_senders():
     assert Reception.of(link_table(), 4) == Reception(4, STEP, T, (), live=False)
 
 
+def test_the_step_inputs_give_every_robot_its_reception_and_only_the_live_ones_readings():
+    # Robot 3 is live (it has a fix); robot 4 (failed, no fix) gets its reception alone.
+    fix, dets = gps(), detections()  # each call draws new covariances
+    sent = codecs.encode_step_inputs(STEP, DT, (3, 4), {3: fix}, {3: dets}, link_table())
+    assert set(sent.gps) == set(sent.detections) == {3} and set(sent.receptions) == {3, 4}
+    assert_same(fix, codecs.decode_gps_fix(wire(sent.gps[3]), 3, DT))
+    assert_same(dets, codecs.decode_detections(wire(sent.detections[3]), 3, DT, ROSTER))
+    assert_same(Reception.of(link_table(), 3), codecs.decode_reception(wire(sent.receptions[3]), 3, DT, ROSTER))
+    assert_same(Reception.of(link_table(), 4), codecs.decode_reception(wire(sent.receptions[4]), 4, DT, ROSTER))
+    assert_same(link_table(), codecs.decode_link_table(wire(sent.links), DT))
+    assert codecs.decode_step(wire(sent.step), DT) == STEP and sent.clock.clock == codecs.stamp_from_seconds(T)
+
+
+def test_a_watch_output_decodes_from_its_serialised_bytes_by_topic_name():
+    own, target = unicycle_estimate(), target_estimate()  # each call draws new covariances
+    report = AgentReport(own, target, cell().vertices_m, goal().position_m, "reach")
+    msgs = codecs.encode_report(report)
+    for name, msg, record in (("estimate", msgs.estimate, own), ("goal", msgs.goal, goal()),
+                              ("target_estimate", msgs.target, target), ("cell", msgs.cell, cell())):
+        assert_same(record, codecs.decode_watch_output(name, rclpy_serialization.serialize_message(msg), 3, DT,
+                                                       "unicycle"))
+    raw_mode = rclpy_serialization.serialize_message(msgs.mode)
+    assert codecs.decode_watch_output("mode", raw_mode, 3, DT, "unicycle") == ModeStatus("reach")
+    # The robot's dynamics decide the estimate's shape: a unicycle's is no linear robot's.
+    raw = rclpy_serialization.serialize_message(msgs.estimate)
+    assert isinstance(codecs.decode_watch_output("estimate", raw, 3, DT, "linear"), Rejection)
+
+
 @pytest.mark.parametrize(("robot_id", "senders", "live", "why"), [
     (2, "1,5", "1", "frame_id"),  # another robot's reception
     (3, "5,1", "1", "ascending"),

@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import numpy as np
 from encircle_lab.harness import run_harness
 from encircle_msgs_py.records import Command
-from encircle_world.robot_outputs import RobotOutputs
+from encircle_world.robot_outputs import RobotOutputs, WatchQueue
 from encircle_world.trajectory_log import TRAJECTORY_FIELDS, TrajectoryLog
 from encircle_world.world import World
 
@@ -57,3 +57,20 @@ def test_a_mode_answers_the_step_of_its_turn_and_the_end_waits_for_every_output(
     realtime = RobotOutputs(world.robot_ids, TrajectoryLog(world), cell_stage_steps=0, realtime=True)
     realtime.add("estimate", 1, SimpleNamespace(step=4, position_m=np.zeros(2)))
     assert realtime.add("mode", 1, SimpleNamespace(mode="search")) == 4  # real time: the last estimate's step
+
+
+def test_the_watch_queue_holds_outputs_until_drained_then_notes_and_records_them_in_arrival_order():
+    world = World(tiny_scenario())
+    outputs = RobotOutputs(world.robot_ids, TrajectoryLog(world), cell_stage_steps=0)
+    records = {b"m0": SimpleNamespace(mode="search"), b"g3": SimpleNamespace(step=3, position_m=np.ones(2)),
+               b"bad": None, b"m1": SimpleNamespace(mode="encircle")}  # None: the decoder dropped it
+    modes, recorded = [], []
+    queue = WatchQueue(outputs, lambda name, i, raw: records[raw], lambda i, mode: modes.append((i, mode)),
+                       lambda name, i, raw, step: recorded.append((name, i, raw, step)))
+    for name, raw in (("mode", b"m0"), ("goal", b"g3"), ("goal", b"bad"), ("mode", b"m1")):
+        queue.put(name, 1, raw)
+    assert not modes and not recorded and not outputs.modes  # nothing decoded before the drain
+    queue.drain()
+    assert modes == [(1, "search"), (1, "encircle")] and outputs.modes[1] == "encircle"
+    assert recorded == [("mode", 1, b"m0", 0), ("goal", 1, b"g3", 3), ("mode", 1, b"m1", 1)]
+    assert not queue.pending
