@@ -2,12 +2,16 @@
 
 The launcher (``encircle_lab.launcher``) reads the world's stdout pipe and shows these lines
 as the progress bar and as the reason a run stopped early; everything else the world says
-goes to its log.
+goes to its log (its heartbeat: ``format_heartbeat``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the launcher reads these lines without loading the world
+    from .world import World
 
 PROGRESS_PREFIX = "ENCIRCLE_PROGRESS"
 
@@ -16,6 +20,13 @@ def format_progress(t_s: float, modes: Mapping[str, int], clearance_m: float) ->
     """Return the world's progress line: ``ENCIRCLE_PROGRESS t_s=1.2 clearance_m=0.53 modes=keep:2``."""
     mode_text = ",".join(f"{m}:{n}" for m, n in sorted(modes.items()))
     return f"{PROGRESS_PREFIX} t_s={t_s!r} clearance_m={clearance_m!r} modes={mode_text}"
+
+
+def format_heartbeat(world: World, modes: Mapping[str, int], checkpoint_written: bool) -> str:
+    """Return the world log's line every ``LOG_EVERY_STEPS`` steps, for whoever reads the log later."""
+    saved = " (checkpoint written)" if checkpoint_written else ""
+    return (f"step {world.step} done (t = {world.t_s:.1f} s){saved}: {dict(sorted(modes.items()))}, min clearance "
+            f"{float(world.last_clearance.min_clearance_m):.2f} m")
 
 
 STOPPED_PREFIX = "ENCIRCLE_STOPPED"

@@ -38,7 +38,9 @@ heading (a linear robot) marks its yaw variance (index 35) with ``UNKNOWN_VARIAN
 other consumers read as "no information"). Decoders also accept the -1 of older recordings.
 
 The codecs live in one module per family (``wire``: what they share; ``stamps``, ``poses``,
-``detections``, ``links``, ``consensus``, ``robot_outputs``, ``announcements``, ``cell_stages``);
+``detections``, ``links``, ``consensus``, ``robot_outputs``, ``announcements``, ``cell_stages``,
+``step_inputs``: the world's messages of a step, ``watch``: the robots' serialised watch
+outputs, decoded by topic name);
 every name is imported from here as ``encircle_msgs_py.codecs.<name>``.
 """
 
@@ -114,6 +116,8 @@ from .stamps import (
     stamp_from_seconds,
     step_from_stamp,
 )
+from .step_inputs import StepInputs, encode_step_inputs
+from .watch import WATCH_OUTPUTS, decode_watch_output
 from .wire import (
     MAX_ABS_COVARIANCE,
     MAX_ABS_INFORMATION,
@@ -165,8 +169,10 @@ __all__ = [
     "ReportMessages",
     "STAMP_TOLERANCE_NS",
     "STRETCH",
+    "StepInputs",
     "SYMMETRY_TOLERANCE",
     "UNKNOWN_VARIANCE",
+    "WATCH_OUTPUTS",
     "command_frame",
     "decode_cell",
     "decode_cell_stages",
@@ -184,6 +190,7 @@ __all__ = [
     "decode_reception",
     "decode_step",
     "decode_target_estimate",
+    "decode_watch_output",
     "detections_frame_id",
     "encode_cell",
     "encode_cell_stages",
@@ -201,6 +208,7 @@ __all__ = [
     "encode_reception",
     "encode_report",
     "encode_step",
+    "encode_step_inputs",
     "encode_summary",
     "encode_target_estimate",
     "nanoseconds_from_stamp",
