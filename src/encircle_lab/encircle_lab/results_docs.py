@@ -274,7 +274,7 @@ def block_benchmark(results: Path) -> str:
     data = load(results, "benchmark")
     rows = [line for line in scoreboard_table(data).splitlines() if line.startswith("|")]
     return ("\n".join(rows) + f"\n\nScenes 0..{data['config']['seeds'] - 1}, each under both noise conventions "
-            f"({made(data)}; [`results/benchmark/benchmark.md`](../results/benchmark/benchmark.md)).")
+            f"({made(data)}; per-scene contacts in `results/benchmark/benchmark.md`).")
 
 
 def block_soak(results: Path) -> str:
