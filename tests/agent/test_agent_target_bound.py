@@ -63,6 +63,6 @@ def test_both_keeps_the_fused_block_whose_pull_ends_the_cell_short():
 
 
 def test_default_and_bad_value():
-    assert load_scenario("table3_mixed").cell.target_bound == "detection"
+    assert load_scenario("table3_mixed").cell.target_bound == "both"  # detection is opt-in
     with pytest.raises(ScenarioError, match="cell.target_bound: 'fused' is not allowed"):
         load_scenario("table3_mixed", overrides={"cell": {"target_bound": "fused"}})

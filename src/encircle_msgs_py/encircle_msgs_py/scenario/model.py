@@ -226,8 +226,10 @@ class CellSpec(Strict):
     relative to x̂ (no λ_P pull), besides its fused block. It guards against an unconverged
     consensus (50 robots) and against blocks whose uncertainty exceeds the distance (the
     paper's σ: the fused half-plane then flips and points anywhere). False: the paper's cell."""
-    target_bound: Literal["detection", "both"] = "detection"
-    """Beyond the paper, with ``detection_bound``: how a target seen this step bounds the cell.
+    target_bound: Literal["detection", "both"] = "both"
+    """Beyond the paper, with ``detection_bound``: how a target seen this step bounds the cell
+    (``both`` by default: ``detection`` is opt-in until it is shown as safe on generated scenes,
+    docs/benchmark.md).
     ``detection``: by its detection alone, relative to x̂, with the camera's covariance and the
     truth's one-step drift: x̂'s error cancels in a relative measurement, and so does θ̂'s (the
     world seen from x̂ and the unicycle's command are turned alike), so the fused block's
@@ -282,9 +284,10 @@ class PlannerSpec(Strict):
     robot learns that a teammate is gone only this way (docs/radio.md). At the start every
     teammate counts for this long."""
     grid_resolution_m: PositiveFloat = 0.2
-    keep_hysteresis_m: NonNegativeFloat = 1.0
+    keep_hysteresis_m: NonNegativeFloat = 0.0
     """Beyond the paper: a robot in keep mode leaves it only beyond R ± (ε + this), so noise at the
-    band's edge (eq. 17) does not toggle keep and reach every few steps; 0 is the paper."""
+    band's edge (eq. 17) does not toggle keep and reach every few steps; 0 (the default) is the
+    paper. Measured with the ``arc`` controller at 1 m (docs/algorithms.md)."""
     evade_radius_m: NonNegativeFloat = 1.2
     """Beyond the paper: closer than this to the target estimate, head for the cell's point
     farthest from it (the target ignores robots). Below the keep band's R − ε; 0 disables."""
@@ -297,9 +300,10 @@ class ControlSpec(Strict):
     """Proportional gain; None means 1/dt, the largest allowed (eq. 19)."""
     unicycle_speed_weighting: Literal["cosine", "none"] = "cosine"
     """eq. 21's cos γ (reversing allowed) or the unweighted variant of Fig. 7b (``paper`` controller)."""
-    unicycle_controller: Literal["arc", "paper"] = "arc"
-    """How a unicycle turns its goal into (v, ω). ``paper``: eq. 21–22 with the cell check of
-    factors 1.0 … 0. ``arc`` (beyond the paper, ``control.unicycle_arc_velocity``): the feasible
+    unicycle_controller: Literal["arc", "paper"] = "paper"
+    """How a unicycle turns its goal into (v, ω). ``paper`` (the default): eq. 21–22 with the cell
+    check of factors 1.0 … 0. ``arc`` is opt-in: on generated scenes under reference noise its
+    unicycles touched extended obstacles where eq. 21–22's did not (docs/benchmark.md). ``arc`` (beyond the paper, ``control.unicycle_arc_velocity``): the feasible
     arc in the cell whose path over ``unicycle_arc_horizon_s`` best follows the goal moving with
     the target, with a penalty on changing ω, so the turn rate neither saturates nor chatters."""
     unicycle_arc_horizon_s: PositiveFloat = 0.5
