@@ -58,7 +58,8 @@ def test_every_decimal_number_in_a_block_is_a_number_of_its_results_files():
             for shown in _shown(body):
                 places = len(shown.split(".")[1])
                 if places not in formatted:
-                    formatted[places] = {f"{x:.{places}f}" for x in leaves}
+                    # a share may be shown as a percentage (the benchmark's "{:.1%}")
+                    formatted[places] = {f"{x:.{places}f}" for x in leaves} | {f"{100 * x:.{places}f}" for x in leaves}
                 assert shown in formatted[places], f"{path.name}, block {name}: {shown} is in no results file of {sources}"
 
 

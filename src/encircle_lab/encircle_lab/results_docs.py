@@ -292,10 +292,10 @@ def block_soak(results: Path) -> str:
     base = next((s for s in samples if s["t_s"] >= 60 * c["warmup_min"]), samples[0])
     last = samples[-1]
     growth = max(names, key=lambda n: (last["rss_mb"][n] - base["rss_mb"][n]) / base["rss_mb"][n])
-    g = 100 * (last["rss_mb"][growth] - base["rss_mb"][growth]) / base["rss_mb"][growth]
     verdict = "passed" if not data["problems"] else "failed: " + "; ".join(data["problems"])
     return ("\n".join(rows) + f"\n\n{c['minutes']:g} minutes of `{c['scenario']}`, judged from minute "
-            f"{c['warmup_min']:g}: {verdict}; the largest growth is the {growth}'s, +{g:.1f} % "
+            f"{c['warmup_min']:g} (the sample at {base['t_s'] / 60:.0f} min): {verdict}; the largest growth "
+            f"is the {growth}'s, {base['rss_mb'][growth]:.1f} → {last['rss_mb'][growth]:.1f} MB "
             f"({made(data)})." + (f" It was {c['note']}." if c.get("note") else ""))
 
 
