@@ -46,6 +46,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
+from encircle_msgs_py.lockstep_actions import Drop, Finish, Log
 from encircle_msgs_py.records import (
     AgentReport,
     Command,
@@ -108,29 +109,6 @@ class AnnounceReady:
     """Publish the ready announcement (``first``: the first one of this process)."""
 
     first: bool
-
-
-@dataclass(frozen=True)
-class Log:
-    """Log a line."""
-
-    level: Literal["info", "warning", "error"]
-    message: str
-
-
-@dataclass(frozen=True)
-class Drop:
-    """Drop a message of ``what`` for ``reason`` (the node's rejection log)."""
-
-    what: str
-    reason: str
-
-
-@dataclass(frozen=True)
-class Finish:
-    """The robot is done: exit with ``exit_code``."""
-
-    exit_code: int
 
 
 Action = SendPacket | BeginStep | PublishOutputs | AnnounceReady | Log | Drop | Finish

@@ -40,8 +40,8 @@ import time
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Literal
 
+from encircle_msgs_py.lockstep_actions import Drop, Finish, Log
 from encircle_msgs_py.records import Command, Detections, GpsFix, LinkTable
 
 from .world import World
@@ -117,29 +117,6 @@ class EndRun:
 @dataclass(frozen=True)
 class WriteOutputs:
     """The last step's outputs are in (or the linger passed): write the run folder."""
-
-
-@dataclass(frozen=True)
-class Log:
-    """Log a line."""
-
-    level: Literal["debug", "info", "warning", "error"]
-    message: str
-
-
-@dataclass(frozen=True)
-class Drop:
-    """Drop a message of ``what`` for ``reason`` (the node's rejection log)."""
-
-    what: str
-    reason: str
-
-
-@dataclass(frozen=True)
-class Finish:
-    """The world node is done: exit with ``exit_code``."""
-
-    exit_code: int
 
 
 Action = (PublishInputs | ResendInputs | AcceptCommand | StepApplied | DeclaredFailed | Rejoined | StartRealtime
