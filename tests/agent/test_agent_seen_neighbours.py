@@ -85,8 +85,10 @@ def test_the_detection_bound_is_on_by_default_and_off_gives_the_papers_cell():
 
 def _agent_unsure_of_itself(detection_bound: bool) -> Agent:
     """Robot 1 (P = 4 I: λ_P = 6 m with 3σ) sees robots 2 and 3 about 1.5 m away, left and right."""
+    # No truth drift: the cell's drift margin (tested in test_agent_cell.py) would shrink both cells alike.
     scenario = with_robot_count(load_scenario("table2_linear", overrides={
-        "cell": {"detection_bound": detection_bound, "coverage_convention": "paper"}}), 3)
+        "cell": {"detection_bound": detection_bound, "coverage_convention": "paper"},
+        "noise": {"process_noise_on": "estimate"}}), 3)
     agent = Agent(robot_config(scenario, 1))
     x1 = np.asarray(scenario.robot(1).position_m, dtype=float)
     gps = GpsFix(1, 0, 0.0, x1.copy(), 100.0 * np.eye(2))  # an uninformative fix: P stays ≈ P0 = I

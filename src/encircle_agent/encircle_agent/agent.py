@@ -221,7 +221,8 @@ class Agent:
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
                 self._seen[TARGET_ID] = (z, relative_covariance(det, position, heading, cov))
-                self._seen_target_camera = self._bounds.seen_from_here(det.covariance_m2, det.frame, heading)
+                # The robot's own drift is kept from the target by the cell (CellParams.drift_margin_m).
+                self._seen_target_camera = camera_in_map(det.covariance_m2, det.frame, heading)
             else:
                 self.dropped.append(f"{det.kind} {det.entity_id}: not in the roster")
         self._add_obstacles(obstacles, position, heading, cov)
@@ -450,12 +451,12 @@ class Agent:
                 previous = self.last_command.angular_radps if self.last_command is not None else 0.0
                 v, w = unicycle_arc_velocity(position, heading, goal, goal_velocity, self.spec.max_speed_mps,
                                              self.spec.max_turn_rate_radps, self.dt_s, self._arc_horizon,
-                                             previous, cell.polygon)
+                                             previous, cell.polygon, cell.retreat)
                 linear, angular = np.array([v, 0.0]), float(w)
             elif self.unicycle:
                 v, w = unicycle_velocity(position, heading, goal, self.spec.max_speed_mps,
                                          self.spec.max_turn_rate_radps, kp, self.dt_s, cell.polygon,
-                                         control.unicycle_speed_weighting)
+                                         control.unicycle_speed_weighting, cell.retreat)
                 linear, angular = np.array([v, 0.0]), float(w)
             else:
                 linear = linear_velocity(position, goal, self.spec.max_speed_mps, kp)

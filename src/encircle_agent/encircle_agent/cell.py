@@ -121,6 +121,10 @@ class CellParams:
     that margin, and never an inflation beyond x̂'s current distance."""
     retreat_from_margin: bool = True
     """Set ``CellResult.retreat`` while x̂ lies inside an obstacle's full margin."""
+    drift_margin_m: float = 0.0
+    """The robot's own one-step drift beyond its command (the truth's process noise at κσ,
+    ``CellBounds``), kept from every robot and the target: each robot's half of the gap shrinks
+    by its own drift, so two robots at their common boundary stay apart by λ plus both drifts."""
 
     @classmethod
     def from_spec(
@@ -329,6 +333,12 @@ def _compensate(
         s = s - np.clip(step, 0.0, None)
     relative = np.array([bool(g.relative) for g in generators])
     s = s - 2.0 * lam_p * ~relative  # eq. 11: our own uncertainty moves the bisector by λ_P
+    if params.drift_margin_m > 0.0:
+        # Beyond the paper: the truth drifts by the process noise after the command, which no
+        # λ above covers (P is the covariance before the step); the bisector moves by it as by λ_P.
+        # Obstacles carry the drift in their covariance already (CellBounds.seen_from_here).
+        kinds = np.array([g.kind in ("robot", "target") for g in generators])
+        s = s - 2.0 * params.drift_margin_m * kinds
     fires = 0.5 * s < encumbrance_threshold_m(params) if delta > 0.0 else np.zeros(len(s), bool)
     s = s - 2.0 * delta * fires  # eq. 13
     # docs/original_implementation.md §6.2d flip guard (capped at half the raw distance so that two robots never overlap).

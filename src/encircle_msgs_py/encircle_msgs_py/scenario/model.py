@@ -300,12 +300,13 @@ class ControlSpec(Strict):
     """Proportional gain; None means 1/dt, the largest allowed (eq. 19)."""
     unicycle_speed_weighting: Literal["cosine", "none"] = "cosine"
     """eq. 21's cos γ (reversing allowed) or the unweighted variant of Fig. 7b (``paper`` controller)."""
-    unicycle_controller: Literal["arc", "paper"] = "paper"
-    """How a unicycle turns its goal into (v, ω). ``paper`` (the default): eq. 21–22 with the cell
-    check of factors 1.0 … 0. ``arc`` is opt-in: on generated scenes under reference noise its
-    unicycles touched extended obstacles where eq. 21–22's did not (docs/benchmark.md). ``arc`` (beyond the paper, ``control.unicycle_arc_velocity``): the feasible
-    arc in the cell whose path over ``unicycle_arc_horizon_s`` best follows the goal moving with
-    the target, with a penalty on changing ω, so the turn rate neither saturates nor chatters."""
+    unicycle_controller: Literal["arc", "paper"] = "arc"
+    """How a unicycle turns its goal into (v, ω). ``arc`` (the default, beyond the paper,
+    ``control.unicycle_arc_velocity``): the arc whose path over ``unicycle_arc_horizon_s`` best
+    follows the goal moving with the target, with a penalty on changing ω, so the turn rate
+    neither saturates nor chatters; its first step is clipped to the cell along the axis, and
+    inside an obstacle's margin leaving it comes first. ``paper``: eq. 21–22 with the cell check
+    of factors 1.0 … 0 (and, inside a margin, the same step out, ``control.retreat_speed``)."""
     unicycle_arc_horizon_s: PositiveFloat = 0.5
     """The ``arc`` controller's look-ahead; at least one step."""
     target_avoidance_horizon_s: NonNegativeFloat = 1.0
