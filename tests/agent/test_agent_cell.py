@@ -349,3 +349,37 @@ def test_the_closed_form_largest_eigenvalue_agrees_with_lapack():
     assert largest_eigenvalue(c) == pytest.approx(np.linalg.eigvalsh(0.5 * (c + c.T))[-1], rel=1e-14)
     assert np.isnan(coverage_radius(np.full((2, 2), np.nan), 3.0, "reference"))
     assert coverage_radius(np.diag([np.inf, 1.0]), 3.0, "paper") == np.inf
+
+
+# --- the robot's own drift (beyond the paper) ---------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["robot", "target"])
+def test_the_robots_own_drift_moves_robot_and_target_bisectors_by_it(kind):
+    # Two robots at their common boundary after a step, each then drifting by its process noise:
+    # each half of the gap shrinks by its own drift, so they stay apart by λ plus both drifts.
+    plain = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind=kind)], [], params())
+    drifting = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind=kind)], [], params(drift_margin_m=0.3))
+    np.testing.assert_allclose(drifting.compensated_generators, plain.compensated_generators - [[0.6, 0.0]],
+                               atol=1e-12)
+    assert max_x(drifting.polygon) == pytest.approx(max_x(plain.polygon) - 0.3, abs=1e-9)
+
+
+def test_an_obstacle_generator_carries_the_drift_in_its_covariance_not_the_margin():
+    plain = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind="obstacle")], [], params())
+    drifting = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind="obstacle")], [], params(drift_margin_m=0.3))
+    np.testing.assert_allclose(drifting.compensated_generators, plain.compensated_generators, atol=1e-12)
+
+
+def test_the_drift_margin_is_the_truths_one_step_drift_at_kappa_sigma():
+    from encircle_agent.cell_bounds import CellBounds
+    from encircle_msgs_py.robot_config import robot_config
+    from encircle_msgs_py.scenario import load_scenario
+
+    for noise_on, expect_zero in (("truth", False), ("estimate", True)):
+        scenario = load_scenario("table3_mixed", overrides={"noise": {"process_noise_on": noise_on}})
+        config = robot_config(scenario, 4)
+        bounds = CellBounds(config, config.noise.matrices())
+        q = config.noise.matrices().process[:2, :2]
+        expected = 0.0 if expect_zero else 3.0 * math.sqrt(np.linalg.eigvalsh(q).max())
+        assert bounds.params.drift_margin_m == pytest.approx(expected, rel=1e-12)

@@ -206,3 +206,60 @@ def test_a_bad_unicycle_controller_names_the_field_and_the_allowed_values():
         load_scenario("default", overrides={"control": {"unicycle_controller": "mpc"}})
     text = str(err.value)
     assert "unicycle_controller" in text and "arc" in text and "paper" in text
+
+
+def test_axis_extent_is_the_in_cell_interval_along_the_heading():
+    from encircle_agent.control import axis_extent
+    from shapely.geometry import box
+
+    cell = box(-1.0, -0.5, 3.0, 0.5)
+    behind, ahead = axis_extent(cell, np.zeros(2), 0.0)
+    assert behind == pytest.approx(1.0, abs=1e-6) and ahead == pytest.approx(3.0, abs=1e-6)
+    behind, ahead = axis_extent(cell, np.zeros(2), math.pi / 2)
+    assert behind == pytest.approx(0.5, abs=1e-6) and ahead == pytest.approx(0.5, abs=1e-6)
+    assert axis_extent(cell, np.array([5.0, 0.0]), 0.0) == (0.0, 0.0)  # x̂ outside the cell
+
+
+def test_the_arc_controller_takes_the_short_step_a_tight_cell_allows():
+    # Only 4 cm ahead: no grid speed fits (v_max·Δt/6 = 0.17 m); the first step is clipped, not dropped.
+    from encircle_agent.control import unicycle_arc_velocity
+    from shapely.geometry import box
+
+    cell = box(-0.02, -1.0, 0.04, 1.0)
+    v, _ = unicycle_arc_velocity(np.zeros(2), 0.0, np.array([5.0, 0.0]), np.zeros(2), 10.0, 1.3, 0.1, 5, 0.0, cell)
+    assert 0.03 < v * 0.1 <= 0.04 + 1e-9
+
+
+@pytest.mark.parametrize("controller", ["arc", "paper"])
+def test_inside_a_margin_the_unicycle_steps_out_first(controller):
+    # The goal rides away behind and to the side (with the target); the margin's way out lies
+    # ahead along the axis. Turning in place toward the goal would leave the robot where the
+    # truth's drift carries it into the wall; it steps forward out of the margin at once.
+    from encircle_agent.control import unicycle_arc_velocity, unicycle_velocity
+    from shapely.geometry import Point, box
+
+    cell = box(-0.3, -0.3, 1.0, 0.3)
+    retreat = box(0.4, -0.3, 1.0, 0.3)
+    goal, goal_velocity = np.array([-0.2, -0.25]), np.array([-3.0, 0.0])
+    if controller == "arc":
+        v, _ = unicycle_arc_velocity(np.zeros(2), 0.0, goal, goal_velocity, 8.0, 1.3, 0.1, 5, 0.0, cell, retreat)
+    else:
+        v, _ = unicycle_velocity(np.zeros(2), 0.0, goal, 8.0, 1.3, 10.0, 0.1, cell, retreat=retreat)
+    assert retreat.buffer(1e-3).covers(Point(v * 0.1, 0.0))
+    assert cell.buffer(1e-9).covers(Point(v * 0.1, 0.0))
+    # Without the retreat region both go for the goal behind instead.
+    if controller == "arc":
+        v0, _ = unicycle_arc_velocity(np.zeros(2), 0.0, goal, goal_velocity, 8.0, 1.3, 0.1, 5, 0.0, cell)
+    else:
+        v0, _ = unicycle_velocity(np.zeros(2), 0.0, goal, 8.0, 1.3, 10.0, 0.1, cell)
+    assert v0 <= 0.0
+
+
+def test_retreat_speed_is_as_slow_as_it_may_be_once_any_step_leaves_the_margin():
+    from encircle_agent.control import retreat_speed
+    from shapely.geometry import box
+
+    cell = box(-0.3, -0.3, 1.0, 0.3)
+    retreat = box(0.4, -0.3, 1.0, 0.3)
+    v = retreat_speed(cell, retreat, np.zeros(2), 0.0, 0.1, preferred_mps=0.0)
+    assert 0.4 - 1e-3 <= v * 0.1 <= 0.45  # the shortest step into the region
