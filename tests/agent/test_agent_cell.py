@@ -354,20 +354,24 @@ def test_the_closed_form_largest_eigenvalue_agrees_with_lapack():
 # --- the robot's own drift (beyond the paper) ---------------------------------------------
 
 
-@pytest.mark.parametrize("kind", ["robot", "target"])
-def test_the_robots_own_drift_moves_robot_and_target_bisectors_by_it(kind):
+def test_the_robots_own_drift_moves_a_seen_robots_bisector_by_it():
     # Two robots at their common boundary after a step, each then drifting by its process noise:
-    # each half of the gap shrinks by its own drift, so they stay apart by λ plus both drifts.
-    plain = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind=kind)], [], params())
-    drifting = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind=kind)], [], params(drift_margin_m=0.3))
+    # each half of the gap its detection leaves shrinks by its own drift, so they stay apart by
+    # the camera's λ plus both drifts.
+    seen = Generator(np.array([6.0, 0.0]), 0.04 * np.eye(2), "robot", relative=True)
+    plain = build_cell(ORIGIN, ZERO, [seen], [], params())
+    drifting = build_cell(ORIGIN, ZERO, [seen], [], params(drift_margin_m=0.3))
     np.testing.assert_allclose(drifting.compensated_generators, plain.compensated_generators - [[0.6, 0.0]],
                                atol=1e-12)
     assert max_x(drifting.polygon) == pytest.approx(max_x(plain.polygon) - 0.3, abs=1e-9)
 
 
-def test_an_obstacle_generator_carries_the_drift_in_its_covariance_not_the_margin():
-    plain = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind="obstacle")], [], params())
-    drifting = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind="obstacle")], [], params(drift_margin_m=0.3))
+@pytest.mark.parametrize("kind", ["robot", "target", "obstacle"])
+def test_the_drift_margin_leaves_fused_blocks_target_and_obstacles_alone(kind):
+    # A fused block's λ_j + 2λ_P covers the drift; obstacles carry it in their covariance; the
+    # target's bisector would end the cell outside a small circle (CellParams.drift_margin_m).
+    plain = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind=kind)], [], params())
+    drifting = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind=kind)], [], params(drift_margin_m=0.3))
     np.testing.assert_allclose(drifting.compensated_generators, plain.compensated_generators, atol=1e-12)
 
 

@@ -226,11 +226,9 @@ class CellSpec(Strict):
     relative to x̂ (no λ_P pull), besides its fused block. It guards against an unconverged
     consensus (50 robots) and against blocks whose uncertainty exceeds the distance (the
     paper's σ: the fused half-plane then flips and points anywhere). False: the paper's cell."""
-    target_bound: Literal["detection", "both"] = "both"
-    """Beyond the paper, with ``detection_bound``: how a target seen this step bounds the cell
-    (``both`` by default: ``detection`` is opt-in until it is shown as safe on generated scenes,
-    docs/benchmark.md).
-    ``detection``: by its detection alone, relative to x̂, with the camera's covariance and the
+    target_bound: Literal["detection", "both"] = "detection"
+    """Beyond the paper, with ``detection_bound``: how a target seen this step bounds the cell.
+    ``detection`` (the default; its record on generated scenes is in docs/benchmark.md): by its detection alone, relative to x̂, with the camera's covariance and the
     truth's one-step drift: x̂'s error cancels in a relative measurement, and so does θ̂'s (the
     world seen from x̂ and the unicycle's command are turned alike), so the fused block's
     λ_T + 2λ_P pull would only hold the robot, and with it the goal of eq. 15, off the circle.
