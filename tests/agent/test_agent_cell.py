@@ -387,3 +387,21 @@ def test_the_drift_margin_is_the_truths_one_step_drift_at_kappa_sigma():
         q = config.noise.matrices().process[:2, :2]
         expected = 0.0 if expect_zero else 3.0 * math.sqrt(np.linalg.eigvalsh(q).max())
         assert bounds.params.drift_margin_m == pytest.approx(expected, rel=1e-12)
+
+
+def test_a_unicycles_wall_margin_covers_the_drift_while_it_turns_a_quarter_turn():
+    from encircle_agent.cell_bounds import CellBounds
+    from encircle_msgs_py.robot_config import robot_config
+    from encircle_msgs_py.scenario import load_scenario
+
+    scenario = load_scenario("table3_mixed")  # reference noise, on the truth; R4 a unicycle, R1 linear
+    margins = {}
+    for rid in (1, 4):
+        config = robot_config(scenario, rid)
+        bounds = CellBounds(config, config.noise.matrices())
+        margins[rid] = (bounds.params.obstacle_uncertainty_m, bounds.params.drift_margin_m, bounds.turn_steps())
+    assert margins[1][2] == 1 and margins[1][0] == pytest.approx(margins[1][1], rel=1e-12)
+    spec = scenario.robot(4)
+    n = math.ceil(0.5 * math.pi / (spec.max_turn_rate_radps * scenario.dt_s) - 1e-9)
+    assert margins[4][2] == n > 1
+    assert margins[4][0] == pytest.approx(math.sqrt(n) * margins[4][1], rel=1e-12)

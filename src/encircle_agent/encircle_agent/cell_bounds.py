@@ -8,6 +8,8 @@ covariance under the cell's convention (``pull``) lives here, beside ``cell.py``
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from encircle_msgs_py.records import Detection
 from encircle_msgs_py.robot_config import RobotConfig
@@ -60,12 +62,23 @@ class CellBounds:
     def _obstacle_uncertainty(self) -> float | None:
         """Return the extended obstacles' margin besides δ + λ_CAM (``cell.obstacle_margin``).
 
-        ``relative``: the outline is seen from x̂ this step, so only the truth's own drift over
-        the step is left (``_drift_margin``), and nothing when the process noise is on the estimate.
+        ``relative``: the outline is seen from x̂ this step, so only the truth's own drift is left
+        (``_drift_margin``), and nothing when the process noise is on the estimate. A linear robot
+        steps straight out of a margin the drift carried it into, so one step's drift covers it;
+        a unicycle whose axis lies along the wall can leave only after turning it, up to a
+        quarter turn, ``turn_steps``, and the drift goes on meanwhile: its margin covers the drift
+        of that many steps, κσ·√n (a random walk).
         """
         if self.config.mission.cell.obstacle_margin == "paper":
             return None
-        return self._drift_margin()
+        return self._drift_margin() * math.sqrt(self.turn_steps())
+
+    def turn_steps(self) -> int:
+        """Return how many steps a unicycle needs to turn its axis by a quarter turn at ω_max (1 for a linear robot)."""
+        spec = self.config.robot
+        if spec.dynamics != "unicycle":
+            return 1
+        return max(1, math.ceil((0.5 * math.pi) / (spec.max_turn_rate_radps * self.config.mission.dt_s) - 1e-9))
 
     def _drift_margin(self) -> float:
         """Return the truth's one-step drift at κσ, κ·√λmax(Q_xy) (0 with the process noise on the estimate)."""
