@@ -13,8 +13,10 @@ worker); a task whose worker dies is rescheduled by the scheduler itself (up to 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import socket
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -110,7 +112,8 @@ class LocalPool:
                     yield Outcome(n, error=_error_text(exc))
             return
         context = multiprocessing.get_context("forkserver")
-        with ProcessPoolExecutor(max_workers=min(self.jobs, len(tasks)), mp_context=context) as pool:
+        with ProcessPoolExecutor(max_workers=min(self.jobs, len(tasks)), mp_context=context,
+                                 initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(run_remote, fn, t): n for n, t in enumerate(tasks)}
             for future in as_completed(futures):
                 try:
@@ -120,6 +123,31 @@ class LocalPool:
 
     def close(self) -> None:
         pass
+
+
+PARENT_POLL_S = 0.5
+"""How often a pool worker checks that the process that started the pool is still there."""
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Pool worker initializer: leave as soon as the experiment's process is gone.
+
+    A worker is a child of the forkserver, not of the experiment, and neither notices when the
+    experiment is stopped by a signal other than Ctrl-C (which reaches the whole process group):
+    without this, ``kill PID`` left both workers running their task to its end, holding the cores.
+    """
+
+    def watch() -> None:
+        while True:
+            time.sleep(PARENT_POLL_S)
+            try:
+                os.kill(parent_pid, 0)
+            except ProcessLookupError:
+                os._exit(1)
+            except PermissionError:  # the pid was reused by another user's process: ours is gone
+                os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 class ClusterError(RuntimeError):
