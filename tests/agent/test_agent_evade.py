@@ -318,3 +318,16 @@ def test_a_robot_pinned_between_an_obstacle_and_the_oncoming_target_escapes_with
     assert evading >= 1
     assert result.metrics["collisions"] == 0, result.metrics["collision_events"]
     assert result.metrics["min_clearance_m"] > 0.0
+
+
+def test_a_unicycle_looks_ahead_by_its_quarter_turn_beyond_the_horizon():
+    from encircle_agent.agent import Agent
+    from encircle_msgs_py.robot_config import robot_config
+    from encircle_msgs_py.scenario import load_scenario
+
+    scenario = load_scenario("table3_mixed")  # R1 linear, R4 a unicycle
+    horizon = round(scenario.control.target_avoidance_horizon_s / scenario.dt_s)
+    linear, unicycle = Agent(robot_config(scenario, 1)), Agent(robot_config(scenario, 4))
+    assert linear._evade.horizon_steps == horizon
+    turn = unicycle._bounds.turn_steps()
+    assert turn > 1 and unicycle._evade.horizon_steps == horizon + turn - 1

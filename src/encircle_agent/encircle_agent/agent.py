@@ -96,6 +96,10 @@ class Agent:
         self._drift_full = self._bounds.drift_full
         self._arc_horizon = max(1, int(round(mission.control.unicycle_arc_horizon_s / self.dt_s)))
         horizon = int(round(mission.control.target_avoidance_horizon_s / self.dt_s))
+        if horizon > 0:
+            # A unicycle side-on to a mover's path gets out of it only after turning its axis, up
+            # to a quarter turn: a horizon shorter than that sees no way out until none is left.
+            horizon += self._bounds.turn_steps() - 1
         self._evade = EvadeParams(self.unicycle, self.spec.max_speed_mps, self.spec.max_turn_rate_radps,
                                   self.dt_s, horizon, self._target_speed_mps * self.dt_s) if horizon > 0 else None
         self.reset()

@@ -311,7 +311,9 @@ class ControlSpec(Strict):
     """Beyond the paper (``encircle_agent/evade.py``): predict the target and the point obstacles
     in sight straight on over this horizon and, if the command would bring the robot within a
     mover's δ + λ + v·dt, take the in-cell command with the largest worst slack. 0 disables it
-    (the paper's controller)."""
+    (the paper's controller). A unicycle looks further ahead by the steps of a quarter turn at
+    ω_max beyond the first (1.1 s at 1.3 rad/s and 10 Hz): it can leave a mover's path only once
+    its axis is turned."""
 
 
 class RadioSpec(Strict):
