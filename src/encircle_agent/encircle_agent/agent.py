@@ -225,7 +225,8 @@ class Agent:
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
                 self._seen[TARGET_ID] = (z, relative_covariance(det, position, heading, cov))
-                self._seen_target_camera = self._bounds.seen_from_here(det.covariance_m2, det.frame, heading)
+                # The robot's own drift is the cell's to keep (CellParams.drift_margin_m), not the covariance's.
+                self._seen_target_camera = camera_in_map(det.covariance_m2, det.frame, heading)
             else:
                 self.dropped.append(f"{det.kind} {det.entity_id}: not in the roster")
         self._add_obstacles(obstacles, position, heading, cov)

@@ -123,14 +123,13 @@ class CellParams:
     """Set ``CellResult.retreat`` while x̂ lies inside an obstacle's full margin."""
     drift_margin_m: float = 0.0
     """The robot's own one-step drift beyond its command (the truth's process noise at κσ,
-    ``CellBounds``), kept from every robot it sees: each robot's half of the gap its detection
-    leaves shrinks by its own drift, so two robots at their common boundary stay apart by the
-    camera's λ plus both drifts. Not from the fused blocks: they are pulled by λ_j + 2λ_P
+    ``CellBounds``), kept from every robot and the target it sees: each robot's half of the gap
+    a detection leaves shrinks by its own drift, so a robot at a common boundary stays off by
+    the camera's λ plus the drift. Not from the fused blocks: they are pulled by λ_j + 2λ_P
     (eq. 10–11, about 1 m under reference noise), which already exceeds the root-sum-square of
-    the errors and the drifts. Not from the target: its bisector ends the cell (λ_T + v_T·Δt +
-    2λ_P + 2δ)/2 short of it, and 2·κσ more (~0.6 m) would exceed a 3 m formation radius, so a
-    robot would stall outside the circle; the evasion check (evade.py) keeps the target's
-    predicted path clear. Obstacles carry the drift in their covariance (``seen_from_here``)."""
+    the errors and the drifts; moving them too held `table2_linear`'s robots 0.2–0.7 m outside
+    the circle (for the target, λ_T + v_T·Δt + 2λ_P + 2δ + 2κσ then exceeds a 3 m radius).
+    Obstacles carry the drift in their covariance (``CellBounds.seen_from_here``)."""
 
     @classmethod
     def from_spec(
@@ -341,10 +340,10 @@ def _compensate(
     s = s - 2.0 * lam_p * ~relative  # eq. 11: our own uncertainty moves the bisector by λ_P
     if params.drift_margin_m > 0.0:
         # Beyond the paper: the truth drifts by the process noise after the command, which no λ
-        # above covers (P is the covariance before the step). A robot's detection, relative to
-        # x̂, leaves only the camera's λ between two robots at their common boundary, so its
+        # above covers (P is the covariance before the step). A detection of a robot or the
+        # target, relative to x̂, leaves only the camera's λ at their common boundary, so its
         # bisector moves by the drift as by λ_P (CellParams.drift_margin_m).
-        drifting = np.array([g.kind == "robot" and bool(g.relative) for g in generators])
+        drifting = np.array([g.kind in ("robot", "target") and bool(g.relative) for g in generators])
         s = s - 2.0 * params.drift_margin_m * drifting
     fires = 0.5 * s < encumbrance_threshold_m(params) if delta > 0.0 else np.zeros(len(s), bool)
     s = s - 2.0 * delta * fires  # eq. 13

@@ -125,8 +125,8 @@ class CellBounds:
         detection, which does not flip, stands in for it.
 
         ``seen_camera_cov`` (the target, ``cell.target_bound: detection``): the detection's
-        covariance seen from x̂ (``seen_from_here``: the camera's and the truth's drift, no
-        heading part). Where the detection is used, it alone bounds the cell with it. Relative
+        covariance seen from x̂ (the camera's, no heading part; the robot's own drift is the
+        cell's ``drift_margin_m``). Where the detection is used, it alone bounds the cell with it. Relative
         to x̂ the detection's error is the camera's: the world seen from x̂ and the unicycle's
         command are turned alike by θ̂'s error, so the true step toward the target along the
         line of sight is the planned one (the same argument as for obstacles, ``seen_from_here``),
