@@ -354,11 +354,12 @@ def test_the_closed_form_largest_eigenvalue_agrees_with_lapack():
 # --- the robot's own drift (beyond the paper) ---------------------------------------------
 
 
-def test_the_robots_own_drift_moves_a_seen_robots_bisector_by_it():
-    # Two robots at their common boundary after a step, each then drifting by its process noise:
-    # each half of the gap its detection leaves shrinks by its own drift, so they stay apart by
-    # the camera's λ plus both drifts.
-    seen = Generator(np.array([6.0, 0.0]), 0.04 * np.eye(2), "robot", relative=True)
+@pytest.mark.parametrize("kind", ["robot", "target"])
+def test_the_robots_own_drift_moves_a_seen_robots_or_targets_bisector_by_it(kind):
+    # Two robots (or a robot and the target) at their common boundary after a step, the robot
+    # then drifting by its process noise: its half of the gap the detection leaves shrinks by its
+    # own drift, so they stay apart by the camera's λ plus the drift.
+    seen = Generator(np.array([6.0, 0.0]), 0.04 * np.eye(2), kind, relative=True)
     plain = build_cell(ORIGIN, ZERO, [seen], [], params())
     drifting = build_cell(ORIGIN, ZERO, [seen], [], params(drift_margin_m=0.3))
     np.testing.assert_allclose(drifting.compensated_generators, plain.compensated_generators - [[0.6, 0.0]],
@@ -367,9 +368,9 @@ def test_the_robots_own_drift_moves_a_seen_robots_bisector_by_it():
 
 
 @pytest.mark.parametrize("kind", ["robot", "target", "obstacle"])
-def test_the_drift_margin_leaves_fused_blocks_target_and_obstacles_alone(kind):
-    # A fused block's λ_j + 2λ_P covers the drift; obstacles carry it in their covariance; the
-    # target's bisector would end the cell outside a small circle (CellParams.drift_margin_m).
+def test_the_drift_margin_leaves_fused_blocks_and_obstacles_alone(kind):
+    # A fused block's λ_j + 2λ_P covers the drift; obstacles carry it in their covariance
+    # (CellParams.drift_margin_m).
     plain = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind=kind)], [], params())
     drifting = build_cell(ORIGIN, ZERO, [robot(6.0, 0.0, 0.04, kind=kind)], [], params(drift_margin_m=0.3))
     np.testing.assert_allclose(drifting.compensated_generators, plain.compensated_generators, atol=1e-12)

@@ -35,7 +35,7 @@ def _cell(bounds: CellBounds):
     step = 5.556 * 0.1
     generators = []
     bounds.bound_by(generators, (z, CAM + HEADING_PART), z + [0.05, 0.0], 0.01 * np.eye(2), "target", x, pos_cov,
-                    step, bounds.seen_from_here(CAM, "map", None))
+                    step, CAM)
     cell = build_cell(x, pos_cov, generators, [], bounds.params, with_diagnostics=False).polygon
     reach = float(LineString([x, z]).intersection(cell).length)  # how far toward the target the cell goes
     return generators, reach, step
@@ -45,21 +45,25 @@ def test_detection_alone_bounds_the_cell_with_the_cameras_covariance():
     bounds = _bounds("detection")
     generators, reach, step = _cell(bounds)
     assert len(generators) == 1 and generators[0].relative
-    np.testing.assert_allclose(generators[0].covariance_m2, CAM + bounds.drift_cov)  # no heading part, no λ_P
-    # Safe: never past half the gap the detection leaves, less the body (eq. 10, 13).
+    np.testing.assert_allclose(generators[0].covariance_m2, CAM)  # no heading part, no λ_P
+    # Safe: never past half the gap the detection leaves, less the body (eq. 10, 13) and the
+    # robot's own one-step drift (CellParams.drift_margin_m, counted on its side of the bisector).
     delta = bounds.params.body_radius_m
-    lam = bounds.pull(CAM + bounds.drift_cov)
-    assert reach <= 0.5 * (R_M - lam - step) - delta + 1e-9
-    # and close to it: the cell ends within ~0.8 m of the target's side of the circle point.
-    assert reach > 0.5 * (R_M - lam - step) - delta - 1e-3
+    drift = bounds.params.drift_margin_m
+    assert drift > 0.0  # table3_mixed: reference noise, on the truth
+    lam = bounds.pull(CAM)
+    assert reach <= 0.5 * (R_M - lam - step) - delta - drift + 1e-9
+    # and close to it.
+    assert reach > 0.5 * (R_M - lam - step) - delta - drift - 1e-3
 
 
 def test_both_keeps_the_fused_block_whose_pull_ends_the_cell_short():
     generators, reach_both, _ = _cell(_bounds("both"))
     assert len(generators) == 2
     _, reach_detection, _ = _cell(_bounds("detection"))
-    # λ_T + 2λ_P ≈ 1.3 m of pull against the camera's ~0.2 m: the bisector ~0.55 m farther back.
-    assert reach_detection - reach_both > 0.4
+    # λ_T + 2λ_P ≈ 1.3 m of pull against the camera's ~0.2 m: the fused bisector ends the cell
+    # farther back than the detection's, drift and all.
+    assert reach_detection - reach_both > 0.2
 
 
 def test_default_and_bad_value():
