@@ -228,8 +228,8 @@ class CellSpec(Strict):
     paper's σ: the fused half-plane then flips and points anywhere). False: the paper's cell."""
     target_bound: Literal["detection", "both"] = "detection"
     """Beyond the paper, with ``detection_bound``: how a target seen this step bounds the cell.
-    ``detection`` (the default; its record on generated scenes is in docs/benchmark.md): by its detection alone, relative to x̂, with the camera's covariance and the
-    truth's one-step drift: x̂'s error cancels in a relative measurement, and so does θ̂'s (the
+    ``detection`` (the default; its record on generated scenes is in docs/benchmark.md): by its detection alone, relative to x̂, with the camera's covariance (and the
+    robot's own one-step drift as the cell's margin): x̂'s error cancels in a relative measurement, and so does θ̂'s (the
     world seen from x̂ and the unicycle's command are turned alike), so the fused block's
     λ_T + 2λ_P pull would only hold the robot, and with it the goal of eq. 15, off the circle.
     ``both``: the detection (with the heading's part) and the fused block, the cell never larger
