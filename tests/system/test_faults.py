@@ -37,7 +37,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 START_TIMEOUT_S = 90.0  # until the lockstep starts (processes import rclpy and discover each other)
 RUN_TIMEOUT_S = 240.0  # a whole run, shared 2-core machine
-COMMAND_TIMEOUT_S = 2.0
+COMMAND_TIMEOUT_S = 3.0
 ROUND_TIMEOUT_S = 0.3  # a robot gives up on a silent neighbour after 2 × this, well within the command timeout
 WORLD_TIMEOUT_S = 3.0
 ROBOT_EXIT_BOUND_S = 9.0  # world timeout + the longest step a robot may still be in + slack; < ROBOT_EXIT_S
@@ -165,9 +165,10 @@ def test_a_killed_robot_is_declared_failed_stays_an_obstacle_and_the_others_resp
 
 
 # Restarted at once within a 30 s timeout; or restarted RESPAWN_DELAY_S after the kill, which is
-# after the world declared it failed (within COMMAND_TIMEOUT_S of the step it missed). A 2 s
-# timeout leaves the survivors 1.4 s beyond their 2 round timeouts; with 1 s a loaded machine
-# once had the whole team declared failed in the step robot 3 died. Three robots run the
+# after the world declared it failed (within COMMAND_TIMEOUT_S of the step it missed). A 3 s
+# timeout leaves the survivors 2.4 s beyond their 2 round timeouts; with 1 s, and twice in four
+# whole-suite runs with 2 s, a loaded machine had the whole team declared failed in the step
+# robot 3 died. Three robots run the
 # steps after the kill faster than four: the later restart needs a longer run to land in.
 RESPAWN_DELAY_S = COMMAND_TIMEOUT_S + 2.0
 
