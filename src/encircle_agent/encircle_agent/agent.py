@@ -43,6 +43,7 @@ from shapely.geometry import Point, Polygon
 
 from .cell import CellResult, Generator, ObstacleShape, build_cell, coverage_radius
 from .cell_bounds import CellBounds, camera_in_map, relative_covariance
+from .detour import Detour, detour_clearance
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_arc_velocity, unicycle_velocity
 from .ekf import command_input, make_estimator
@@ -126,6 +127,8 @@ class Agent:
         self._search = (SearchGuide(self.dt_s, mission.planner.found_threshold_m2, self._target_speed_mps,
                                     self.spec.comm_range_m, self.spec.camera_range_m)
                         if mission.planner.search_method == "predicted" else None)
+        # One per goal that can hide behind an obstacle: each keeps the side it chose (detour.py).
+        self._detours = (Detour(1.0), Detour(1.0)) if mission.planner.detour else None
         self.last_command: Command | None = None
         self._estimate_rng = self.config.random_streams.estimate_motion.generator()
         heading_drift = float(self._drift_full[2, 2]) if self.unicycle else 0.0
@@ -441,8 +444,13 @@ class Agent:
             linear, angular = np.zeros(2), 0.0
             reason = f"re-localising after a restart ({self.hold_steps} steps left)"
         else:
+            search_point = self._search_point(target_pos, target_cov, position, spacing)
+            target_via = None
+            if self._detours is not None:
+                target_via, search_via = self._around_obstacles(position, target_pos, search_point)
+                search_point = search_via if search_via is not None else search_point
             plan = self.planner.plan(position, cell.polygon, target_pos, target_cov, spacing, cell.retreat,
-                                     self._search_point(target_pos, target_cov, position, spacing))
+                                     search_point, target_via)
             mode, goal = plan.mode, plan.goal_m
             t3 = self.clock()
             self.stage_s["planning"] = t3 - t2
@@ -499,6 +507,23 @@ class Agent:
                  if np.isfinite(p).all() and np.linalg.norm(p - position) <= reach
                  and largest_eigenvalue(c) <= (0.5 * reach) ** 2]
         return self._search.search_point(self.step, position, mates)
+
+    def _around_obstacles(self, position: np.ndarray, target_pos: np.ndarray, search_point: np.ndarray | None):
+        """Return the waypoints round the obstacles that hide the target and the search point (detour.py).
+
+        Only this step's visible stretches count (the robot has no map); the clearance is the
+        robot's body and the camera's λ, twice: outside the cell's obstacle margin.
+        """
+        stretches = [shape.points_m for shape in self._obstacle_shapes]
+        if stretches:
+            coverage = self._bounds.pull(self._obstacle_shapes[0].point_covariance_m2)
+            clearance = detour_clearance(self.spec.radius_m, coverage)
+            for detour in self._detours:
+                detour.clearance_m = clearance
+        target_detour, search_detour = self._detours
+        target_via = target_detour.waypoint(position, target_pos, stretches)
+        search_via = search_detour.waypoint(position, search_point, stretches) if search_point is not None else None
+        return target_via, search_via
 
     def _avoid_movers(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
                       cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:

@@ -154,6 +154,7 @@ class Planner:
         neighbours: Mapping[int, tuple[np.ndarray, np.ndarray]],
         retreat: Polygon | None = None,
         search_point: np.ndarray | None = None,
+        target_via: np.ndarray | None = None,
     ) -> Plan:
         """Choose the mode and the goal inside ``cell``.
 
@@ -167,6 +168,10 @@ class Planner:
 
         ``search_point`` (``search.py``): where to search while lost; the search centre is then the
         cell's last point on the way there. None: the paper's far-corner search.
+
+        ``target_via`` (``detour.py``): in reach mode, where to head instead while an obstacle
+        hides the target; the Gaussian of the search is put on the cell's last point on the way
+        there instead of the ring (eq. 16). None: the target is in the open (the paper).
         """
         x = np.asarray(position_m, dtype=float).reshape(2)
         target = np.asarray(target_position, dtype=float).reshape(2)
@@ -194,6 +199,10 @@ class Planner:
                 reference = centre
             else:
                 centre, log_weight, reference = self._reaching(x, target)
+        elif target_via is not None:
+            centre = _toward(cell, x, np.asarray(target_via, dtype=float).reshape(2))
+            log_weight = _gaussian(centre, self.spec.search_sigma_m)
+            reference = centre
         else:
             centre, log_weight, reference = self._reaching(x, target)
         goal = weighted_centroid(

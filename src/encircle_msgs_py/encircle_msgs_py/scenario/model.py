@@ -270,6 +270,11 @@ class PlannerSpec(Strict):
     Not yet the default: it reacquires far more often on the benchmark, but a whole team lost at
     once then moves as a pack, and in one 15-robot corridor scene under ``reference`` noise the
     cells let neighbours touch (docs/benchmark.md)."""
+    detour: bool = True
+    """Beyond the paper (``encircle_agent/detour.py``): while a stretch of obstacle boundary the
+    robot's camera sees hides its reach goal (the target) or its search point, head for the end
+    of that boundary it can pass instead of the goal itself, the shorter way round, keeping the
+    side it chose. False: the paper, whose goal then waits at the obstacle's face."""
     search_hold_steps: Annotated[int, Field(ge=1)] = 21
     search_sigma_m: PositiveFloat = 1.0 / math.sqrt(2.0)
     search_near_max_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.95
