@@ -68,14 +68,14 @@ def test_the_planner_searches_toward_the_given_point_and_falls_back_to_the_paper
     assert paper.mode == "search" and np.linalg.norm(paper.goal_m) > 2.0  # a far corner, as before
 
 
-def test_the_agent_uses_the_guide_only_with_the_predicted_search():
+def test_the_agent_uses_the_guide_by_default_and_not_with_the_papers_search():
     from encircle_agent.agent import Agent
     from encircle_msgs_py.robot_config import robot_config
     from encircle_msgs_py.scenario import load_scenario
 
-    default = Agent(robot_config(load_scenario("default"), 1))
-    predicted = Agent(robot_config(load_scenario("default", overrides={"planner": {"search_method": "predicted"}}), 1))
-    assert default._search is None and isinstance(predicted._search, SearchGuide)
+    paper = Agent(robot_config(load_scenario("default", overrides={"planner": {"search_method": "paper"}}), 1))
+    predicted = Agent(robot_config(load_scenario("default"), 1))  # the default
+    assert paper._search is None and isinstance(predicted._search, SearchGuide)
     predicted._search.observe(0, np.array([1.0, 2.0]), 0.1 * np.eye(2), None)
     point = predicted._search_point(np.array([1.0, 2.0]), 1e6 * np.eye(2), np.array([30.0, 2.0]), {})
     assert point is not None and np.linalg.norm(point - [1.0, 2.0]) == pytest.approx(ORBIT_MIN_M)

@@ -2,7 +2,7 @@
 
 The paper's search (planner.py, §IV-E1) heads for a random far corner of the cell, which takes a
 robot away from where the target went and, in a few searches, out of radio range of its team.
-This guide (beyond the paper, opt-in ``planner.search_method: predicted``) remembers the robot's own
+This guide (beyond the paper, the default ``planner.search_method: predicted``) remembers the robot's own
 last usable fused target estimate (one the planner would act on: λmax below
 ``planner.found_threshold_m2``) — its own detections and what its teammates fused into the
 packets its radio delivered, nothing else — and, while the robot is lost, returns a point to

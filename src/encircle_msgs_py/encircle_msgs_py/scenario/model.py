@@ -262,14 +262,12 @@ class PlannerSpec(Strict):
     """Search when λmax(C_T) exceeds this (docs/original_implementation.md §7.1 uses 1000 m² per axis)."""
     found_threshold_m2: PositiveFloat = 1.0e2
     """Leave search only once λmax(C_T) falls below this (hysteresis, docs/original_implementation.md §11.11)."""
-    search_method: Literal["paper", "predicted"] = "paper"
-    """``paper``: head for a random far corner of the cell, a new one every ``search_hold_steps``
-    (§IV-E1). ``predicted`` (beyond the paper, ``encircle_agent/search.py``): search at the robot's
-    last usable fused target estimate moved on by its fitted velocity, then round it, kept within
-    radio reach of the teammates it still hears; the paper's search until it first held the target.
-    Not yet the default: it reacquires far more often on the benchmark, but a whole team lost at
-    once then moves as a pack, and in one 15-robot corridor scene under ``reference`` noise the
-    cells let neighbours touch (docs/benchmark.md)."""
+    search_method: Literal["paper", "predicted"] = "predicted"
+    """``predicted`` (beyond the paper, ``encircle_agent/search.py``): search at the robot's last
+    usable fused target estimate moved on by its fitted velocity, then round it, kept within radio
+    reach of the teammates it still hears; the paper's search until it first held the target.
+    ``paper``: head for a random far corner of the cell, a new one every ``search_hold_steps``
+    (§IV-E1), which scatters a lost team out of radio range (docs/benchmark.md)."""
     detour: bool = True
     """Beyond the paper (``encircle_agent/detour.py``): while a stretch of obstacle boundary the
     robot's camera sees hides its reach goal (the target) or its search point, head for the end
