@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from encircle_agent.cell import CellParams, ObstacleShape, build_cell
+from encircle_agent.cell import CellParams, Generator, ObstacleShape, build_cell
 from encircle_agent.evade import EvadeParams, check_command
 from encircle_agent.tracking import mover_velocity, velocity_samples
 from encircle_msgs_py.robot_config import robot_config
@@ -331,3 +331,23 @@ def test_a_unicycle_looks_ahead_by_its_quarter_turn_beyond_the_horizon():
     assert linear._evade.horizon_steps == horizon
     turn = unicycle._bounds.turn_steps()
     assert turn > 1 and unicycle._evade.horizon_steps == horizon + turn - 1
+
+
+def test_a_seen_teammate_inside_the_margin_gives_a_retreat_away_from_it_and_a_fused_one_does_not():
+    """Two robots the drift carried inside each other's margin step apart (cell._teammate_margins)."""
+    p = CellParams(closing_radius_m=6.0, body_radius_m=0.3, drift_margin_m=0.1)
+    x = np.zeros(2)
+    near = Generator(np.array([0.7, 0.0]), 0.01 * np.eye(2), "robot", relative=True)  # 0.1 m apart, bodies 0.3
+    result = build_cell(x, 0.01 * np.eye(2), [near], [], p, with_diagnostics=False)
+    retreat = result.retreat
+    assert retreat is not None and retreat.area > 1.0
+    assert retreat.bounds[2] < -0.05  # wholly on the far side of x̂ from the teammate
+    assert result.polygon.buffer(1e-9).contains(retreat)
+    # The same teammate known only by its fused block, or seen far enough away: nothing to leave.
+    fused = Generator(np.array([0.7, 0.0]), 0.01 * np.eye(2), "robot")
+    assert build_cell(x, 0.01 * np.eye(2), [fused], [], p, with_diagnostics=False).retreat is None
+    far = Generator(np.array([3.0, 0.0]), 0.01 * np.eye(2), "robot", relative=True)
+    assert build_cell(x, 0.01 * np.eye(2), [far], [], p, with_diagnostics=False).retreat is None
+    # Without the retreat option the cell is the same and gives no retreat.
+    off = CellParams(closing_radius_m=6.0, body_radius_m=0.3, drift_margin_m=0.1, retreat_from_margin=False)
+    assert build_cell(x, 0.01 * np.eye(2), [near], [], off, with_diagnostics=False).retreat is None

@@ -120,7 +120,7 @@ class CellParams:
     while x̂ lies inside (the paper, docs/original_implementation.md §6.5). A number (``obstacle_margin: relative``):
     that margin, and never an inflation beyond x̂'s current distance."""
     retreat_from_margin: bool = True
-    """Set ``CellResult.retreat`` while x̂ lies inside an obstacle's full margin."""
+    """Set ``CellResult.retreat`` while x̂ lies inside an obstacle's full margin or a seen teammate's."""
     drift_margin_m: float = 0.0
     """The robot's own one-step drift beyond its command (the truth's process noise at κσ,
     ``CellBounds``), kept from every robot and the target it sees: each robot's half of the gap
@@ -272,7 +272,7 @@ def _try_compensated(x, cov, generators, params) -> np.ndarray:
         return z
     for k, g in enumerate(generators):
         try:
-            zk, _ = _compensate(x, lam_p, [g], params, params.coverage_factor, params.body_radius_m, params.compensate_moving_generators)
+            zk, _, _ = _compensate(x, lam_p, [g], params, params.coverage_factor, params.body_radius_m, params.compensate_moving_generators)
             z[k] = zk[0]
         except Exception:
             pass
@@ -311,11 +311,12 @@ def _compensate(
     kappa: float,
     delta: float,
     compensate_moving: bool,
-) -> tuple[np.ndarray, bool]:
-    """Pull every generator toward x̂ (eq. 10, 11, 13; docs/original_implementation.md §11.8); return z̃ (K, 2) and whether eq. 13 fired.
+) -> tuple[np.ndarray, bool, np.ndarray]:
+    """Pull every generator toward x̂ (eq. 10, 11, 13; docs/original_implementation.md §11.8); return z̃ (K, 2), whether eq. 13 fired and s.
 
     All pulls act along the fixed ray from ẑ to x̂ as one signed distance s, so a pull never
     pushes a generator back across the robot; s ≤ 0 means it passed the robot (flip guard).
+    The returned s (K,) is before the guard: −s is how far x̂ lies inside that generator's margin.
     """
     zhat = np.array([np.asarray(g.position_m, dtype=float).reshape(2) for g in generators])
     cov = np.array([np.asarray(g.covariance_m2, dtype=float).reshape(2, 2) for g in generators])
@@ -348,8 +349,8 @@ def _compensate(
     fires = 0.5 * s < encumbrance_threshold_m(params) if delta > 0.0 else np.zeros(len(s), bool)
     s = s - 2.0 * delta * fires  # eq. 13
     # docs/original_implementation.md §6.2d flip guard (capped at half the raw distance so that two robots never overlap).
-    s = np.where(s <= 0.0, np.minimum(GUARD_M, 0.5 * dist0), s)
-    return x - s[:, None] * toward, bool(fires.any())
+    guarded = np.where(s <= 0.0, np.minimum(GUARD_M, 0.5 * dist0), s)
+    return x - guarded[:, None] * toward, bool(fires.any()), s
 
 
 def _construct(
@@ -373,8 +374,10 @@ def _construct(
     radius = params.closing_radius_m - lam_p  # eq. 12
     z = np.empty((0, 2))
     fired = False
+    margins: list = []  # the full margins x̂ lies inside of: obstacles' inflations, seen teammates' (below)
     if generators:
-        z, fired = _compensate(x, lam_p, generators, params, kappa, delta, compensate_moving)
+        z, fired, s = _compensate(x, lam_p, generators, params, kappa, delta, compensate_moving)
+        margins.extend(_teammate_margins(x, generators, s, params.closing_radius_m))
     if delta > 0.0 and (fired or encumbrance_threshold_m(params) > radius):
         radius -= delta  # eq. 13b, once
     if not radius > 0.0:
@@ -383,7 +386,6 @@ def _construct(
     if params.map_bounds is not None:
         cell = cell.intersection(_shrunk_bounds(x, params.map_bounds, delta + lam_p))
     notes: list[str] = []
-    margins: list = []  # the full inflations x̂ lies inside of
     if obstacles and not cell.is_empty:
         relative = params.obstacle_uncertainty_m is not None
         margin = delta + (params.obstacle_uncertainty_m if relative else lam_p)
@@ -391,6 +393,33 @@ def _construct(
                                  margins=margins)
     polygon = _piece_containing(cell, x)
     return polygon, z, notes, _retreat_region(polygon, x, margins) if params.retreat_from_margin else None
+
+
+def _teammate_margins(x: np.ndarray, generators: Sequence[Generator], s: np.ndarray, reach_m: float) -> list[Polygon]:
+    """Return, per teammate seen this step whose margin x̂ lies inside (s ≤ 0), the band to leave.
+
+    Beyond the paper. A detection relative to x̂ leaves only the camera's λ, the bodies and the
+    truth's drift between two robots, so s ≤ 0 means they are that close in truth; the flip
+    guard then only keeps the cell from letting x̂ come nearer, and two robots standing there
+    (each with its goal beyond the other) are carried into contact by the drift. The band is
+    {q : (q − x̂)·u < −s}, u the unit vector from the teammate to x̂: leaving it restores s ≥ 0.
+    Fused blocks are left out: their s carries 2λ_P, which under the paper's GPS flips for
+    every teammate within ~9 m, and no detection says they are near.
+    """
+    bands = []
+    for g, sk in zip(generators, s, strict=True):
+        if not (g.kind == "robot" and g.relative and sk <= 0.0):
+            continue
+        d = x - np.asarray(g.position_m, dtype=float).reshape(2)
+        dist = float(np.linalg.norm(d))
+        if dist < 1e-12:
+            continue
+        u = d / dist
+        t = np.array([-u[1], u[0]])
+        far = reach_m + dist + 1.0
+        edge = x + (-float(sk)) * u
+        bands.append(Polygon([edge + far * t, edge - far * t, edge - far * t - 2.0 * far * u, edge + far * t - 2.0 * far * u]))
+    return bands
 
 
 def _retreat_region(cell: Polygon, x: np.ndarray, margins: list) -> Polygon | None:

@@ -248,8 +248,9 @@ class CellSpec(Strict):
     associated by position (encircle_agent/outlines.py, docs/camera.md); the inflation still
     covers one measurement. 1: this step's samples only (the paper)."""
     retreat_from_margin: bool = True
-    """Beyond the paper: while x̂ lies inside an extended obstacle's margin, the goal is taken in
-    the part of the cell outside it, so the robot steps out again. Without it the cell only
+    """Beyond the paper: while x̂ lies inside an extended obstacle's margin, or inside the margin a
+    teammate's detection this step leaves (the drift carried two robots that close), the goal
+    is taken in the part of the cell outside it, so the robot steps out again. Without it the cell only
     keeps the robot from coming nearer, and under truth drift each step's drift inward is kept."""
 
 
