@@ -286,10 +286,11 @@ class PlannerSpec(Strict):
     robot learns that a teammate is gone only this way (docs/radio.md). At the start every
     teammate counts for this long."""
     grid_resolution_m: PositiveFloat = 0.2
-    keep_hysteresis_m: NonNegativeFloat = 0.0
+    keep_hysteresis_m: NonNegativeFloat = 1.0
     """Beyond the paper: a robot in keep mode leaves it only beyond R ± (ε + this), so noise at the
-    band's edge (eq. 17) does not toggle keep and reach every few steps; 0 (the default) is the
-    paper. Measured with the ``arc`` controller at 1 m (docs/algorithms.md)."""
+    band's edge (eq. 17) does not toggle keep and reach every few steps; 0 is the paper. At 1 m
+    (the default) the unicycles of ``table3_mixed`` switch 1.6–1.8 times per 10 s instead of
+    2.1–3.2 (docs/algorithms.md)."""
     evade_radius_m: NonNegativeFloat = 1.2
     """Beyond the paper: closer than this to the target estimate, head for the cell's point
     farthest from it (the target ignores robots). Below the keep band's R − ε; 0 disables."""
