@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from encircle_agent.detour import Detour, detour_clearance
+from encircle_agent.detour import Barriers, Detour, detour_clearance
 from encircle_agent.planner import Planner
 from encircle_msgs_py.scenario.model import FormationSpec, PlannerSpec
 from shapely.geometry import Point, Polygon
@@ -16,16 +16,16 @@ def wall(x0: float, x1: float, y: float, n: int = 9) -> np.ndarray:
 
 
 def test_a_goal_in_the_open_needs_no_detour():
-    d = Detour(1.0)
-    assert d.waypoint(np.zeros(2), np.array([0.0, 10.0]), []) is None
-    assert d.waypoint(np.zeros(2), np.array([0.0, 10.0]), [wall(2.0, 8.0, 5.0)]) is None  # beside the way
+    d = Detour()
+    assert d.waypoint(np.zeros(2), np.array([0.0, 10.0]), Barriers([], 1.0)) is None
+    assert d.waypoint(np.zeros(2), np.array([0.0, 10.0]), Barriers([wall(2.0, 8.0, 5.0)], 1.0)) is None  # beside the way
     assert d.side == 0
 
 
 def test_a_hidden_goal_is_reached_round_the_nearer_end_of_the_wall_at_the_clearance():
-    d = Detour(1.0)
+    d = Detour()
     # A wall from x = −2 to x = 8 at y = 5 between the robot and the goal: the left end is nearer.
-    w = d.waypoint(np.zeros(2), np.array([0.0, 10.0]), [wall(-2.0, 8.0, 5.0)])
+    w = d.waypoint(np.zeros(2), np.array([0.0, 10.0]), Barriers([wall(-2.0, 8.0, 5.0)], 1.0))
     assert w is not None and d.side == 1  # left of the way (x < 0)
     assert w[0] < -2.0 and np.linalg.norm(w - [-2.0, 5.0]) == pytest.approx(1.0)
     # Outside the wall's reach: the segment from x̂ to the waypoint passes the end at the clearance.
@@ -34,35 +34,35 @@ def test_a_hidden_goal_is_reached_round_the_nearer_end_of_the_wall_at_the_cleara
 
 
 def test_the_side_chosen_is_kept_until_the_other_is_much_shorter():
-    d = Detour(1.0)
+    d = Detour()
     stretch = [wall(-4.0, 4.5, 5.0)]
-    first = d.waypoint(np.zeros(2), np.array([0.0, 10.0]), stretch)
+    first = d.waypoint(np.zeros(2), np.array([0.0, 10.0]), Barriers(stretch, 1.0))
     assert d.side == 1 and first[0] < -4.0  # left: −4 is nearer than 4.5
     # The robot moved a little right: the right end is now a bit shorter, the side is kept.
-    kept = d.waypoint(np.array([0.6, 0.0]), np.array([0.6, 10.0]), stretch)
+    kept = d.waypoint(np.array([0.6, 0.0]), np.array([0.6, 10.0]), Barriers(stretch, 1.0))
     assert d.side == 1 and kept[0] < -4.0
     # Far to the right: the right end is much shorter, the side changes.
-    moved = d.waypoint(np.array([4.0, 0.0]), np.array([4.0, 10.0]), stretch)
+    moved = d.waypoint(np.array([4.0, 0.0]), np.array([4.0, 10.0]), Barriers(stretch, 1.0))
     assert d.side == -1 and moved[0] > 4.5
 
 
 def test_stretches_closer_than_the_robot_can_pass_are_one_barrier():
-    d = Detour(1.0)
+    d = Detour()
     # Two stretches with a 1 m gap at x = 0 (2 · clearance = 2 m): no way through the gap.
     stretches = [wall(-6.0, -0.5, 5.0), wall(0.5, 3.0, 5.0)]
-    w = d.waypoint(np.zeros(2), np.array([0.0, 10.0]), stretches)
+    w = d.waypoint(np.zeros(2), np.array([0.0, 10.0]), Barriers(stretches, 1.0))
     assert w is not None and abs(w[0]) > 3.0  # round an outer end, not into the gap
     assert w[0] > 3.0  # the right end (3) is nearer than the left (−6)
     # With a wide gap the stretches are two barriers: the one crossed is passed at its own end.
     wide = [wall(-6.0, -3.0, 5.0), wall(0.5 - 0.6, 3.0, 5.0)]
-    w2 = Detour(1.0).waypoint(np.array([1.0, 0.0]), np.array([1.0, 10.0]), wide)
+    w2 = Detour().waypoint(np.array([1.0, 0.0]), np.array([1.0, 10.0]), Barriers(wide, 1.0))
     assert w2 is not None and -3.0 < w2[0] < 0.0  # into the gap, past the crossed stretch's left end
 
 
 def test_the_clearance_is_the_body_and_the_cameras_margin_twice():
     assert detour_clearance(0.3, 0.5) == pytest.approx(1.6)
     with pytest.raises(ValueError, match="clearance_m"):
-        Detour(0.0)
+        Barriers([], 0.0)
 
 
 def test_the_planner_heads_for_the_waypoint_in_reach_mode_and_the_ring_without_one():

@@ -43,9 +43,9 @@ from shapely.geometry import Point, Polygon
 
 from .cell import CellResult, Generator, ObstacleShape, build_cell, coverage_radius
 from .cell_bounds import CellBounds, camera_in_map, relative_covariance
-from .detour import Detour, detour_clearance
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_arc_velocity, unicycle_velocity
+from .detour import Barriers, Detour, detour_clearance
 from .ekf import command_input, make_estimator
 from .evade import EvadeParams, check_command
 from .flooding import FloodingConsensus
@@ -128,7 +128,7 @@ class Agent:
                                     self.spec.comm_range_m, self.spec.camera_range_m)
                         if mission.planner.search_method == "predicted" else None)
         # One per goal that can hide behind an obstacle: each keeps the side it chose (detour.py).
-        self._detours = (Detour(1.0), Detour(1.0)) if mission.planner.detour else None
+        self._detours = (Detour(), Detour()) if mission.planner.detour else None
         self.last_command: Command | None = None
         self._estimate_rng = self.config.random_streams.estimate_motion.generator()
         heading_drift = float(self._drift_full[2, 2]) if self.unicycle else 0.0
@@ -514,15 +514,16 @@ class Agent:
         Only this step's visible stretches count (the robot has no map); the clearance is the
         robot's body and the camera's λ, twice: outside the cell's obstacle margin.
         """
-        stretches = [shape.points_m for shape in self._obstacle_shapes]
-        if stretches:
-            coverage = self._bounds.pull(self._obstacle_shapes[0].point_covariance_m2)
-            clearance = detour_clearance(self.spec.radius_m, coverage)
+        if not self._obstacle_shapes:
             for detour in self._detours:
-                detour.clearance_m = clearance
+                detour.side = 0  # nothing in view hides a goal
+            return None, None
+        coverage = self._bounds.pull(self._obstacle_shapes[0].point_covariance_m2)
+        barriers = Barriers([shape.points_m for shape in self._obstacle_shapes],
+                            detour_clearance(self.spec.radius_m, coverage))
         target_detour, search_detour = self._detours
-        target_via = target_detour.waypoint(position, target_pos, stretches)
-        search_via = search_detour.waypoint(position, search_point, stretches) if search_point is not None else None
+        target_via = target_detour.waypoint(position, target_pos, barriers)
+        search_via = search_detour.waypoint(position, search_point, barriers) if search_point is not None else None
         return target_via, search_via
 
     def _avoid_movers(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,

@@ -406,20 +406,18 @@ def _teammate_margins(x: np.ndarray, generators: Sequence[Generator], s: np.ndar
     Fused blocks are left out: their s carries 2λ_P, which under the paper's GPS flips for
     every teammate within ~9 m, and no detection says they are near.
     """
-    bands = []
-    for g, sk in zip(generators, s, strict=True):
-        if not (g.kind == "robot" and g.relative and sk <= 0.0):
-            continue
-        d = x - np.asarray(g.position_m, dtype=float).reshape(2)
-        dist = float(np.linalg.norm(d))
-        if dist < 1e-12:
-            continue
-        u = d / dist
-        t = np.array([-u[1], u[0]])
-        far = reach_m + dist + 1.0
-        edge = x + (-float(sk)) * u
-        bands.append(Polygon([edge + far * t, edge - far * t, edge - far * t - 2.0 * far * u, edge + far * t - 2.0 * far * u]))
-    return bands
+    seen = [k for k, g in enumerate(generators) if g.kind == "robot" and g.relative and s[k] <= 0.0]
+    if not seen:
+        return []
+    d = x - np.array([np.asarray(generators[k].position_m, dtype=float).reshape(2) for k in seen])
+    dist = np.array([np.linalg.norm(row) for row in d])  # row by row: the bits of the pairwise distance elsewhere
+    keep = dist >= 1e-12
+    if not keep.any():
+        return []
+    u = d[keep] / dist[keep, None]
+    edge = x + (-s[seen][keep])[:, None] * u
+    far = (reach_m + dist[keep] + 1.0)[:, None]
+    return list(_boxes_behind(edge, u, far, 2.0 * far))
 
 
 def _retreat_region(cell: Polygon, x: np.ndarray, margins: list) -> Polygon | None:
@@ -444,12 +442,21 @@ def _clip_half_planes(disc: Polygon, x: np.ndarray, z: np.ndarray, radius: float
     if not cuts.any():
         return disc
     n = d[cuts] / s[cuts, None]
-    t = np.stack([-n[:, 1], n[:, 0]], axis=1)
     m = 0.5 * (x + z[cuts])
-    width = radius + 1.0
     depth = (0.5 * s[cuts] + radius + 1.0)[:, None]
-    corners = np.stack([m + width * t, m - width * t, m - width * t - depth * n, m + width * t - depth * n], axis=1)
-    return shapely.intersection_all(np.concatenate([[disc], shapely.polygons(corners)]))
+    return shapely.intersection_all(np.concatenate([[disc], _boxes_behind(m, n, radius + 1.0, depth)]))
+
+
+def _boxes_behind(edge: np.ndarray, n: np.ndarray, width, depth) -> np.ndarray:
+    """Return rectangles (K,) with one side on the line through ``edge`` ⟂ ``n``, ``width`` to each side, ``depth`` deep against ``n``.
+
+    Each stands for the half-plane {q : (q − edge)·n ≤ 0} within a disc it covers (half-planes
+    of eq. 6 and the teammates' margins).
+    """
+    t = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    corners = np.stack([edge + width * t, edge - width * t, edge - width * t - depth * n, edge + width * t - depth * n],
+                       axis=1)
+    return shapely.polygons(corners)
 
 
 def _shrunk_bounds(x: np.ndarray, bounds: tuple[float, float, float, float], margin: float) -> Polygon:

@@ -182,9 +182,7 @@ class Planner:
         alpha_new: float | None = None
         ids: tuple[int, ...] = ()
         if mode == "search" and search_point is not None:
-            centre = _toward(cell, x, np.asarray(search_point, dtype=float).reshape(2))
-            log_weight = _gaussian(centre, self.spec.search_sigma_m)
-            reference = centre
+            centre, log_weight, reference = self._heading_for(cell, x, search_point)
         elif mode == "search":
             centre = self._search_point(x, cell)
             log_weight = _gaussian(centre, self.spec.search_sigma_m)
@@ -200,9 +198,7 @@ class Planner:
             else:
                 centre, log_weight, reference = self._reaching(x, target)
         elif target_via is not None:
-            centre = _toward(cell, x, np.asarray(target_via, dtype=float).reshape(2))
-            log_weight = _gaussian(centre, self.spec.search_sigma_m)
-            reference = centre
+            centre, log_weight, reference = self._heading_for(cell, x, target_via)
         else:
             centre, log_weight, reference = self._reaching(x, target)
         goal = weighted_centroid(
@@ -216,6 +212,11 @@ class Planner:
             goal = _farthest_point(cell, target)
         goal = clip_to_cell(cell, x, goal)
         return Plan(mode, goal, centre, alpha_new, ids)
+
+    def _heading_for(self, cell: Polygon, x: np.ndarray, point: np.ndarray):
+        """Return (c, log φ, p*) of heading for ``point``: the search's Gaussian on the cell's last point on the way."""
+        centre = _toward(cell, x, np.asarray(point, dtype=float).reshape(2))
+        return centre, _gaussian(centre, self.spec.search_sigma_m), centre
 
     def _reaching(self, x: np.ndarray, target: np.ndarray):
         """Return (c, log φ, p*) of target reaching: eq. 16 as the reference reads it (docs/original_implementation.md §7.3)."""
