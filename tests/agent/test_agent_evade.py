@@ -249,7 +249,7 @@ def test_pinned_between_a_wall_and_the_oncoming_target_the_unicycle_takes_the_le
     # Facing a wall 0.35 m ahead, the target 1.5 m behind coming on at 5.5 m/s along the axis: no
     # command keeps the margin. Reversing (into the target) is scored like any other candidate;
     # the pick has the largest predicted slack of every in-cell candidate.
-    from encircle_agent.evade import _candidates, _first_step_in_cell, _paths
+    from encircle_agent.evade import _candidates, _closest_per_step, _first_step_in_cell, _paths
 
     params = EvadeParams(True, 8.0, 1.3, 0.1, 10, 0.55)
     x, cell = np.zeros(2), box(-3.0, -3.0, 0.35, 3.0)
@@ -259,8 +259,9 @@ def test_pinned_between_a_wall_and_the_oncoming_target_the_unicycle_takes_the_le
     lin, ang = _candidates(params)
     paths = _paths(x, 0.0, lin, ang, params)
     ok = _first_step_in_cell(cell, x, paths[:, 0, :])
-    steps = np.arange(1, 11)[:, None] * 0.1
-    slack = (np.linalg.norm(paths[:, None] - (target + velocity * steps)[None, None], axis=3) - safe[0]).min(axis=(1, 2))
+    steps = np.arange(0, 11)[:, None] * 0.1
+    rel = np.concatenate([np.zeros((len(paths), 1, 2)), paths], axis=1) - (target + velocity * steps)[None]
+    slack = _closest_per_step(rel).min(axis=1) - safe[0]  # over each step's segment, not its end alone
     assert result.predicted_slack_m >= slack[ok].max() - 1e-9
     assert result.linear_mps[0] > -8.0  # not the nominal full reverse into the target
 

@@ -19,6 +19,7 @@ seeing it (``planner.teammate_timeout_steps``).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -39,7 +40,8 @@ from encircle_msgs_py.records import (
 )
 from encircle_msgs_py.robot_config import RobotConfig
 from encircle_msgs_py.scenario.noise import sample_gaussian
-from shapely.geometry import Point, Polygon
+import shapely
+from shapely.geometry import LineString, Point, Polygon
 
 from .cell import CellResult, Generator, ObstacleShape, build_cell, coverage_radius
 from .cell_bounds import CellBounds, camera_in_map, relative_covariance
@@ -47,7 +49,7 @@ from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_arc_velocity, unicycle_velocity
 from .detour import Barriers, Detour, detour_clearance
 from .ekf import command_input, make_estimator
-from .evade import EvadeParams, check_command
+from .evade import EscapeSpace, EvadeParams, check_command
 from .flooding import FloodingConsensus
 from .outlines import BoundaryMemory
 from .planner import Planner
@@ -78,6 +80,7 @@ class Agent:
         self.robot_id = robot_id = config.robot_id
         self.spec = config.robot
         self.roster = config.team.ids
+        self._teammates = {r.id: r for r in config.team.robots if r.id != robot_id}
         self.dt_s = mission.dt_s
         self.noise = config.noise.matrices()
         # The raw and body-only cells (Fig. 6) cost two extra cell builds; off unless asked.
@@ -474,9 +477,12 @@ class Agent:
                 linear = linear_velocity(position, goal, self.spec.max_speed_mps, kp)
                 angular = 0.0
             if self._evade is not None:
+                def escape() -> EscapeSpace:
+                    return self._escape_space(position, pos_cov, fused, index, visible_robots)
+
                 linear, angular, reason = self._avoid_movers(position, heading, pos_cov, linear, angular,
                                                              target_pos if target_bounds else None, target_cov,
-                                                             cell.polygon, reason)
+                                                             cell.polygon, reason, escape)
             if not (np.all(np.isfinite(linear)) and np.isfinite(angular)):
                 linear, angular, mode = np.zeros(2), 0.0, "stopped"
                 reason = "non-finite command: stopping"
@@ -527,36 +533,94 @@ class Agent:
         return target_via, search_via
 
     def _avoid_movers(self, position, heading, pos_cov, linear, angular, target_pos, target_cov,
-                      cell: Polygon, reason: str) -> tuple[np.ndarray, float, str]:
+                      cell: Polygon, reason: str, escape=None) -> tuple[np.ndarray, float, str]:
         """Replace the command by an escape if it would bring the robot too near a mover (evade.py).
 
         Movers: the target (when it bounds the cell) and every point obstacle seen this step that
         the robot's own tracker takes for a mover (``tracking.py``), at its tracked velocity, its
         reach bounded by the design's ``assumed_obstacle_max_speed_mps``.
         Safe distance δ + λ + v·dt: λ of the detection (relative to x̂, so no λ_P) for what is
-        seen this step, λ_P + λ_T for the fused target estimate otherwise.
+        seen this step, λ_P + λ_T for the fused target estimate otherwise. A target the fit has
+        no velocity for yet (first seen this step, say coming out of an obstacle next to the
+        robot) is predicted coming straight at x̂ at v_T: standing is the worst case it cannot
+        rule out. ``escape`` (a callable, built only when needed) gives the least-bad escape's
+        view beyond the cell (``_escape_space``); only a mover seen this step can send the robot
+        out of its cell: a fused target's λ_P + λ_T (tens of metres as it is being lost) predicts
+        contact everywhere and would push it into an obstacle's margin for nothing.
         """
-        movers, velocities, safe = [], [], []
+        movers, velocities, safe, seen_now = [], [], [], []
         if target_pos is not None:
             seen = self._seen.get(TARGET_ID) if self.config.mission.cell.detection_bound else None
             z, lam = target_pos, self._bounds.pull(pos_cov) + self._bounds.pull(target_cov)
-            if seen is not None and self._bounds.pull(seen[1]) < lam:
+            seen_now.append(seen is not None and self._bounds.pull(seen[1]) < lam)
+            if seen_now[-1]:
                 z, lam = seen[0], self._bounds.pull(seen[1])
             movers.append(z)
-            velocities.append(self._target_fit.velocities[TARGET_ID])
+            velocity = self._target_fit.velocities[TARGET_ID]
+            if self._target_fit.samples(TARGET_ID) < 2:
+                toward = np.asarray(position, float) - np.asarray(z, float)
+                norm = float(np.linalg.norm(toward))
+                velocity = toward * (self._target_speed_mps / norm) if norm > 1e-9 else velocity
+            velocities.append(velocity)
             safe.append(self.spec.radius_m + lam + self._target_speed_mps * self.dt_s)
         for _, (z, c, velocity) in sorted(self._moving_obstacles.items()):
             movers.append(z)
             velocities.append(velocity)
             safe.append(self.spec.radius_m + self._bounds.pull(c) + self._obstacle_max_speed_mps * self.dt_s)
+            seen_now.append(True)
         if not movers:
             return linear, angular, reason
         result = check_command(position, heading, linear, angular, np.array(movers), np.array(velocities),
-                               np.array(safe), cell, self._evade)
+                               np.array(safe), cell, self._evade, escape, np.array(seen_now))
         if not result.evading:
             return linear, angular, reason
         why = f"evading a mover (predicted slack {result.predicted_slack_m:+.2f} m)"
+        if result.left_cell:
+            why += ", out of the cell"
         return result.linear_mps, result.angular_radps, f"{reason}; {why}" if reason else why
+
+    def _escape_space(self, position, pos_cov, fused: Fused, index: Mapping[int, int],
+                      visible_robots) -> EscapeSpace:
+        """Return what the least-bad escape may use beyond the cell (evade.py): this robot's own view.
+
+        Teammates it sees or hears: this step's detection (λ of the camera, relative to x̂) or else
+        the fused block (λ_j + λ_P), at the two radii (the manifest) plus that coverage, one step
+        of the teammate's top speed further; static point obstacles at δ + λ plus their step bound;
+        the obstacle stretches its camera measured, at δ + their coverage.
+        """
+        radius = self.spec.radius_m
+        lam_p = self._bounds.pull(pos_cov)
+        bodies, contact, reach = [], [], []
+        for j in sorted(visible_robots):
+            mate = self._teammates.get(j)
+            if mate is None:
+                continue
+            seen = self._seen.get(j)
+            if seen is not None:
+                z, lam = seen[0], self._bounds.pull(seen[1])
+            else:
+                k = index[j]
+                z, lam = fused.positions[k], self._bounds.pull(fused.covariances[k]) + lam_p
+            if not (np.all(np.isfinite(z)) and math.isfinite(lam)):
+                continue
+            bodies.append(np.asarray(z, float))
+            contact.append(radius + mate.radius_m + lam)
+            reach.append(mate.max_speed_mps * self.dt_s)
+        for g in self._obstacle_generators:
+            lam = self._bounds.pull(g.covariance_m2) + (0.0 if g.relative else lam_p)
+            bodies.append(np.asarray(g.position_m, float))
+            contact.append(radius + lam)
+            reach.append(g.max_step_m)
+        walls, wall_contact, lines = None, radius, []
+        for shape in self._obstacle_shapes:
+            points = np.asarray(shape.points_m, float).reshape(-1, 2)
+            points = points[np.isfinite(points).all(axis=1)]
+            if len(points):
+                lines.append(LineString(points) if len(points) > 1 else Point(points[0]))
+                wall_contact = max(wall_contact, radius + self._bounds.pull(shape.point_covariance_m2))
+        if lines:
+            walls = shapely.union_all(lines)
+        return EscapeSpace(np.array(bodies).reshape(-1, 2), np.array(contact), np.array(reach), walls, wall_contact)
 
     def _stop(self, fused: Fused, reason: str, t1: float) -> tuple[Command, AgentReport]:
         """Return a zero command and a ``stopped`` report: this step's estimate is not finite.

@@ -15,6 +15,18 @@ one with the largest worst slack (capped at the buffer, so that among the safe o
 the one nearest the nominal command), among those whose first step stays in its cell: the
 cell still bounds every other robot and obstacle.
 
+The least-bad escape (``EscapeSpace``). When every in-cell candidate is predicted to come within
+a mover's safe distance (a unicycle whose cell is a sliver between a wall, its teammates and the
+oncoming target; a target that comes out of an obstacle next to the robot), staying in the cell
+means contact. The cell is conservative: it gives up the space up to the teammates' bisectors and
+the obstacles' linearised margins. The candidates are then scored again against what the robot
+knows besides the cell: its teammates and point obstacles as it estimates them (each at its
+contact distance, teammates one step of their own reach further off) and the obstacle stretches
+its camera sees. A candidate is admissible if its first step comes no nearer any of them than
+that (or than now, if the robot already is nearer); its path is held only until it would touch
+one of them (then the robot stands there), and its score is the mover slack of that path. The
+best of them replaces the in-cell pick only if its score is higher.
+
 Written by hand: it is a dozen array operations over ~60–75 candidate commands (no library
 does this "dynamic window" step for two robot models in a shapely cell).
 """
@@ -22,10 +34,13 @@ does this "dynamic window" step for two robot models in a shapely cell).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry.base import BaseGeometry
 
 from .control import CELL_TOLERANCE_M
 
@@ -54,6 +69,18 @@ class EvadeResult:
     angular_radps: float
     evading: bool
     predicted_slack_m: float  # worst predicted (distance − safe distance) over movers and horizon
+    left_cell: bool = False  # the least-bad escape: its first step leaves the cell
+
+
+@dataclass(frozen=True)
+class EscapeSpace:
+    """What the robot knows besides its cell, for the least-bad escape (module docstring)."""
+
+    bodies_m: np.ndarray  # (B, 2) teammates and static point obstacles as the robot estimates them
+    contact_m: np.ndarray  # (B,) the centre distance of contact with each: radii plus coverage
+    reach_m: np.ndarray  # (B,) how far each may move in one step (a teammate's v·dt, 0 for obstacles)
+    obstacles: BaseGeometry | None  # the obstacle stretches seen, None if none
+    obstacle_contact_m: float  # the robot's radius plus the stretches' coverage
 
 
 def _candidates(p: EvadeParams) -> tuple[np.ndarray, np.ndarray]:
@@ -96,6 +123,22 @@ def _first_step_in_cell(cell: Polygon, x: np.ndarray, first: np.ndarray) -> np.n
     return ok
 
 
+def _closest_per_step(rel: np.ndarray) -> np.ndarray:
+    """Return, per step, the least distance of the relative position over the step (..., H + 1, 2) → (..., H).
+
+    Both move straight within a step (eq. 1, eq. 2 by Euler), so the relative position runs along
+    a segment; a robot and a mover that pass each other between two samples (14 m/s of closing
+    speed is 1.4 m a step) would be missed by the samples alone.
+    """
+    a, b = rel[..., :-1, :], rel[..., 1:, :]
+    d = b - a
+    dd = np.einsum("...i,...i->...", d, d)
+    t = np.clip(-np.einsum("...i,...i->...", a, d) / np.where(dd > 0.0, dd, 1.0), 0.0, 1.0)
+    # A step's start is the step before's end (or now, which no command changes): count its end.
+    t = np.where(t > 0.0, t, 1.0)
+    return np.linalg.norm(a + t[..., None] * d, axis=-1)
+
+
 def check_command(
     position_m: np.ndarray,
     heading_rad: float | None,
@@ -106,12 +149,17 @@ def check_command(
     safe_distances_m: np.ndarray,
     cell: Polygon,
     params: EvadeParams,
+    escape: Callable[[], EscapeSpace] | None = None,
+    escape_from: np.ndarray | None = None,
 ) -> EvadeResult:
     """Return the nominal command if it keeps every mover beyond its safe distance by the buffer, else the best escape.
 
     ``movers_m`` (M, 2), ``velocities_mps`` (M, 2), ``safe_distances_m`` (M,): the target and
     the moving obstacles, each predicted straight on. A candidate's score is its worst slack,
     min over movers and steps of (distance − safe distance), capped at ``slack_buffer_m``.
+    ``escape``: returns where to look when no in-cell candidate keeps its slack ≥ 0 (module docstring);
+    ``escape_from`` (M,) bool: the movers that may send the robot out of its cell (all if None),
+    the others count in the cell only.
     """
     x = np.asarray(position_m, float).reshape(2)
     movers = np.asarray(movers_m, float).reshape(-1, 2)
@@ -121,9 +169,13 @@ def check_command(
     k = np.arange(1, params.horizon_steps + 1)
     paths_m = movers[:, None, :] + vel[:, None, :] * (k[None, :, None] * params.dt_s)  # (M, H, 2)
 
-    def slack(robot_paths: np.ndarray) -> np.ndarray:  # (K, H, 2) → (K,)
-        d = np.linalg.norm(robot_paths[:, None, :, :] - paths_m[None, :, :, :], axis=3)  # (K, M, H)
-        return (d - safe[None, :, None]).min(axis=(1, 2))
+    movers_then = np.concatenate([movers[:, None, :], paths_m], axis=1)  # (M, H + 1, 2), now first
+
+    def slack(robot_paths: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:  # (K, H, 2) → (K,)
+        robot_then = np.concatenate([np.broadcast_to(x, (len(robot_paths), 1, 2)), robot_paths], axis=1)
+        then, margin = (movers_then, safe) if which is None else (movers_then[which], safe[which])
+        rel = robot_then[:, None, :, :] - then[None, :, :, :]  # (K, M, H + 1, 2)
+        return (_closest_per_step(rel) - margin[None, :, None]).min(axis=(1, 2))
 
     nominal = _paths(x, heading_rad, nominal_lin[None, :], np.array([angular_radps]), params)
     nominal_slack = float(slack(nominal)[0]) if len(movers) else math.inf
@@ -138,9 +190,52 @@ def check_command(
     ok = _first_step_in_cell(cell, x, paths[:, 0, :])
     ok[:2] = True  # the nominal command was checked against the cell by the controller; standing still moves nothing
     score = np.where(ok, np.minimum(margin, buffer), -np.inf)
+    which = np.ones(len(movers), dtype=bool) if escape_from is None else np.asarray(escape_from, bool).reshape(-1)
+    if escape is not None and score.max() < 0.0 and which.any():
+        inside = np.where(ok, slack(paths, which), -np.inf)  # the in-cell best against those movers alone
+        if inside.max() < 0.0:
+            outside = np.minimum(_escape_scores(x, paths, lambda p: slack(p, which), escape()), buffer)
+            if outside.max() > inside.max() + 1e-9:
+                score, margin = outside, np.minimum(margin, outside)
     best = np.flatnonzero(score >= score.max() - 1e-9)
     # Among the equally good, the one nearest the nominal command (speed and turn in units of their maxima).
     change = (np.linalg.norm(lin[best] - nominal_lin, axis=1) / params.max_speed_mps
               + np.abs(ang[best] - angular_radps) / max(params.max_turn_rate_radps, 1e-9))
     pick = int(best[np.argmin(change)])
-    return EvadeResult(lin[pick].copy(), float(ang[pick]), pick != 0, float(margin[pick]))
+    return EvadeResult(lin[pick].copy(), float(ang[pick]), pick != 0, float(margin[pick]), not bool(ok[pick]))
+
+
+def _escape_scores(x: np.ndarray, paths: np.ndarray, slack: Callable[[np.ndarray], np.ndarray],
+                   escape: EscapeSpace) -> np.ndarray:
+    """Return each candidate's least-bad-escape score, −inf where its first step is not admissible.
+
+    ``paths`` (K, H, 2). A path is held only until it would touch a body (standing where it is
+    estimated) or a stretch: from there on the robot is taken to stand at its last free
+    position, and the score is the mover slack of that stopped path. A full reverse into a wall
+    one metre behind is then scored as standing at the wall while the target comes on, not as the
+    long run away the unobstructed path promises.
+    """
+    k, h, _ = paths.shape
+    first = paths[:, 0, :]
+    admissible = np.ones(k, dtype=bool)
+    free = np.ones((k, h), dtype=bool)
+    if len(escape.bodies_m):
+        bodies = np.asarray(escape.bodies_m, float).reshape(-1, 2)
+        contact = np.asarray(escape.contact_m, float).reshape(-1)
+        now = np.linalg.norm(bodies - x, axis=1)  # (B,)
+        after = np.linalg.norm(first[:, None, :] - bodies[None, :, :], axis=2)  # (K, B)
+        admissible &= (after >= np.minimum(contact + np.asarray(escape.reach_m, float), now)[None, :] - 1e-9).all(axis=1)
+        along = np.linalg.norm(paths[:, :, None, :] - bodies[None, None, :, :], axis=3)  # (K, H, B)
+        free &= (along >= np.minimum(contact, now)[None, None, :] - 1e-9).all(axis=2)
+    if escape.obstacles is not None and not escape.obstacles.is_empty:
+        walls, contact = escape.obstacles, float(escape.obstacle_contact_m)
+        least = min(contact, float(walls.distance(Point(x))))
+        starts = np.concatenate([np.broadcast_to(x, (k, 1, 2)), paths[:, :-1, :]], axis=1)
+        segments = shapely.linestrings(np.stack([starts, paths], axis=2).reshape(-1, 2, 2))  # each step's stretch
+        clear = (shapely.distance(walls, segments) >= least - 1e-9).reshape(k, h)
+        admissible &= clear[:, 0]
+        free &= clear
+    blocked = np.where(free.all(axis=1), h, np.argmin(free, axis=1))  # first step not free, H if none
+    held = np.minimum(np.arange(h)[None, :], (blocked - 1)[:, None])  # (K, H): the step whose position is kept
+    stopped = np.where((held >= 0)[:, :, None], paths[np.arange(k)[:, None], np.clip(held, 0, None)], x[None, None, :])
+    return np.where(admissible, slack(stopped), -np.inf)

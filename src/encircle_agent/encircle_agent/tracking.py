@@ -283,6 +283,10 @@ class MoverFit:
         self._tracks: dict[object, list[tuple[int, np.ndarray]]] = {}
         self.velocities: dict[object, np.ndarray] = {}
 
+    def samples(self, key: object) -> int:
+        """Return how many estimates of ``key`` its current track holds (0 if it has none)."""
+        return len(self._tracks.get(key, ()))
+
     def add(self, step: int, movers: dict) -> None:
         """Add this step's estimates and fit every follower's velocity (``mover_velocity``)."""
         tracks, velocities = {}, {}

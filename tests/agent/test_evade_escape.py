@@ -1,0 +1,136 @@
+"""The least-bad escape (evade.py, ``EscapeSpace``): out of the cell only when staying in it means contact."""
+
+import numpy as np
+from encircle_agent.evade import EscapeSpace, EvadeParams, check_command
+from encircle_agent.tracking import MoverFit
+from shapely.geometry import LineString, Point, box
+
+TARGET_SPEED = 20.0 / 3.6
+LINEAR = EvadeParams(unicycle=False, max_speed_mps=4.0, max_turn_rate_radps=0.0, dt_s=0.1, horizon_steps=10,
+                     slack_buffer_m=0.55)
+UNICYCLE = EvadeParams(unicycle=True, max_speed_mps=8.9, max_turn_rate_radps=1.3, dt_s=0.1, horizon_steps=10,
+                       slack_buffer_m=0.55)
+SLIVER = box(-0.05, -0.05, 0.05, 3.0)  # the cell: a strip straight up the target's path
+TARGET, VELOCITY, SAFE = np.array([[0.0, -1.6]]), np.array([[0.0, TARGET_SPEED]]), np.array([1.0])
+
+
+def _space(bodies=(), contact=(), reach=(), walls=None, wall_contact=0.3):
+    return lambda: EscapeSpace(np.array(bodies, float).reshape(-1, 2), np.array(contact, float),
+                               np.array(reach, float), walls, wall_contact)
+
+
+def _end(result, x=np.zeros(2)):
+    return x + result.linear_mps * LINEAR.dt_s
+
+
+def test_with_no_way_out_in_the_cell_the_robot_leaves_it_sideways():
+    # The target comes up the strip faster than the robot can run up it: in the cell every
+    # candidate meets it; sideways, out of the cell, none does.
+    inside = check_command(np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, SLIVER, LINEAR)
+    assert inside.predicted_slack_m < 0.0 and not inside.left_cell
+    out = check_command(np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, SLIVER, LINEAR, _space())
+    assert out.evading and out.left_cell
+    assert out.predicted_slack_m > inside.predicted_slack_m
+    assert abs(out.linear_mps[0]) > abs(out.linear_mps[1])  # off the path, not along it
+
+
+def test_the_escape_is_not_sought_while_the_cell_has_a_safe_command():
+    cell = box(-3.0, -0.05, 0.05, 3.0)
+    calls = []
+
+    def space():
+        calls.append(1)
+        return _space()()
+
+    result = check_command(np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, cell, LINEAR, space)
+    assert result.evading and not result.left_cell and result.predicted_slack_m >= 0.0
+    assert not calls
+
+
+def test_the_escape_keeps_a_teammates_reach_off():
+    # A teammate 1.2 m to the right: contact at 0.6 m, one step of its own 0.6 m further. Every
+    # first step to the right ends nearer than that: the escape goes left.
+    mate = [[1.2, 0.0]]
+    result = check_command(np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, SLIVER, LINEAR,
+                           _space(mate, [0.6], [0.6]))
+    assert result.left_cell
+    end = _end(result)
+    assert np.linalg.norm(end - mate[0]) >= 1.2 - 1e-9
+    assert end[0] < 0.0
+
+
+def test_the_escape_stays_off_the_walls_it_sees_along_its_path():
+    # Walls close on both sides but the left one ends 0.5 m up: the way out is up and left.
+    walls = LineString([(0.45, -5.0), (0.45, 5.0)]).union(LineString([(-0.45, -5.0), (-0.45, 0.5)]))
+    result = check_command(np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, SLIVER, LINEAR,
+                           _space(walls=walls, wall_contact=0.3))
+    end = _end(result)
+    assert walls.distance(LineString([(0.0, 0.0), tuple(end)])) >= 0.3 - 1e-9
+
+
+def test_a_unicycle_does_not_reverse_through_a_wall_behind_it():
+    # Facing the target coming head-on, a wall 1 m behind. Unobstructed, full reverse outruns the
+    # target; with the wall, that path stops at the wall after one step and the target comes on:
+    # it is no longer the pick, and the pick's first step keeps off the wall.
+    wall = LineString([(-1.0, -5.0), (-1.0, 5.0)])
+    target, velocity = np.array([[2.0, 0.0]]), np.array([[-TARGET_SPEED, 0.0]])
+    cell = Point(0.0, 0.0).buffer(0.06)
+    free = check_command(np.zeros(2), 0.0, np.zeros(2), 0.0, target, velocity, SAFE, cell, UNICYCLE, _space())
+    assert free.linear_mps[0] < -0.7 * UNICYCLE.max_speed_mps and free.predicted_slack_m >= 0.0
+    walled = check_command(np.zeros(2), 0.0, np.zeros(2), 0.0, target, velocity, SAFE, cell, UNICYCLE,
+                           _space(walls=wall, wall_contact=0.3))
+    assert walled.linear_mps[0] > free.linear_mps[0] and walled.predicted_slack_m < 0.0
+    end = walled.linear_mps[0] * UNICYCLE.dt_s
+    assert end - (-1.0) >= 0.3 - 1e-9
+
+
+def test_a_robot_and_a_mover_passing_between_two_steps_count_as_meeting():
+    from encircle_agent.evade import _closest_per_step
+
+    rel = np.array([[[-0.7, 0.05], [0.7, 0.05]]])  # from one side to the other in one step
+    assert _closest_per_step(rel)[0, 0] == np.float64(0.05)
+    assert _closest_per_step(np.array([[[1.0, 0.0], [2.0, 0.0]]]))[0, 0] == 2.0  # now is not counted
+
+
+def test_a_target_first_seen_has_no_fitted_velocity():
+    fit = MoverFit(0.1)
+    assert fit.samples(0) == 0
+    fit.add(5, {0: (np.zeros(2), 0.05, 5.5)})
+    assert fit.samples(0) == 1 and np.array_equal(fit.velocities[0], np.zeros(2))
+    fit.add(6, {0: (np.array([0.5, 0.0]), 0.05, 5.5)})
+    assert fit.samples(0) == 2
+
+
+def test_the_agent_predicts_a_target_it_has_no_velocity_for_coming_straight_at_it(monkeypatch):
+    # A target first seen this step (out of an obstacle next to the robot, say) has no fitted
+    # velocity: predicted standing, the robot would wait for it. It is predicted coming at v_T.
+    import encircle_agent.agent as agent_module
+    from encircle_agent.agent import TARGET_ID, Agent
+    from encircle_msgs_py.robot_config import robot_config
+    from encircle_msgs_py.scenario import load_scenario
+
+    agent = Agent(robot_config(load_scenario("table3_mixed"), 1))
+    seen = []
+    real = agent_module.check_command
+
+    def spy(*args):
+        seen.append(np.array(args[5]))
+        return real(*args)
+
+    monkeypatch.setattr(agent_module, "check_command", spy)
+    x, z = np.zeros(2), np.array([3.0, 4.0])
+    call = (x, None, 0.01 * np.eye(2), np.zeros(2), 0.0, z, 0.01 * np.eye(2), Point(0, 0).buffer(2.0), "")
+    agent._target_fit.add(10, {TARGET_ID: (z, 0.01, agent._target_speed_mps)})
+    agent._avoid_movers(*call)
+    np.testing.assert_allclose(seen[-1][0], -z / 5.0 * agent._target_speed_mps)
+    agent._target_fit.add(11, {TARGET_ID: (z + [0.1, 0.0], 0.01, agent._target_speed_mps)})
+    agent._avoid_movers(*call)
+    np.testing.assert_allclose(seen[-1][0], agent._target_fit.velocities[TARGET_ID])
+    assert seen[-1][0][0] > 0.0
+
+
+def test_only_a_mover_seen_this_step_sends_the_robot_out_of_its_cell():
+    # The same oncoming target as a fused estimate (not seen this step): the robot stays in the cell.
+    args = (np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, SLIVER, LINEAR, _space())
+    assert check_command(*args, np.array([True])).left_cell
+    assert not check_command(*args, np.array([False])).left_cell
