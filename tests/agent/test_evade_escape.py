@@ -14,9 +14,10 @@ SLIVER = box(-0.05, -0.05, 0.05, 3.0)  # the cell: a strip straight up the targe
 TARGET, VELOCITY, SAFE = np.array([[0.0, -1.6]]), np.array([[0.0, TARGET_SPEED]]), np.array([1.0])
 
 
-def _space(bodies=(), contact=(), reach=(), walls=None, wall_contact=0.3):
+def _space(bodies=(), contact=(), reach=(), walls=None, wall_contact=0.3, teammate=None):
     return lambda: EscapeSpace(np.array(bodies, float).reshape(-1, 2), np.array(contact, float),
-                               np.array(reach, float), walls, wall_contact)
+                               np.array(reach, float), walls, wall_contact,
+                               None if teammate is None else np.array(teammate, bool))
 
 
 def _end(result, x=np.zeros(2)):
@@ -47,9 +48,9 @@ def test_the_escape_is_not_sought_while_the_cell_has_a_safe_command():
     assert not calls
 
 
-def test_the_escape_keeps_a_teammates_reach_off():
-    # A teammate 1.2 m to the right: contact at 0.6 m, one step of its own 0.6 m further. Every
-    # first step to the right ends nearer than that: the escape goes left.
+def test_the_escape_keeps_a_movers_reach_off():
+    # A point obstacle 1.2 m to the right: contact at 0.6 m, one step of its own 0.6 m further.
+    # Every first step to the right ends nearer than that: the escape goes left.
     mate = [[1.2, 0.0]]
     result = check_command(np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, SLIVER, LINEAR,
                            _space(mate, [0.6], [0.6]))
@@ -134,3 +135,53 @@ def test_only_a_mover_seen_this_step_sends_the_robot_out_of_its_cell():
     args = (np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, SLIVER, LINEAR, _space())
     assert check_command(*args, np.array([True])).left_cell
     assert not check_command(*args, np.array([False])).left_cell
+
+
+def test_the_escape_keeps_to_its_side_of_a_teammates_bisector():
+    # A teammate 1.0 m to the right stays in its own cell: the step may go toward it, but not past
+    # half the contact distance short of the bisector (0.5 − 0.3 = 0.2 m to the right at most).
+    mate = [[1.0, 0.0]]
+    for walls in (None, LineString([(-0.3, -5.0), (-0.3, 5.0)])):  # with a wall on the left too
+        result = check_command(np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, SLIVER, LINEAR,
+                               _space(mate, [0.6], [0.0], walls=walls, wall_contact=0.25, teammate=[True]))
+        end = _end(result)
+        assert end[0] <= 0.5 - 0.3 + 1e-9
+        if walls is not None:
+            assert end[0] > 0.0 and result.left_cell
+
+
+def test_trapped_in_a_margin_the_robot_takes_the_least_deep_step_its_teammates_leave():
+    # A wall 0.45 m below (its full margin 0.8 m), two teammates up left and up right 1.3 m off:
+    # straight up leaves the margin fastest and keeps to this side of both bisectors.
+    from encircle_agent.evade import step_out
+
+    wall = LineString([(-5.0, -0.45), (5.0, -0.45)])
+    margin = wall.buffer(0.8)
+    mates = [[-0.9, 0.95], [0.95, 0.9]]
+    space = _space(mates, [0.7, 0.7], [0.0, 0.0], walls=wall, wall_contact=0.35, teammate=[True, True])()
+    result = step_out(np.zeros(2), None, np.zeros(2), 0.0, margin, space, LINEAR)
+    assert result.evading
+    end = _end(result)
+    assert end[1] > 0.2 and wall.distance(Point(end)) > 0.45 + 0.2
+    for m in mates:  # on this side of each bisector by half the contact
+        u = np.array(m) / np.linalg.norm(m)
+        assert 0.5 * np.linalg.norm(m) - end @ u >= 0.35 - 1e-9
+    # Standing is kept when no step is shallower.
+    assert not step_out(np.zeros(2), None, np.zeros(2), 0.0, Point(5.0, 5.0).buffer(0.1), space, LINEAR).evading
+
+
+def test_the_cell_says_when_it_leaves_no_way_out_of_an_obstacles_margin():
+    # 0.25 m inside a long wall's full margin with a seen teammate 1.05 m behind: its bisector
+    # cuts the cell off before the margin ends, so no retreat region, and the margin comes back.
+    from encircle_agent.cell import CellParams, Generator, ObstacleShape, build_cell
+
+    wall = ObstacleShape(np.array([[1.0, -50.0], [1.4, -50.0], [1.4, 50.0], [1.0, 50.0], [1.0, -50.0]]),
+                         0.0001 * np.eye(2))
+    params = CellParams(body_radius_m=0.3, obstacle_uncertainty_m=0.2)
+    mate = Generator(np.array([-0.3, 0.0]), 0.0004 * np.eye(2), "robot", relative=True)
+    x = np.array([0.75, 0.0])
+    squeezed = build_cell(x, 0.01 * np.eye(2), [mate], [wall], params, with_diagnostics=False)
+    assert squeezed.retreat is None and squeezed.trapped is not None
+    assert squeezed.trapped.contains(Point(x)) and squeezed.trapped.distance(Point(0.4, 0.0)) > 0.0
+    alone = build_cell(x, 0.01 * np.eye(2), [], [wall], params, with_diagnostics=False)
+    assert alone.retreat is not None and alone.trapped is None

@@ -49,7 +49,7 @@ from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_arc_velocity, unicycle_velocity
 from .detour import Barriers, Detour, detour_clearance
 from .ekf import command_input, make_estimator
-from .evade import EscapeSpace, EvadeParams, check_command
+from .evade import EscapeSpace, EvadeParams, check_command, step_out
 from .flooding import FloodingConsensus
 from .outlines import BoundaryMemory
 from .planner import Planner
@@ -480,6 +480,12 @@ class Agent:
                 def escape() -> EscapeSpace:
                     return self._escape_space(position, pos_cov, fused, index, visible_robots)
 
+                if cell.trapped is not None:
+                    out = step_out(position, heading, linear, angular, cell.trapped, escape(), self._evade)
+                    if out.evading:
+                        linear, angular = out.linear_mps, out.angular_radps
+                        why = "stepping out of an obstacle's margin the cell leaves no way out of"
+                        reason = f"{reason}; {why}" if reason else why
                 linear, angular, reason = self._avoid_movers(position, heading, pos_cov, linear, angular,
                                                              target_pos if target_bounds else None, target_cov,
                                                              cell.polygon, reason, escape)
@@ -584,8 +590,9 @@ class Agent:
         """Return what the least-bad escape may use beyond the cell (evade.py): this robot's own view.
 
         Teammates it sees or hears: this step's detection (λ of the camera, relative to x̂) or else
-        the fused block (λ_j + λ_P), at the two radii (the manifest) plus that coverage, one step
-        of the teammate's top speed further; static point obstacles at δ + λ plus their step bound;
+        the fused block (λ_j + λ_P), at the two radii (the manifest) plus that coverage, kept to
+        this side of the bisector (a teammate stays in its own cell); point obstacles at δ + λ plus
+        their step bound;
         the obstacle stretches its camera measured, at δ + their coverage.
         """
         radius = self.spec.radius_m
@@ -605,7 +612,8 @@ class Agent:
                 continue
             bodies.append(np.asarray(z, float))
             contact.append(radius + mate.radius_m + lam)
-            reach.append(mate.max_speed_mps * self.dt_s)
+            reach.append(0.0)
+        mates = len(bodies)
         for g in self._obstacle_generators:
             lam = self._bounds.pull(g.covariance_m2) + (0.0 if g.relative else lam_p)
             bodies.append(np.asarray(g.position_m, float))
@@ -620,7 +628,9 @@ class Agent:
                 wall_contact = max(wall_contact, radius + self._bounds.pull(shape.point_covariance_m2))
         if lines:
             walls = shapely.union_all(lines)
-        return EscapeSpace(np.array(bodies).reshape(-1, 2), np.array(contact), np.array(reach), walls, wall_contact)
+        teammate = np.arange(len(bodies)) < mates
+        return EscapeSpace(np.array(bodies).reshape(-1, 2), np.array(contact), np.array(reach), walls, wall_contact,
+                           teammate)
 
     def _stop(self, fused: Fused, reason: str, t1: float) -> tuple[Command, AgentReport]:
         """Return a zero command and a ``stopped`` report: this step's estimate is not finite.

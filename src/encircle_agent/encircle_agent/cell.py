@@ -35,6 +35,7 @@ import numpy as np
 import shapely
 from encircle_msgs_py.scenario.model import CellSpec, MapSpec, RobotSpec
 from shapely.geometry import LineString, MultiPolygon, Point, Polygon, box
+from shapely.geometry.base import BaseGeometry
 
 from .spectrum import largest_eigenvalue, largest_eigenvalues
 
@@ -177,6 +178,11 @@ class CellResult:
     """While x̂ lies inside an obstacle's full margin: the part of the cell outside every full
     inflation (its piece nearest x̂), where the planner puts the goal so that the robot leaves
     the margin. None outside every margin, or when no part of the cell lies outside them."""
+    trapped: BaseGeometry | None = None
+    """The full obstacle margins x̂ lies inside when no part of the cell lies outside them (the
+    cell squeezed to nothing between the obstacle and the teammates): the agent then takes the
+    least-bad step out of them (``evade.step_out``) instead of standing while the truth's drift
+    carries it in. None otherwise."""
 
 
 class _Degenerate(Exception):
@@ -232,9 +238,9 @@ def build_cell(
     With ``with_diagnostics`` the raw and body-only cells are built too (Fig. 6).
     """
     x = np.asarray(position_m, dtype=float).reshape(2)
-    retreat = None
+    retreat = trapped = None
     try:
-        polygon, z, notes, retreat = _construct(
+        polygon, z, notes, retreat, trapped = _construct(
             x, position_cov_m2, generators, obstacles, params,
             kappa=params.coverage_factor, delta=params.body_radius_m,
             compensate_moving=params.compensate_moving_generators,
@@ -250,13 +256,13 @@ def build_cell(
     if with_diagnostics:
         raw = _diagnostic(x, position_cov_m2, generators, obstacles, params, delta=0.0)
         after = _diagnostic(x, position_cov_m2, generators, obstacles, params, delta=params.body_radius_m)
-    return CellResult(polygon, raw, after, z, fallback, reason, retreat)
+    return CellResult(polygon, raw, after, z, fallback, reason, retreat, trapped)
 
 
 def _diagnostic(x, cov, generators, obstacles, params, *, delta: float) -> Polygon:
     """Build a cell with κ = 0 and no motion compensation (docs/original_implementation.md §6.5, note on Fig. 6)."""
     try:
-        polygon, _, _, _ = _construct(x, cov, generators, obstacles, params, kappa=0.0, delta=delta,
+        polygon, _, _, _, _ = _construct(x, cov, generators, obstacles, params, kappa=0.0, delta=delta,
                                       compensate_moving=False)
     except Exception:
         polygon = _fallback_disc(x, np.empty((0, 2)))
@@ -363,8 +369,10 @@ def _construct(
     kappa: float,
     delta: float,
     compensate_moving: bool,
-) -> tuple[Polygon, np.ndarray, list[str], Polygon | None]:
-    """Build the cell; return it, z̃ (K, 2), notes on degraded steps and the retreat region. Raise on degenerate input."""
+) -> tuple[Polygon, np.ndarray, list[str], Polygon | None, BaseGeometry | None]:
+    """Build the cell; return it, z̃ (K, 2), notes on degraded steps, the retreat region and the trapping margins.
+
+    Raise on degenerate input."""
     if not np.isfinite(x).all():
         raise _Degenerate("non-finite robot position estimate")
     cov_p = np.asarray(position_cov_m2, dtype=float).reshape(2, 2)
@@ -386,13 +394,19 @@ def _construct(
     if params.map_bounds is not None:
         cell = cell.intersection(_shrunk_bounds(x, params.map_bounds, delta + lam_p))
     notes: list[str] = []
+    teammate_margins = len(margins)
     if obstacles and not cell.is_empty:
         relative = params.obstacle_uncertainty_m is not None
         margin = delta + (params.obstacle_uncertainty_m if relative else lam_p)
         cell = _remove_obstacles(cell, x, obstacles, margin, kappa, params, radius, notes, continuous=relative,
                                  margins=margins)
     polygon = _piece_containing(cell, x)
-    return polygon, z, notes, _retreat_region(polygon, x, margins) if params.retreat_from_margin else None
+    if not params.retreat_from_margin:
+        return polygon, z, notes, None, None
+    retreat = _retreat_region(polygon, x, margins)
+    walls = margins[teammate_margins:]
+    trapped = shapely.union_all(walls) if retreat is None and walls else None
+    return polygon, z, notes, retreat, trapped
 
 
 def _teammate_margins(x: np.ndarray, generators: Sequence[Generator], s: np.ndarray, reach_m: float) -> list[Polygon]:

@@ -21,9 +21,10 @@ oncoming target; a target that comes out of an obstacle next to the robot), stay
 means contact. The cell is conservative: it gives up the space up to the teammates' bisectors and
 the obstacles' linearised margins. The candidates are then scored again against what the robot
 knows besides the cell: its teammates and point obstacles as it estimates them (each at its
-contact distance, teammates one step of their own reach further off) and the obstacle stretches
-its camera sees. A candidate is admissible if its first step comes no nearer any of them than
-that (or than now, if the robot already is nearer); its path is held only until it would touch
+contact distance; a point obstacle one step of its speed bound further off; a teammate, which
+stays in its own cell, by half of it short of the bisector) and the obstacle stretches its camera
+sees. A candidate is admissible if its first step keeps those distances (or those of now, if
+the robot already is nearer); its path is held only until it would touch
 one of them (then the robot stands there), and its score is the mover slack of that path. The
 best of them replaces the in-cell pick only if its score is higher.
 
@@ -33,6 +34,7 @@ does this "dynamic window" step for two robot models in a shapely cell).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -76,11 +78,12 @@ class EvadeResult:
 class EscapeSpace:
     """What the robot knows besides its cell, for the least-bad escape (module docstring)."""
 
-    bodies_m: np.ndarray  # (B, 2) teammates and static point obstacles as the robot estimates them
+    bodies_m: np.ndarray  # (B, 2) teammates and point obstacles as the robot estimates them
     contact_m: np.ndarray  # (B,) the centre distance of contact with each: radii plus coverage
-    reach_m: np.ndarray  # (B,) how far each may move in one step (a teammate's v·dt, 0 for obstacles)
+    reach_m: np.ndarray  # (B,) how far each may move in one step: a point obstacle's bound, 0 for teammates
     obstacles: BaseGeometry | None  # the obstacle stretches seen, None if none
     obstacle_contact_m: float  # the robot's radius plus the stretches' coverage
+    teammate: np.ndarray | None = None  # (B,) bool: a robot that stays in its own cell (None: none is)
 
 
 def _candidates(p: EvadeParams) -> tuple[np.ndarray, np.ndarray]:
@@ -216,6 +219,23 @@ def _escape_scores(x: np.ndarray, paths: np.ndarray, slack: Callable[[np.ndarray
     long run away the unobstructed path promises.
     """
     k, h, _ = paths.shape
+    admissible, free = _clear_of_what_it_knows(x, paths, escape)
+    blocked = np.where(free.all(axis=1), h, np.argmin(free, axis=1))  # first step not free, H if none
+    held = np.minimum(np.arange(h)[None, :], (blocked - 1)[:, None])  # (K, H): the step whose position is kept
+    stopped = np.where((held >= 0)[:, :, None], paths[np.arange(k)[:, None], np.clip(held, 0, None)], x[None, None, :])
+    return np.where(admissible, slack(stopped), -np.inf)
+
+
+def _clear_of_what_it_knows(x: np.ndarray, paths: np.ndarray, escape: EscapeSpace) -> tuple[np.ndarray, np.ndarray]:
+    """Return (K,) whether each first step is admissible and (K, H) whether each step is free of contact.
+
+    Admissible: the first step ends no nearer a body than its contact distance plus its reach
+    (or than now, if it is nearer already), on its own side of each teammate's bisector by half
+    the contact distance (the teammate keeps to its side: it stays in its cell), and keeps off the
+    stretches by their contact distance (or by the distance now). Free: each step keeps the bodies (standing) and the stretches at
+    the same distances, without the reach.
+    """
+    k, h, _ = paths.shape
     first = paths[:, 0, :]
     admissible = np.ones(k, dtype=bool)
     free = np.ones((k, h), dtype=bool)
@@ -225,6 +245,14 @@ def _escape_scores(x: np.ndarray, paths: np.ndarray, slack: Callable[[np.ndarray
         now = np.linalg.norm(bodies - x, axis=1)  # (B,)
         after = np.linalg.norm(first[:, None, :] - bodies[None, :, :], axis=2)  # (K, B)
         admissible &= (after >= np.minimum(contact + np.asarray(escape.reach_m, float), now)[None, :] - 1e-9).all(axis=1)
+        if escape.teammate is not None and np.any(escape.teammate):
+            # A teammate stays in its own cell, on its side of the bisector: the step keeps on this
+            # side by half the contact distance (or goes no farther across than now).
+            mates = np.asarray(escape.teammate, bool).reshape(-1) & (now > 1e-9)
+            u = (bodies[mates] - x) / now[mates, None]
+            side_now = 0.5 * now[mates]
+            side = side_now[None, :] - (first - x) @ u.T  # (K, B'): the end's distance short of the bisector
+            admissible &= (side >= np.minimum(0.5 * contact[mates], side_now)[None, :] - 1e-9).all(axis=1)
         along = np.linalg.norm(paths[:, :, None, :] - bodies[None, None, :, :], axis=3)  # (K, H, B)
         free &= (along >= np.minimum(contact, now)[None, None, :] - 1e-9).all(axis=2)
     if escape.obstacles is not None and not escape.obstacles.is_empty:
@@ -235,7 +263,43 @@ def _escape_scores(x: np.ndarray, paths: np.ndarray, slack: Callable[[np.ndarray
         clear = (shapely.distance(walls, segments) >= least - 1e-9).reshape(k, h)
         admissible &= clear[:, 0]
         free &= clear
-    blocked = np.where(free.all(axis=1), h, np.argmin(free, axis=1))  # first step not free, H if none
-    held = np.minimum(np.arange(h)[None, :], (blocked - 1)[:, None])  # (K, H): the step whose position is kept
-    stopped = np.where((held >= 0)[:, :, None], paths[np.arange(k)[:, None], np.clip(held, 0, None)], x[None, None, :])
-    return np.where(admissible, slack(stopped), -np.inf)
+    return admissible, free
+
+
+def step_out(
+    position_m: np.ndarray,
+    heading_rad: float | None,
+    linear_mps: np.ndarray,
+    angular_radps: float,
+    margin: BaseGeometry,
+    escape: EscapeSpace,
+    params: EvadeParams,
+) -> EvadeResult:
+    """Return the least-bad step out of obstacle margins the cell leaves no way out of (``CellResult.trapped``).
+
+    Beyond the paper. A robot inside an obstacle's full margin whose cell the teammates' bisectors
+    squeeze to nothing stands, and the truth's drift (which its motion model does not know) carries
+    it into the obstacle. Among the candidate commands whose step is admissible by what the robot
+    knows (``_clear_of_what_it_knows``: the teammates' contact distances plus their reach, the
+    stretches), it takes the one whose step ends least deep inside ``margin`` (outside counts as
+    0), the one nearest its own command among equals; its own command if none is better.
+    """
+    x = np.asarray(position_m, float).reshape(2)
+    nominal_lin = np.asarray(linear_mps, float).reshape(2)
+    lin, ang = _candidates(params)
+    lin = np.vstack([nominal_lin, lin])
+    ang = np.concatenate([[angular_radps], ang])
+    one = _paths(x, heading_rad, lin, ang, dataclasses.replace(params, horizon_steps=1))  # (K, 1, 2)
+    ends = one[:, 0, :]
+    depth = shapely.distance(margin.boundary, shapely.points(ends))
+    score = np.where(shapely.contains_xy(margin, ends[:, 0], ends[:, 1]), -depth, 0.0)
+    admissible, _ = _clear_of_what_it_knows(x, one, escape)
+    admissible[0] = True  # the command the controller chose is the default
+    score = np.where(admissible, score, -np.inf)
+    if score[0] >= score.max() - 1e-9:
+        return EvadeResult(nominal_lin, float(angular_radps), False, float(score[0]))
+    best = np.flatnonzero(score >= score.max() - 1e-9)
+    change = (np.linalg.norm(lin[best] - nominal_lin, axis=1) / params.max_speed_mps
+              + np.abs(ang[best] - angular_radps) / max(params.max_turn_rate_radps, 1e-9))
+    pick = int(best[np.argmin(change)])
+    return EvadeResult(lin[pick].copy(), float(ang[pick]), True, float(score[pick]), True)
