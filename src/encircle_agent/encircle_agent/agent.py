@@ -410,17 +410,19 @@ class Agent:
 
         generators = list(self._obstacle_generators)
         visible_robots = set(self.neighbours) | {j for j in self._measured if j != TARGET_ID}
+        lam_p = self._bounds.pull(pos_cov)  # λ_P of this step, for every generator
+        positions, covariances = fused.positions, fused.covariances
         for j in sorted(visible_robots):
             k = index[j]
-            self._bounds.bound_by(generators, self._seen.get(j), fused.positions[k], fused.covariances[k], "robot",
-                                  position, pos_cov)
+            self._bounds.bound_by(generators, self._seen.get(j), positions[k], covariances[k], "robot",
+                                  position, pos_cov, lam_p=lam_p)
         target_bounds = False
         if TARGET_ID in self._measured or _known(target_cov, self.config.mission.planner.lost_threshold_m2):
             if np.linalg.norm(target_pos - position) <= self.spec.comm_range_m:
                 target_bounds = True
                 self._bounds.bound_by(generators, self._seen.get(TARGET_ID), target_pos, target_cov, "target",
                                       position, pos_cov, self._target_speed_mps * self.dt_s,
-                                      self._seen_target_camera if TARGET_ID in self._seen else None)
+                                      self._seen_target_camera if TARGET_ID in self._seen else None, lam_p=lam_p)
         movers = {}
         if target_bounds:
             movers[TARGET_ID] = (target_pos, _sigma(target_cov), self._target_speed_mps)

@@ -185,7 +185,8 @@ class _Degenerate(Exception):
 
 def coverage_radius(covariance: np.ndarray, factor: float, convention: str) -> np.ndarray:
     """Return λ(M) for one (2, 2) or a stack (K, 2, 2) of covariances (see the module docstring)."""
-    if np.shape(covariance) == (2, 2):  # the common case, in plain floats
+    shape = covariance.shape if type(covariance) is np.ndarray else np.shape(covariance)
+    if shape == (2, 2):  # the common case, in plain floats
         lam = largest_eigenvalue(covariance)
         lam = 0.0 if lam < 0.0 else lam  # NaN stays NaN
         if convention == "paper":
@@ -382,7 +383,8 @@ def _construct(
         radius -= delta  # eq. 13b, once
     if not radius > 0.0:
         raise _Degenerate(f"closing radius {radius:.3g} m ≤ 0 after compensation")
-    cell = _clip_half_planes(Point(x).buffer(radius, quad_segs=DISC_QUAD_SEGS), x, z, radius)
+    robot = Point(x)  # x̂ as a geometry, built once for the disc and the distance tests below
+    cell = _clip_half_planes(robot.buffer(radius, quad_segs=DISC_QUAD_SEGS), x, z, radius)
     if params.map_bounds is not None:
         cell = cell.intersection(_shrunk_bounds(x, params.map_bounds, delta + lam_p))
     notes: list[str] = []
@@ -390,9 +392,9 @@ def _construct(
         relative = params.obstacle_uncertainty_m is not None
         margin = delta + (params.obstacle_uncertainty_m if relative else lam_p)
         cell = _remove_obstacles(cell, x, obstacles, margin, kappa, params, radius, notes, continuous=relative,
-                                 margins=margins)
-    polygon = _piece_containing(cell, x)
-    return polygon, z, notes, _retreat_region(polygon, x, margins) if params.retreat_from_margin else None
+                                 margins=margins, robot=robot)
+    polygon = _piece_containing(cell, x, robot)
+    return polygon, z, notes, _retreat_region(polygon, x, margins, robot) if params.retreat_from_margin else None
 
 
 def _teammate_margins(x: np.ndarray, generators: Sequence[Generator], s: np.ndarray, reach_m: float) -> list[Polygon]:
@@ -420,7 +422,7 @@ def _teammate_margins(x: np.ndarray, generators: Sequence[Generator], s: np.ndar
     return list(_boxes_behind(edge, u, far, 2.0 * far))
 
 
-def _retreat_region(cell: Polygon, x: np.ndarray, margins: list) -> Polygon | None:
+def _retreat_region(cell: Polygon, x: np.ndarray, margins: list, robot: Point | None = None) -> Polygon | None:
     """Return the piece (nearest x̂) of the cell outside every full inflation x̂ lies in, None if no such piece."""
     if not margins:
         return None
@@ -428,7 +430,7 @@ def _retreat_region(cell: Polygon, x: np.ndarray, margins: list) -> Polygon | No
     pieces = [q for q in shapely.get_parts(outside) if isinstance(q, Polygon) and q.area > 0.0]
     if not pieces:
         return None
-    robot = Point(x)
+    robot = Point(x) if robot is None else robot
     return min(pieces, key=lambda q: q.distance(robot))
 
 
@@ -453,17 +455,26 @@ def _boxes_behind(edge: np.ndarray, n: np.ndarray, width, depth) -> np.ndarray:
     Each stands for the half-plane {q : (q − edge)·n ≤ 0} within a disc it covers (half-planes
     of eq. 6 and the teammates' margins).
     """
-    t = np.stack([-n[:, 1], n[:, 0]], axis=1)
-    corners = np.stack([edge + width * t, edge - width * t, edge - width * t - depth * n, edge + width * t - depth * n],
-                       axis=1)
-    return shapely.polygons(corners)
+    t = np.empty_like(n)
+    t[:, 0] = -n[:, 1]
+    t[:, 1] = n[:, 0]
+    wt = width * t
+    dn = depth * n
+    # The closed rings (K, 5, 2), corner by corner the same arithmetic as edge ± w·t (− d·n).
+    rings = np.empty((len(n), 5, 2))
+    np.add(edge, wt, out=rings[:, 0])
+    np.subtract(edge, wt, out=rings[:, 1])
+    np.subtract(rings[:, 1], dn, out=rings[:, 2])
+    np.subtract(rings[:, 0], dn, out=rings[:, 3])
+    rings[:, 4] = rings[:, 0]
+    return shapely.polygons(shapely.linearrings(rings))
 
 
 def _shrunk_bounds(x: np.ndarray, bounds: tuple[float, float, float, float], margin: float) -> Polygon:
     """Return the map box shrunk by ``margin``; a side x̂ already crossed is kept just behind x̂."""
     x_min, y_min, x_max, y_max = bounds
     half_guard = 0.5 * GUARD_M
-    return box(
+    return shapely.box(  # the corners of shapely.geometry.box, in its order (ccw from (x_max, y_min))
         min(x_min + margin, x[0] - half_guard),
         min(y_min + margin, x[1] - half_guard),
         max(x_max - margin, x[0] + half_guard),
@@ -497,6 +508,7 @@ def _remove_obstacles(
     notes: list[str],
     continuous: bool = False,
     margins: list | None = None,
+    robot: Point | None = None,
 ) -> Polygon:
     """Remove every inflated stretch and its shadow from x̂: cell ← cell ∩ visibility polygon (docs/original_implementation.md §11.7).
 
@@ -513,7 +525,7 @@ def _remove_obstacles(
     ``continuous``, to x̂'s distance from the obstacle, so that no step brings x̂ nearer; the
     full inflation of each such obstacle is appended to ``margins``.
     """
-    robot = Point(x)
+    robot = Point(x) if robot is None else robot
     frame = box(*cell.bounds).buffer(1e-6, join_style="mitre")
     reach = 4.0 * radius + 1.0  # far ends of the shadows, beyond the cell (which lies in the disc)
     removals = []
@@ -598,18 +610,25 @@ def _shadowed_region(shape, x: np.ndarray, reach: float):
     return shapely.union_all(np.concatenate([shadows, np.asarray(polygons, dtype=object)]))
 
 
-def _piece_containing(geometry, x: np.ndarray) -> Polygon:
+def _piece_containing(geometry, x: np.ndarray, robot: Point | None = None) -> Polygon:
     """Return the polygonal piece of ``geometry`` that contains (or is nearest to) x̂."""
     if not geometry.is_valid:
         geometry = shapely.make_valid(geometry)
-    pieces = [p for p in shapely.get_parts(geometry) if isinstance(p, Polygon) and not p.is_empty]
-    pieces += [q for p in shapely.get_parts(geometry) if isinstance(p, MultiPolygon) for q in p.geoms]
-    if not pieces:
-        raise _Degenerate("empty cell")
-    robot = Point(x)
-    best = min(pieces, key=lambda p: p.distance(robot))
-    if best.distance(robot) > CONTAINS_TOLERANCE_M:
-        raise _Degenerate(f"cell does not contain the robot (distance {best.distance(robot):.3g} m)")
+    robot = Point(x) if robot is None else robot
+    if isinstance(geometry, Polygon) and not geometry.is_empty:
+        best = geometry  # the common case: one piece (get_parts would give a copy of it)
+        gap = best.distance(robot)
+    else:
+        parts = shapely.get_parts(geometry)
+        pieces = [p for p in parts if isinstance(p, Polygon) and not p.is_empty]
+        pieces += [q for p in parts if isinstance(p, MultiPolygon) for q in p.geoms]
+        if not pieces:
+            raise _Degenerate("empty cell")
+        gaps = [p.distance(robot) for p in pieces]
+        k = min(range(len(pieces)), key=gaps.__getitem__)  # the first nearest, as min over the pieces
+        best, gap = pieces[k], gaps[k]
+    if gap > CONTAINS_TOLERANCE_M:
+        raise _Degenerate(f"cell does not contain the robot (distance {gap:.3g} m)")
     if not math.isfinite(best.area) or best.area <= 0.0:
         raise _Degenerate("cell of zero area")
     return best

@@ -102,10 +102,12 @@ class CellBounds:
 
     def bound_by(self, generators: list[Generator], seen: tuple[np.ndarray, np.ndarray] | None, z: np.ndarray,
                  cov: np.ndarray, kind: str, position: np.ndarray, pos_cov: np.ndarray,
-                 max_step_m: float = 0.0, seen_camera_cov: np.ndarray | None = None) -> None:
+                 max_step_m: float = 0.0, seen_camera_cov: np.ndarray | None = None,
+                 lam_p: float | None = None) -> None:
         """Add the generators of one robot or the target: its fused block and, if ``seen``, its detection.
 
         ``seen``: this step's detection of it relative to x̂ (z, C), None if the camera did not see it.
+        ``lam_p``: ``pull(pos_cov)`` when the caller has it already (the same for every generator of a step).
 
         ``cell.detection_bound``: the cell's guarantee needs a covariance that bounds the
         generator's error. The consensus covariance does so only once the averaging has
@@ -140,7 +142,8 @@ class CellBounds:
             generators.append(fused)
             return
         z_rel, c_rel = seen
-        lam_p = self.pull(pos_cov)
+        if lam_p is None:
+            lam_p = self.pull(pos_cov)
         fused_pull = self.pull(cov) + 2.0 * lam_p
         if self.pull(c_rel) > fused_pull:
             generators.append(fused)

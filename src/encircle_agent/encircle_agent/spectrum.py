@@ -16,7 +16,10 @@ import numpy as np
 
 def largest_eigenvalue(covariance: np.ndarray) -> float:
     """Return λmax of one (2, 2) matrix, symmetrised first (plain floats: no array overhead)."""
-    (a, b1), (b2, d) = np.asarray(covariance, dtype=float).reshape(2, 2).tolist()
+    if type(covariance) is np.ndarray and covariance.dtype == np.float64 and covariance.shape == (2, 2):
+        (a, b1), (b2, d) = covariance.tolist()  # the common case: no conversion, the same floats
+    else:
+        (a, b1), (b2, d) = np.asarray(covariance, dtype=float).reshape(2, 2).tolist()
     return 0.5 * (a + d) + math.hypot(0.5 * (a - d), 0.5 * (b1 + b2))
 
 
