@@ -14,9 +14,12 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Point, Polygon
 
+from .planner import GOAL_TOLERANCE_M, tolerant_cell
+
 STEP_FACTORS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0)
 """Forward-speed reductions tried by the unicycle's cell check; bounded and ending at exactly 0 (docs/original_implementation.md §11.6)."""
-CELL_TOLERANCE_M = 1.0e-9
+CELL_TOLERANCE_M = GOAL_TOLERANCE_M
+"""The cell's buffer for the step checks: the planner's, so that both use one buffered cell (``tolerant_cell``)."""
 
 
 def wrap_to_pi(angle: float) -> float:
@@ -107,7 +110,7 @@ def retreat_speed(cell: Polygon, retreat: Polygon, x: np.ndarray, heading: float
 
 def _step_factor(cell: Polygon, x: np.ndarray, heading: float, step_m: float) -> float:
     """Return the first factor whose segment x̂ → x̂ + f·step·[cos θ, sin θ] lies in the cell (docs/original_implementation.md §8.2 step 3)."""
-    tolerant = cell.buffer(CELL_TOLERANCE_M)
+    tolerant = tolerant_cell(cell)
     direction = np.array([math.cos(heading), math.sin(heading)])
     for f in STEP_FACTORS:
         if f == 0.0:
@@ -210,8 +213,8 @@ def axis_extent(cell: Polygon, x: np.ndarray, heading: float) -> tuple[float, fl
     segment; its ends are the exact limits of a straight first step (eq. 2). (0, 0) when x̂
     itself lies outside the cell (by more than the tolerance).
     """
-    tolerant = cell.buffer(CELL_TOLERANCE_M)
-    if not tolerant.covers(Point(x)):
+    tolerant = tolerant_cell(cell)
+    if not shapely.intersects_xy(tolerant, x[0], x[1]):  # covers(Point(x))
         return 0.0, 0.0
     minx, miny, maxx, maxy = tolerant.bounds
     reach = math.hypot(maxx - minx, maxy - miny) + 1.0

@@ -25,9 +25,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from shapely.geometry import LineString, Point, Polygon
 
-from .control import CELL_TOLERANCE_M
+from .planner import allclose, tolerant_cell
 
 
 @dataclass(frozen=True)
@@ -88,10 +89,11 @@ def _paths(x: np.ndarray, heading: float | None, lin: np.ndarray, ang: np.ndarra
 
 def _first_step_in_cell(cell: Polygon, x: np.ndarray, first: np.ndarray) -> np.ndarray:
     """Return, per candidate, whether its first step (a straight segment) lies in the cell."""
-    tolerant = cell.buffer(CELL_TOLERANCE_M)
+    tolerant = tolerant_cell(cell)  # cell.buffer(CELL_TOLERANCE_M), shared with the planner's clips
+    shapely.prepare(tolerant)  # one polygon, tens of segments: the same answers, indexed
     ok = np.zeros(len(first), dtype=bool)
     for n, end in enumerate(first):
-        seg = Point(x) if np.allclose(end, x) else LineString([x, end])
+        seg = Point(x) if allclose(end, x) else LineString([x, end])
         ok[n] = tolerant.covers(seg)
     return ok
 

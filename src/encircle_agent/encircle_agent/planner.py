@@ -18,11 +18,11 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import shapely
 from encircle_msgs_py.scenario.model import FormationSpec, PlannerSpec
 from shapely.geometry import LineString, Point, Polygon
 
 from encircle_agent.centroid import weighted_centroid
-from encircle_agent.spectrum import largest_eigenvalues
 
 PlanMode = Literal["search", "reach", "keep"]
 
@@ -49,10 +49,13 @@ class Plan:
 
 def largest_eigenvalue(covariance: np.ndarray) -> float:
     """Return λmax of a symmetric 2×2 matrix; +inf when it is not finite."""
-    c = np.asarray(covariance, dtype=float).reshape(2, 2)
-    if not np.isfinite(c).all():
+    c = covariance if type(covariance) is np.ndarray and covariance.dtype == np.float64 and covariance.shape == (2, 2) \
+        else np.asarray(covariance, dtype=float).reshape(2, 2)
+    (a, b1), (b2, d) = c.tolist()
+    if not (math.isfinite(a) and math.isfinite(b1) and math.isfinite(b2) and math.isfinite(d)):
         return math.inf
-    return float(largest_eigenvalues(c))
+    # largest_eigenvalues' formula term for term, in plain floats (numpy's hypot, as there)
+    return float(0.5 * (a + d) + np.hypot(0.5 * (a - d), 0.5 * (b1 + b2)))
 
 
 def unit(v: np.ndarray, default: np.ndarray | None = None) -> np.ndarray:
@@ -86,16 +89,39 @@ def ray_exit(cell: Polygon, origin: np.ndarray, direction: np.ndarray, length_m:
     return clip_to_cell(cell, origin, end)
 
 
+def allclose(a: np.ndarray, b: np.ndarray) -> bool:
+    """Return ``numpy.allclose(a, b)`` (rtol 1e-5, atol 1e-8): in plain floats for two finite 2-vectors."""
+    if a.shape == (2,) and b.shape == (2,):
+        (a0, a1), (b0, b1) = a.tolist(), b.tolist()
+        if math.isfinite(a0) and math.isfinite(a1) and math.isfinite(b0) and math.isfinite(b1):
+            return abs(a0 - b0) <= 1e-8 + 1e-5 * abs(b0) and abs(a1 - b1) <= 1e-8 + 1e-5 * abs(b1)
+    return bool(np.allclose(a, b))
+
+
+_tolerant_cache: list = [None, None]  # the last cell and its buffer by GOAL_TOLERANCE_M
+
+
+def tolerant_cell(cell: Polygon) -> Polygon:
+    """Return ``cell.buffer(GOAL_TOLERANCE_M)``, built once per cell (the plan, its clips and the controller ask for it)."""
+    if _tolerant_cache[0] is not cell:
+        _tolerant_cache[:] = [cell, cell.buffer(GOAL_TOLERANCE_M)]
+    return _tolerant_cache[1]
+
+
 def clip_to_cell(cell: Polygon, origin: np.ndarray, point: np.ndarray) -> np.ndarray:
     """Return ``point`` if the segment origin→point lies in the cell, else the last point inside along it."""
     origin = np.asarray(origin, dtype=float)
     point = np.asarray(point, dtype=float)
-    tolerant = cell.buffer(GOAL_TOLERANCE_M)
-    if np.allclose(origin, point) or tolerant.covers(LineString([origin, point])):
-        return point.copy() if tolerant.covers(Point(point)) else origin.copy()
-    if not tolerant.covers(Point(origin)):
+    tolerant = tolerant_cell(cell)
+    # covers(Point(p)) is intersects_xy(p): a point has no interior to leave outside.
+    if allclose(origin, point):
+        return point.copy() if shapely.intersects_xy(tolerant, point[0], point[1]) else origin.copy()
+    segment = LineString([origin, point])
+    if tolerant.covers(segment):
+        return point.copy() if shapely.intersects_xy(tolerant, point[0], point[1]) else origin.copy()
+    if not shapely.intersects_xy(tolerant, origin[0], origin[1]):
         return origin.copy()
-    inside = cell.intersection(LineString([origin, point]))
+    inside = cell.intersection(segment)
     best = 0.0
     total = float(np.linalg.norm(point - origin))
     robot = Point(origin)
