@@ -42,7 +42,7 @@ from encircle_msgs_py.scenario.noise import sample_gaussian
 from shapely.geometry import Point, Polygon
 
 from .cell import CellResult, Generator, ObstacleShape, build_cell, coverage_radius
-from .cell_bounds import CellBounds, camera_in_map, relative_covariance
+from .cell_bounds import CellBounds
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_arc_velocity, unicycle_velocity
 from .detour import Barriers, Detour, detour_clearance
@@ -51,7 +51,7 @@ from .evade import EvadeParams, check_command
 from .flooding import FloodingConsensus
 from .outlines import BoundaryMemory
 from .planner import Planner
-from .relative import project_detection, project_points, rotation
+from .relative import Projection, project_points, rotation
 from .search import SearchGuide
 from .spectrum import largest_eigenvalue
 from .tracking import MoverFit, ObstacleTracker
@@ -212,27 +212,28 @@ class Agent:
         lost = bool(self._fault) and not self.estimator.is_finite()
         own_frame = "body" if self.unicycle else "map"
         obstacles: list[Detection] = []
+        proj = Projection(position, heading, cov)  # this step's detections, all seen from (x̂, θ̂, P)
         for det in detections.items if detections is not None and not lost else ():
             if det.frame != own_frame:
                 self.dropped.append(f"{det.kind} detection in frame {det.frame!r}, not this robot's {own_frame!r}")
                 continue
-            z, c = project_detection(det, position, heading, cov)
-            if not (np.all(np.isfinite(z)) and np.all(np.isfinite(c))):
+            z, c = proj.detection(det)
+            if not (np.isfinite(z).all() and np.isfinite(c).all()):
                 self.dropped.append(f"{det.kind} detection not a number")
                 continue
             if det.kind == "obstacle":
                 obstacles.append(det)
             elif det.kind == "robot" and det.entity_id in self.roster and det.entity_id != self.robot_id:
                 self._measured[det.entity_id] = (z, c)
-                self._seen[det.entity_id] = (z, relative_covariance(det, position, heading, cov))
+                self._seen[det.entity_id] = (z, proj.relative_covariance(det))
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
-                self._seen[TARGET_ID] = (z, relative_covariance(det, position, heading, cov))
+                self._seen[TARGET_ID] = (z, proj.relative_covariance(det))
                 # The robot's own drift is the cell's to keep (CellParams.drift_margin_m), not the covariance's.
-                self._seen_target_camera = camera_in_map(det.covariance_m2, det.frame, heading)
+                self._seen_target_camera = proj.camera_in_map(det.covariance_m2, det.frame)
             else:
                 self.dropped.append(f"{det.kind} {det.entity_id}: not in the roster")
-        self._add_obstacles(obstacles, position, heading, cov)
+        self._add_obstacles(obstacles, position, heading, cov, proj)
         stretches = [st for st in (detections.stretches if detections is not None and not lost else ())
                      if self._stretch_usable(st, own_frame)]
         if stretches:
@@ -243,7 +244,7 @@ class Agent:
             fused = self._outlines.fuse([st.points_m for st in same], camera_cov)
             for st, pts in zip(same, fused, strict=True):
                 points, _ = project_points(pts, st.frame, position, heading, cov, st.covariance_m2)
-                self._obstacle_shapes.append(ObstacleShape(points, camera_in_map(st.covariance_m2, st.frame, heading)))
+                self._obstacle_shapes.append(ObstacleShape(points, proj.camera_in_map(st.covariance_m2, st.frame)))
         else:
             self._outlines.fuse([], np.eye(2))
         self._saw_teammates(step)
@@ -283,7 +284,7 @@ class Agent:
         return False
 
     def _add_obstacles(self, detections: Sequence[Detection], position: np.ndarray, heading: float | None,
-                       cov: np.ndarray) -> None:
+                       cov: np.ndarray, proj: Projection | None = None) -> None:
         """Track this step's point-obstacle detections (tracking.py) and make them the cell's generators.
 
         Each detection's generator is compensated by the step of the speed its track cannot rule
@@ -297,11 +298,12 @@ class Agent:
         # One camera: every detection carries the same covariance; the tracker takes the largest.
         R = max((np.asarray(d.covariance_m2, dtype=float) for d in detections), key=lambda c: float(np.trace(c)))
         tracked = self._tracker.update(rel, R)
+        proj = Projection(position, heading, cov) if proj is None else proj
         for det, info in zip(detections, tracked, strict=True):
-            z, c = project_detection(det, position, heading, cov)
+            z, c = proj.detection(det)
             relative = self._cell_params.obstacle_uncertainty_m is not None
             if relative:  # cell.obstacle_margin: relative, as the outlines (see CellBounds.seen_from_here)
-                c = self._bounds.seen_from_here(det.covariance_m2, det.frame, heading)
+                c = self._bounds.seen_from_here(det.covariance_m2, det.frame, heading, proj)
             self._obstacle_generators.append(
                 Generator(z, c, "obstacle", max_step_m=info.speed_bound_mps * self.dt_s, relative=relative))
             if info.confirmed_mover:

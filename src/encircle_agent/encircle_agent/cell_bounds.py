@@ -16,7 +16,7 @@ from encircle_msgs_py.robot_config import RobotConfig
 from encircle_msgs_py.scenario.noise import RobotNoise
 
 from .cell import CellParams, Generator, coverage_radius
-from .relative import project_detection, rotation
+from .relative import Projection, project_detection, rotation
 
 
 class CellBounds:
@@ -87,7 +87,8 @@ class CellBounds:
             return 0.0
         return float(coverage_radius(self.noise.process[:2, :2], mission.cell.coverage_factor, "paper"))
 
-    def seen_from_here(self, camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:
+    def seen_from_here(self, camera_cov: np.ndarray, frame: str, heading: float | None,
+                       projection: Projection | None = None) -> np.ndarray:
         """Return the covariance of an obstacle's detection relative to x̂: the camera's, plus the truth's drift.
 
         The world seen from x̂ in the body frame is the truth turned by the heading error about
@@ -98,6 +99,8 @@ class CellBounds:
         noise) and its half-plane, flipped through x̂, can leave a robot in the target's path
         with no room to move.
         """
+        if projection is not None and projection.heading == heading:
+            return projection.camera_in_map(camera_cov, frame) + self.drift_cov  # the same R C Rᵀ, computed once
         return camera_in_map(camera_cov, frame, heading) + self.drift_cov
 
     def bound_by(self, generators: list[Generator], seen: tuple[np.ndarray, np.ndarray] | None, z: np.ndarray,

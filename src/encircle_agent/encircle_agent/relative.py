@@ -49,3 +49,67 @@ def project_detection(det: Detection, position: np.ndarray, heading: float | Non
     points, covs = project_points(det.relative_position_m, det.frame, position, heading,
                                   covariance, det.covariance_m2)
     return points[0], covs[0]
+
+
+class Projection:
+    """``project_detection``, ``relative_covariance`` and ``camera_in_map`` from one pose (x̂, θ̂, P).
+
+    A step projects all its detections from the same estimate, so R(θ̂), dR/dθ and R C_cam Rᵀ
+    (one camera: the same C_cam for every detection, cached by value) are computed once; each
+    result is the free function's, operation for operation (tests/agent/test_agent_relative.py).
+    """
+
+    def __init__(self, position: np.ndarray, heading: float | None, covariance: np.ndarray) -> None:
+        self.position = np.asarray(position, dtype=float).reshape(2)
+        self.heading = heading
+        self.covariance = np.asarray(covariance, dtype=float)
+        self._body = heading is not None and self.covariance.shape == (3, 3)
+        self._cam: dict[bytes, np.ndarray] = {}
+        if heading is not None:
+            self.rot = rotation(heading)
+            self.rot_t = self.rot.T
+            drot = np.array([[-self.rot[1, 0], -self.rot[0, 0]], [self.rot[0, 0], -self.rot[1, 0]]])  # dR/dθ
+            self.drot = drot
+            self.drot_t = drot.T
+            self._jacobian = np.zeros((1, 2, 3))
+            self._jacobian[:, :, :2] = np.eye(2)
+
+    def camera_in_map(self, camera_cov: np.ndarray, frame: str) -> np.ndarray:
+        """Return ``cell_bounds.camera_in_map(camera_cov, frame, θ̂)``: R C Rᵀ for ``body``, C otherwise (a copy)."""
+        cam = np.asarray(camera_cov, dtype=float)
+        if frame != "body" or self.heading is None:
+            return cam
+        return self._turned(cam).copy()
+
+    def _turned(self, cam: np.ndarray) -> np.ndarray:
+        """Return R C Rᵀ, cached by C's value (the cached array itself: not to be changed)."""
+        key = cam.tobytes()
+        turned = self._cam.get(key)
+        if turned is None or cam.shape != (2, 2):
+            turned = self.rot @ cam @ self.rot_t
+            if cam.shape == (2, 2):
+                self._cam[key] = turned
+        return turned
+
+    def detection(self, det: Detection) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``project_detection(det, x̂, θ̂, P)``: the map-frame z (2,) and C (2, 2)."""
+        rel = np.asarray(det.relative_position_m, dtype=float).reshape(-1, 2)
+        if len(rel) == 1 and det.frame == "map":  # project_points' map case, its first row
+            return (self.position + rel)[0], self.covariance[:2, :2] + np.asarray(det.covariance_m2, dtype=float)
+        if det.frame != "body" or not self._body or len(rel) != 1:
+            return project_detection(det, self.position, self.heading, self.covariance)
+        cam = np.asarray(det.covariance_m2, dtype=float)
+        points = self.position + rel @ self.rot_t  # z = x̂ + R(θ̂)·m
+        J = self._jacobian.copy()
+        J[:, :, 2] = rel @ self.drot_t  # ∂z/∂θ = dR/dθ·m
+        covs = J @ self.covariance @ J.transpose(0, 2, 1) + self._turned(cam)
+        return points[0], (0.5 * (covs + covs.transpose(0, 2, 1)))[0]
+
+    def relative_covariance(self, det: Detection) -> np.ndarray:
+        """Return ``cell_bounds.relative_covariance(det, x̂, θ̂, P)``: R C_cam Rᵀ plus the heading's part."""
+        if det.frame != "body" or not self._body:
+            from .cell_bounds import relative_covariance
+            return relative_covariance(det, self.position, self.heading, self.covariance)
+        j = self.drot @ np.asarray(det.relative_position_m, dtype=float).reshape(2)
+        covs = np.outer(j * self.covariance[2, 2], j) + self._turned(np.asarray(det.covariance_m2, dtype=float))
+        return 0.5 * (covs + covs.T)
