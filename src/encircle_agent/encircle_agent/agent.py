@@ -19,6 +19,7 @@ seeing it (``planner.teammate_timeout_steps``).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -507,9 +508,13 @@ class Agent:
             return None
         self._search.observe(self.step, target_pos, target_cov, self._target_fit.velocities.get(TARGET_ID))
         reach = self.spec.comm_range_m
-        mates = [p for p, c in spacing.values()
-                 if np.isfinite(p).all() and np.linalg.norm(p - position) <= reach
-                 and largest_eigenvalue(c) <= (0.5 * reach) ** 2]
+        known = (0.5 * reach) ** 2
+        mates = []
+        for p, c in spacing.values():
+            d = p - position
+            # ‖p − x̂‖ as numpy.linalg.norm computes it (the root of d·d)
+            if np.isfinite(p).all() and math.sqrt(d.dot(d)) <= reach and largest_eigenvalue(c) <= known:
+                mates.append(p)
         return self._search.search_point(self.step, position, mates)
 
     def _around_obstacles(self, position: np.ndarray, target_pos: np.ndarray, search_point: np.ndarray | None):

@@ -319,8 +319,14 @@ def _compensate(
     pushes a generator back across the robot; s ≤ 0 means it passed the robot (flip guard).
     The returned s (K,) is before the guard: −s is how far x̂ lies inside that generator's margin.
     """
-    zhat = np.array([np.asarray(g.position_m, dtype=float).reshape(2) for g in generators])
-    cov = np.array([np.asarray(g.covariance_m2, dtype=float).reshape(2, 2) for g in generators])
+    try:  # the common case: every generator holds a (2,) and a (2, 2) array (the same values either way)
+        zhat = np.array([g.position_m for g in generators], dtype=float)
+        cov = np.array([g.covariance_m2 for g in generators], dtype=float)
+    except ValueError:
+        zhat = cov = None
+    if zhat is None or zhat.shape != (len(generators), 2) or cov.shape != (len(generators), 2, 2):
+        zhat = np.array([np.asarray(g.position_m, dtype=float).reshape(2) for g in generators])
+        cov = np.array([np.asarray(g.covariance_m2, dtype=float).reshape(2, 2) for g in generators])
     step = np.array([float(g.max_step_m) for g in generators])
     if not (np.isfinite(zhat).all() and np.isfinite(cov).all() and np.isfinite(step).all()):
         bad = [k for k in range(len(generators)) if not (np.isfinite(zhat[k]).all() and np.isfinite(cov[k]).all() and np.isfinite(step[k]))]

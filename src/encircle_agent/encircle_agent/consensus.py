@@ -153,6 +153,7 @@ class Belief:
         rows: list[int] = []
         Fs: list[np.ndarray] = []
         As: list[np.ndarray] = []
+        entries = []  # (row, its measurements' z (n, 2), their covariances (n, 2, 2))
         for entity_id in sorted(measurements):
             k = index.get(entity_id)
             if k is None or entity_id == own_id:
@@ -161,10 +162,17 @@ class Belief:
             if not items:
                 continue
             zs = np.array([z for z, _ in items], dtype=float).reshape(-1, 2)
-            infos = np.linalg.inv(np.array([c for _, c in items], dtype=float).reshape(-1, 2, 2))
-            rows.append(k)
-            Fs.append(infos.sum(axis=0))
-            As.append(np.einsum("nij,nj->i", infos, zs))
+            entries.append((k, zs, np.array([c for _, c in items], dtype=float).reshape(-1, 2, 2)))
+        if entries:
+            # One inversion for all of them: numpy inverts a stack matrix by matrix, the same bits as one by one.
+            all_infos = np.linalg.inv(np.concatenate([c for _, _, c in entries]))
+            start = 0
+            for k, zs, covs in entries:
+                infos = all_infos[start:start + len(covs)]
+                start += len(covs)
+                rows.append(k)
+                Fs.append(infos.sum(axis=0))
+                As.append(np.einsum("nij,nj->i", infos, zs))
         F_own = np.linalg.inv(np.asarray(own_cov_xy, dtype=float))
         rows.append(index[own_id])
         Fs.append(F_own)

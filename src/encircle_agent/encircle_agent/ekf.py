@@ -151,7 +151,7 @@ class SelfEstimator:
 
     def is_finite(self) -> bool:
         """Return whether the state and covariance hold only finite numbers."""
-        return bool(np.all(np.isfinite(self._ekf.x)) and np.all(np.isfinite(self._ekf.P)))
+        return bool(np.isfinite(self._ekf.x).all() and np.isfinite(self._ekf.P).all())
 
     def as_estimate(self, robot_id: int, step: int, stamp_s: float) -> Estimate:
         """Return the current estimate as a record."""

@@ -85,7 +85,7 @@ class SearchGuide:
         x = np.asarray(position_m, dtype=float).reshape(2)
         elapsed = max(0.0, (step - self.last.step) * self.dt_s)
         predicted = self.last.position_m + self.last.velocity_mps * min(elapsed, PREDICT_HORIZON_S)
-        orbit = float(np.clip(self.design_speed_mps * elapsed, ORBIT_MIN_M, 0.5 * self.camera_range_m))
+        orbit = float(min(max(self.design_speed_mps * elapsed, ORBIT_MIN_M), 0.5 * self.camera_range_m))  # np.clip's
         rel = x - predicted
         distance = float(np.linalg.norm(rel))
         bearing = math.atan2(rel[1], rel[0]) if distance > 1e-9 else 0.0
@@ -94,7 +94,8 @@ class SearchGuide:
         # Near it: lead round the predicted point at the orbit radius.
         angle = bearing + (ORBIT_STEP_RAD if distance <= orbit + 1.0 else 0.0)
         point = predicted + orbit * np.array([math.cos(angle), math.sin(angle)])
-        mates = [np.asarray(m, dtype=float).reshape(2) for m in teammates_m]
+        mates = [m if type(m) is np.ndarray and m.dtype == np.float64 and m.shape == (2,)
+                 else np.asarray(m, dtype=float).reshape(2) for m in teammates_m]
         mates = [m for m in mates if np.isfinite(m).all()]
         if mates:
             centroid = np.mean(mates, axis=0)

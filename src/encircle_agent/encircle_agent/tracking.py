@@ -36,6 +36,7 @@ slope over its recent fused estimates (``MoverFit``, ``mover_velocity``).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -233,6 +234,7 @@ robot predicts a turning target going on straight. The slope of n samples with n
 σ·√(12 / (n³ − n)) / dt."""
 
 
+@functools.lru_cache(maxsize=256)  # a pure function of three floats, asked every step with the same ones
 def velocity_samples(sigma_m: float, dt_s: float, max_speed_mps: float) -> int:
     """Return how many recent estimates of position noise ``sigma_m`` the velocity fit needs (2 … the window)."""
     if not (math.isfinite(sigma_m) and sigma_m > 0.0):
