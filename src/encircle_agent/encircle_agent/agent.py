@@ -513,7 +513,8 @@ class Agent:
         for p, c in spacing.values():
             d = p - position
             # ‖p − x̂‖ as numpy.linalg.norm computes it (the root of d·d)
-            if np.isfinite(p).all() and math.sqrt(d.dot(d)) <= reach and largest_eigenvalue(c) <= known:
+            if math.isfinite(p[0]) and math.isfinite(p[1]) and math.sqrt(d.dot(d)) <= reach \
+                    and largest_eigenvalue(c) <= known:
                 mates.append(p)
         return self._search.search_point(self.step, position, mates)
 

@@ -96,7 +96,7 @@ class SearchGuide:
         point = predicted + orbit * np.array([math.cos(angle), math.sin(angle)])
         mates = [m if type(m) is np.ndarray and m.dtype == np.float64 and m.shape == (2,)
                  else np.asarray(m, dtype=float).reshape(2) for m in teammates_m]
-        mates = [m for m in mates if np.isfinite(m).all()]
+        mates = [m for m in mates if math.isfinite(m[0]) and math.isfinite(m[1])]
         if mates:
             centroid = np.mean(mates, axis=0)
             leash = TEAM_LEASH * self.comm_range_m
