@@ -219,3 +219,30 @@ def test_goal_always_lies_in_the_cell(x, others, wall, target, target_var, seed)
         plan = p.plan(x, cell, np.array(target), target_var * np.eye(2), neighbours)
         assert np.isfinite(plan.goal_m).all()
         assert in_cell(cell, plan.goal_m)
+
+
+def test_allclose_of_two_vectors_is_numpys():
+    from encircle_agent.planner import allclose
+
+    rng = np.random.default_rng(3)
+    specials = [0.0, -0.0, 1e-8, -1e-8, 1e-300, math.inf, -math.inf, math.nan, 1e5, 1.00001e5]
+    for _ in range(5000):
+        a = rng.normal(size=2) * 10.0 ** rng.integers(-9, 6)
+        b = a + rng.normal(size=2) * 10.0 ** rng.integers(-12, 1) * np.abs(a)
+        if rng.random() < 0.1:
+            a[rng.integers(2)] = specials[rng.integers(len(specials))]
+        if rng.random() < 0.1:
+            b[rng.integers(2)] = specials[rng.integers(len(specials))]
+        assert allclose(a, b) == bool(np.allclose(a, b)), (a, b)
+
+
+def test_largest_eigenvalue_of_a_float_block_is_the_stack_formulas():
+    from encircle_agent.planner import largest_eigenvalue
+    from encircle_agent.spectrum import largest_eigenvalues
+
+    rng = np.random.default_rng(4)
+    for _ in range(2000):
+        a = rng.normal(size=(2, 2)) * 10.0 ** rng.integers(-4, 4)
+        c = a @ a.T
+        assert largest_eigenvalue(c) == float(largest_eigenvalues(c))
+    assert largest_eigenvalue(np.array([[math.nan, 0.0], [0.0, 1.0]])) == math.inf

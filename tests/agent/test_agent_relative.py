@@ -107,3 +107,28 @@ def test_the_relative_covariance_is_the_projection_with_the_position_rows_zeroed
             own[2, 2] = P[2, 2]
         expected = project_detection(det, rng.normal(size=2), heading, own)[1]
         np.testing.assert_array_equal(relative_covariance(det, rng.normal(size=2), heading, P), expected)
+
+
+@pytest.mark.parametrize("frame", ["map", "body"])
+def test_one_pose_projection_gives_the_free_functions_bits(frame):
+    """``Projection`` (one step's detections from one pose) is project_detection, relative_covariance, camera_in_map."""
+    from encircle_agent.cell_bounds import camera_in_map, relative_covariance
+    from encircle_agent.relative import Projection
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        x = rng.normal(size=2) * 50
+        a = rng.normal(size=(3, 3)) if frame == "body" else rng.normal(size=(2, 2))
+        P = a @ a.T * rng.uniform(1e-4, 1.0)
+        theta = float(rng.uniform(-math.pi, math.pi)) if frame == "body" else None
+        b = rng.normal(size=(2, 2))
+        cam = b @ b.T * rng.uniform(1e-4, 0.1)
+        proj = Projection(x, theta, P)
+        for _ in range(3):  # the camera term is cached by value: the second and third reuse it
+            det = _detection(rng.normal(size=2) * 8, cam, frame)
+            z, C = proj.detection(det)
+            z0, C0 = project_detection(det, x, theta, P)
+            np.testing.assert_array_equal(z, z0)
+            np.testing.assert_array_equal(C, C0)
+            np.testing.assert_array_equal(proj.relative_covariance(det), relative_covariance(det, x, theta, P))
+            np.testing.assert_array_equal(proj.camera_in_map(cam, frame), camera_in_map(cam, frame, theta))
