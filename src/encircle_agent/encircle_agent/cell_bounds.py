@@ -17,6 +17,7 @@ from encircle_msgs_py.scenario.noise import RobotNoise
 
 from .cell import CellParams, Generator, coverage_radius
 from .relative import Projection, project_detection, rotation
+from .spectrum import vector_norm
 
 
 class CellBounds:
@@ -155,7 +156,7 @@ class CellBounds:
             generators.append(Generator(z_rel, seen_camera_cov, kind, max_step_m=max_step_m, relative=True))
             return
         relative = Generator(z_rel, c_rel, kind, max_step_m=max_step_m, relative=True)
-        gap = float(np.linalg.norm(np.asarray(z, float) - position)) - fused_pull - max_step_m
+        gap = vector_norm(np.asarray(z, float) - position) - fused_pull - max_step_m
         if gap > 2.0 * self.config.robot.radius_m:  # eq. 10–13 leave a positive s: a valid bisector
             generators.append(fused)
         generators.append(relative)

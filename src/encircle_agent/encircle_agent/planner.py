@@ -23,6 +23,7 @@ from encircle_msgs_py.scenario.model import FormationSpec, PlannerSpec
 from shapely.geometry import LineString, Point, Polygon
 
 from encircle_agent.centroid import weighted_centroid
+from encircle_agent.spectrum import vector_norm
 
 PlanMode = Literal["search", "reach", "keep"]
 
@@ -281,7 +282,7 @@ class Planner:
             p = np.asarray(position, dtype=float).reshape(2)
             if not np.isfinite(p).all() or largest_eigenvalue(covariance) > self.spec.neighbour_max_variance_m2:
                 continue
-            if self.on_circle(float(np.linalg.norm(p - target))):
+            if self.on_circle(vector_norm(p - target)):
                 found.append((math.atan2(p[1] - target[1], p[0] - target[0]) % TWO_PI, robot_id))
         found.sort()
         return tuple(i for _, i in found), [a for a, _ in found]

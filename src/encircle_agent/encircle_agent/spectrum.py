@@ -29,3 +29,12 @@ def largest_eigenvalues(covariance: np.ndarray) -> np.ndarray:
     a, d = c[..., 0, 0], c[..., 1, 1]
     b = 0.5 * (c[..., 0, 1] + c[..., 1, 0])
     return 0.5 * (a + d) + np.hypot(0.5 * (a - d), b)
+
+
+def vector_norm(v: np.ndarray) -> float:
+    """Return ``float(numpy.linalg.norm(v))`` of a vector by numpy's own steps (ravel, √(v·v)), without its dispatch."""
+    x = np.asarray(v)
+    if not issubclass(x.dtype.type, np.inexact) or x.dtype.kind == "c":
+        return float(np.linalg.norm(x))
+    x = x.ravel(order="K")
+    return math.sqrt(x.dot(x))
