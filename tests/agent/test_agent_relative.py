@@ -92,9 +92,9 @@ def test_covariance_matches_monte_carlo_within_10_percent(frame):
 
 @pytest.mark.parametrize("frame", ["map", "body"])
 def test_the_relative_covariance_is_the_projection_with_the_position_rows_zeroed_bit_for_bit(frame):
-    # cell_bounds.relative_covariance writes J P Jᵀ out for a P with only σ_θ² left: the same bits
+    # relative.relative_covariance writes J P Jᵀ out for a P with only σ_θ² left: the same bits
     # as the general projection, or the robots' trajectories change.
-    from encircle_agent.cell_bounds import relative_covariance
+    from encircle_agent.relative import relative_covariance
 
     rng = np.random.default_rng(3)
     for _ in range(2000):
@@ -112,8 +112,8 @@ def test_the_relative_covariance_is_the_projection_with_the_position_rows_zeroed
 @pytest.mark.parametrize("frame", ["map", "body"])
 def test_one_pose_projection_gives_the_free_functions_bits(frame):
     """``Projection`` (one step's detections from one pose) is project_detection, relative_covariance, camera_in_map."""
-    from encircle_agent.cell_bounds import camera_in_map, relative_covariance
-    from encircle_agent.relative import Projection
+    from encircle_agent.cell_bounds import camera_in_map
+    from encircle_agent.relative import Projection, relative_covariance
 
     rng = np.random.default_rng(7)
     for _ in range(200):

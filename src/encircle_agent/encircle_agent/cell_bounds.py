@@ -11,12 +11,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from encircle_msgs_py.records import Detection
 from encircle_msgs_py.robot_config import RobotConfig
 from encircle_msgs_py.scenario.noise import RobotNoise
 
 from .cell import CellParams, Generator, coverage_radius
-from .relative import Projection, project_detection, rotation
+from .relative import Projection, rotation
 from .spectrum import vector_norm
 
 
@@ -165,30 +164,6 @@ class CellBounds:
         """Return the coverage radius λ of a covariance under the cell's convention."""
         p = self.params
         return float(coverage_radius(covariance, p.coverage_factor, p.coverage_convention))
-
-
-def relative_covariance(det: Detection, position: np.ndarray, heading: float | None,
-                        cov: np.ndarray) -> np.ndarray:
-    """Return the covariance of a detection relative to x̂: R C_cam Rᵀ plus the heading's part.
-
-    ``project_detection`` with P's position rows zeroed: J P Jᵀ is then σ_θ²·j jᵀ with j = ∂z/∂θ,
-    written out here without the zero products (they add exact zeros, so the bits are the
-    projection's; tests/agent/test_agent_relative.py compares the two).
-    """
-    cam = np.asarray(det.covariance_m2, dtype=float)
-    P = np.asarray(cov, dtype=float)
-    if det.frame == "map" and P.shape == (2, 2):
-        return np.zeros((2, 2)) + cam
-    if det.frame != "body" or heading is None or P.shape != (3, 3):
-        own = np.zeros_like(P)
-        if own.shape == (3, 3):
-            own[2, 2] = P[2, 2]
-        return project_detection(det, position, heading, own)[1]  # the general case (and its errors)
-    rot = rotation(heading)
-    drot = np.array([[-rot[1, 0], -rot[0, 0]], [rot[0, 0], -rot[1, 0]]])  # dR/dθ
-    j = drot @ np.asarray(det.relative_position_m, dtype=float).reshape(2)
-    covs = np.outer(j * P[2, 2], j) + rot @ cam @ rot.T
-    return 0.5 * (covs + covs.T)
 
 
 def camera_in_map(camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:

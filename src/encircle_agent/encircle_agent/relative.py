@@ -51,6 +51,30 @@ def project_detection(det: Detection, position: np.ndarray, heading: float | Non
     return points[0], covs[0]
 
 
+def relative_covariance(det: Detection, position: np.ndarray, heading: float | None,
+                        cov: np.ndarray) -> np.ndarray:
+    """Return the covariance of a detection relative to x̂: R C_cam Rᵀ plus the heading's part.
+
+    ``project_detection`` with P's position rows zeroed: J P Jᵀ is then σ_θ²·j jᵀ with j = ∂z/∂θ,
+    written out here without the zero products (they add exact zeros, so the bits are the
+    projection's; tests/agent/test_agent_relative.py compares the two).
+    """
+    cam = np.asarray(det.covariance_m2, dtype=float)
+    P = np.asarray(cov, dtype=float)
+    if det.frame == "map" and P.shape == (2, 2):
+        return np.zeros((2, 2)) + cam
+    if det.frame != "body" or heading is None or P.shape != (3, 3):
+        own = np.zeros_like(P)
+        if own.shape == (3, 3):
+            own[2, 2] = P[2, 2]
+        return project_detection(det, position, heading, own)[1]  # the general case (and its errors)
+    rot = rotation(heading)
+    drot = np.array([[-rot[1, 0], -rot[0, 0]], [rot[0, 0], -rot[1, 0]]])  # dR/dθ
+    j = drot @ np.asarray(det.relative_position_m, dtype=float).reshape(2)
+    covs = np.outer(j * P[2, 2], j) + rot @ cam @ rot.T
+    return 0.5 * (covs + covs.T)
+
+
 class Projection:
     """``project_detection``, ``relative_covariance`` and ``camera_in_map`` from one pose (x̂, θ̂, P).
 
@@ -106,9 +130,8 @@ class Projection:
         return points[0], (0.5 * (covs + covs.transpose(0, 2, 1)))[0]
 
     def relative_covariance(self, det: Detection) -> np.ndarray:
-        """Return ``cell_bounds.relative_covariance(det, x̂, θ̂, P)``: R C_cam Rᵀ plus the heading's part."""
+        """Return ``relative_covariance(det, x̂, θ̂, P)``: R C_cam Rᵀ plus the heading's part."""
         if det.frame != "body" or not self._body:
-            from .cell_bounds import relative_covariance
             return relative_covariance(det, self.position, self.heading, self.covariance)
         j = self.drot @ np.asarray(det.relative_position_m, dtype=float).reshape(2)
         covs = np.outer(j * self.covariance[2, 2], j) + self._turned(np.asarray(det.covariance_m2, dtype=float))
