@@ -99,14 +99,17 @@ def allclose(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(np.allclose(a, b))
 
 
-_tolerant_cache: list = [None, None]  # the last cell and its buffer by GOAL_TOLERANCE_M
+_tolerant_cache: tuple = (None, None)  # the last cell and its buffer by GOAL_TOLERANCE_M, replaced as one pair
 
 
 def tolerant_cell(cell: Polygon) -> Polygon:
     """Return ``cell.buffer(GOAL_TOLERANCE_M)``, built once per cell (the plan, its clips and the controller ask for it)."""
-    if _tolerant_cache[0] is not cell:
-        _tolerant_cache[:] = [cell, cell.buffer(GOAL_TOLERANCE_M)]
-    return _tolerant_cache[1]
+    global _tolerant_cache
+    last, buffered = _tolerant_cache  # one read: a consistent pair even if another thread replaces it
+    if last is not cell:
+        buffered = cell.buffer(GOAL_TOLERANCE_M)
+        _tolerant_cache = (cell, buffered)
+    return buffered
 
 
 def clip_to_cell(cell: Polygon, origin: np.ndarray, point: np.ndarray) -> np.ndarray:
