@@ -11,12 +11,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from encircle_msgs_py.records import Detection
 from encircle_msgs_py.robot_config import RobotConfig
 from encircle_msgs_py.scenario.noise import RobotNoise
 
 from .cell import CellParams, Generator, coverage_radius
-from .relative import project_detection, rotation
+from .relative import Projection, rotation
+from .spectrum import vector_norm
 
 
 class CellBounds:
@@ -87,7 +87,8 @@ class CellBounds:
             return 0.0
         return float(coverage_radius(self.noise.process[:2, :2], mission.cell.coverage_factor, "paper"))
 
-    def seen_from_here(self, camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:
+    def seen_from_here(self, camera_cov: np.ndarray, frame: str, heading: float | None,
+                       projection: Projection | None = None) -> np.ndarray:
         """Return the covariance of an obstacle's detection relative to x̂: the camera's, plus the truth's drift.
 
         The world seen from x̂ in the body frame is the truth turned by the heading error about
@@ -98,14 +99,18 @@ class CellBounds:
         noise) and its half-plane, flipped through x̂, can leave a robot in the target's path
         with no room to move.
         """
+        if projection is not None and projection.heading == heading:
+            return projection.camera_in_map(camera_cov, frame) + self.drift_cov  # the same R C Rᵀ, computed once
         return camera_in_map(camera_cov, frame, heading) + self.drift_cov
 
     def bound_by(self, generators: list[Generator], seen: tuple[np.ndarray, np.ndarray] | None, z: np.ndarray,
                  cov: np.ndarray, kind: str, position: np.ndarray, pos_cov: np.ndarray,
-                 max_step_m: float = 0.0, seen_camera_cov: np.ndarray | None = None) -> None:
+                 max_step_m: float = 0.0, seen_camera_cov: np.ndarray | None = None,
+                 lam_p: float | None = None) -> None:
         """Add the generators of one robot or the target: its fused block and, if ``seen``, its detection.
 
         ``seen``: this step's detection of it relative to x̂ (z, C), None if the camera did not see it.
+        ``lam_p``: ``pull(pos_cov)`` when the caller has it already (the same for every generator of a step).
 
         ``cell.detection_bound``: the cell's guarantee needs a covariance that bounds the
         generator's error. The consensus covariance does so only once the averaging has
@@ -140,7 +145,8 @@ class CellBounds:
             generators.append(fused)
             return
         z_rel, c_rel = seen
-        lam_p = self.pull(pos_cov)
+        if lam_p is None:
+            lam_p = self.pull(pos_cov)
         fused_pull = self.pull(cov) + 2.0 * lam_p
         if self.pull(c_rel) > fused_pull:
             generators.append(fused)
@@ -149,7 +155,7 @@ class CellBounds:
             generators.append(Generator(z_rel, seen_camera_cov, kind, max_step_m=max_step_m, relative=True))
             return
         relative = Generator(z_rel, c_rel, kind, max_step_m=max_step_m, relative=True)
-        gap = float(np.linalg.norm(np.asarray(z, float) - position)) - fused_pull - max_step_m
+        gap = vector_norm(np.asarray(z, float) - position) - fused_pull - max_step_m
         if gap > 2.0 * self.config.robot.radius_m:  # eq. 10–13 leave a positive s: a valid bisector
             generators.append(fused)
         generators.append(relative)
@@ -158,30 +164,6 @@ class CellBounds:
         """Return the coverage radius λ of a covariance under the cell's convention."""
         p = self.params
         return float(coverage_radius(covariance, p.coverage_factor, p.coverage_convention))
-
-
-def relative_covariance(det: Detection, position: np.ndarray, heading: float | None,
-                        cov: np.ndarray) -> np.ndarray:
-    """Return the covariance of a detection relative to x̂: R C_cam Rᵀ plus the heading's part.
-
-    ``project_detection`` with P's position rows zeroed: J P Jᵀ is then σ_θ²·j jᵀ with j = ∂z/∂θ,
-    written out here without the zero products (they add exact zeros, so the bits are the
-    projection's; tests/agent/test_agent_relative.py compares the two).
-    """
-    cam = np.asarray(det.covariance_m2, dtype=float)
-    P = np.asarray(cov, dtype=float)
-    if det.frame == "map" and P.shape == (2, 2):
-        return np.zeros((2, 2)) + cam
-    if det.frame != "body" or heading is None or P.shape != (3, 3):
-        own = np.zeros_like(P)
-        if own.shape == (3, 3):
-            own[2, 2] = P[2, 2]
-        return project_detection(det, position, heading, own)[1]  # the general case (and its errors)
-    rot = rotation(heading)
-    drot = np.array([[-rot[1, 0], -rot[0, 0]], [rot[0, 0], -rot[1, 0]]])  # dR/dθ
-    j = drot @ np.asarray(det.relative_position_m, dtype=float).reshape(2)
-    covs = np.outer(j * P[2, 2], j) + rot @ cam @ rot.T
-    return 0.5 * (covs + covs.T)
 
 
 def camera_in_map(camera_cov: np.ndarray, frame: str, heading: float | None) -> np.ndarray:

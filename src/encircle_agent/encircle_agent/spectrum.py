@@ -16,7 +16,10 @@ import numpy as np
 
 def largest_eigenvalue(covariance: np.ndarray) -> float:
     """Return λmax of one (2, 2) matrix, symmetrised first (plain floats: no array overhead)."""
-    (a, b1), (b2, d) = np.asarray(covariance, dtype=float).reshape(2, 2).tolist()
+    if type(covariance) is np.ndarray and covariance.dtype == np.float64 and covariance.shape == (2, 2):
+        (a, b1), (b2, d) = covariance.tolist()  # the common case: no conversion, the same floats
+    else:
+        (a, b1), (b2, d) = np.asarray(covariance, dtype=float).reshape(2, 2).tolist()
     return 0.5 * (a + d) + math.hypot(0.5 * (a - d), 0.5 * (b1 + b2))
 
 
@@ -26,3 +29,12 @@ def largest_eigenvalues(covariance: np.ndarray) -> np.ndarray:
     a, d = c[..., 0, 0], c[..., 1, 1]
     b = 0.5 * (c[..., 0, 1] + c[..., 1, 0])
     return 0.5 * (a + d) + np.hypot(0.5 * (a - d), b)
+
+
+def vector_norm(v: np.ndarray) -> float:
+    """Return ``float(numpy.linalg.norm(v))`` of a vector by numpy's own steps (ravel, √(v·v)), without its dispatch."""
+    x = np.asarray(v)
+    if not issubclass(x.dtype.type, np.inexact) or x.dtype.kind == "c":
+        return float(np.linalg.norm(x))
+    x = x.ravel(order="K")
+    return math.sqrt(x.dot(x))
