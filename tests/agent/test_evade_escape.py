@@ -185,3 +185,32 @@ def test_the_cell_says_when_it_leaves_no_way_out_of_an_obstacles_margin():
     assert squeezed.trapped.contains(Point(x)) and squeezed.trapped.distance(Point(0.4, 0.0)) > 0.0
     alone = build_cell(x, 0.01 * np.eye(2), [], [wall], params, with_diagnostics=False)
     assert alone.retreat is not None and alone.trapped is None
+
+
+def test_the_agents_escape_space_is_its_own_view_with_the_manifests_bodies():
+    # A teammate seen this step enters by its detection, one only heard by its fused block plus
+    # λ_P; both at the two radii of the manifest plus that coverage, bounded by their bisectors.
+    from encircle_agent.agent import Agent
+    from encircle_agent.cell import ObstacleShape
+    from encircle_agent.consensus import Fused
+    from encircle_msgs_py.robot_config import robot_config
+    from encircle_msgs_py.scenario import load_scenario
+
+    scenario = load_scenario("table3_mixed")
+    agent = Agent(robot_config(scenario, 1))
+    radius = {r.id: r.radius_m for r in scenario.robots}
+    ids = (0, 1, 2, 3, 4, 5)
+    positions = np.array([[9.0, 9.0], [0.0, 0.0], [2.0, 0.0], [0.0, 3.0], [5.0, 5.0], [7.0, 7.0]])
+    covs = np.stack([0.04 * np.eye(2)] * 6)
+    fused = Fused(ids, positions, covs, 5.0)
+    agent._seen = {2: (np.array([2.1, 0.0]), 0.01 * np.eye(2))}
+    agent._obstacle_shapes = [ObstacleShape(np.array([[-1.0, -5.0], [-1.0, 5.0]]), 0.01 * np.eye(2))]
+    pos_cov = 0.09 * np.eye(2)
+    space = agent._escape_space(np.zeros(2), pos_cov, fused, {e: k for k, e in enumerate(ids)}, {2, 3})
+    np.testing.assert_array_equal(space.bodies_m, [[2.1, 0.0], [0.0, 3.0]])
+    pull = agent._bounds.pull
+    np.testing.assert_allclose(space.contact_m, [radius[1] + radius[2] + pull(0.01 * np.eye(2)),
+                                                 radius[1] + radius[3] + pull(0.04 * np.eye(2)) + pull(pos_cov)])
+    assert list(space.teammate) == [True, True] and list(space.reach_m) == [0.0, 0.0]
+    assert space.obstacles.distance(Point(0.0, 0.0)) == 1.0
+    assert space.obstacle_contact_m == radius[1] + pull(0.01 * np.eye(2))
