@@ -41,9 +41,9 @@ from encircle_msgs_py.records import (
 from encircle_msgs_py.robot_config import RobotConfig
 from encircle_msgs_py.scenario.noise import sample_gaussian
 import shapely
-from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry import Point, Polygon
 
-from .cell import CellResult, Generator, ObstacleShape, build_cell, coverage_radius
+from .cell import CellResult, Generator, ObstacleShape, build_cell, coverage_radius, obstacle_geometry
 from .cell_bounds import CellBounds
 from .consensus import Belief, Fused, WlsConsensus, run_team_rounds
 from .control import linear_velocity, unicycle_arc_velocity, unicycle_velocity
@@ -630,10 +630,9 @@ class Agent:
             reach.append(g.max_step_m)
         walls, wall_contact, lines = None, radius, []
         for shape in self._obstacle_shapes:
-            points = np.asarray(shape.points_m, float).reshape(-1, 2)
-            points = points[np.isfinite(points).all(axis=1)]
-            if len(points):
-                lines.append(LineString(points) if len(points) > 1 else Point(points[0]))
+            line = obstacle_geometry(shape.points_m)  # the cell's own geometry of a stretch
+            if line is not None:
+                lines.append(line)
                 wall_contact = max(wall_contact, radius + self._bounds.pull(shape.point_covariance_m2))
         if lines:
             walls = shapely.union_all(lines)

@@ -502,7 +502,7 @@ def _shrunk_bounds(x: np.ndarray, bounds: tuple[float, float, float, float], mar
     )
 
 
-def _obstacle_geometry(points: np.ndarray):
+def obstacle_geometry(points: np.ndarray):
     """Return the measured stretch as an open polyline (a point if it has one finite sample), None if it has none.
 
     A non-finite sample is left out: the chord across the gap lies within the inflation only
@@ -550,7 +550,7 @@ def _remove_obstacles(
     reach = 4.0 * radius + 1.0  # far ends of the shadows, beyond the cell (which lies in the disc)
     removals = []
     for k, obstacle in enumerate(obstacles):
-        shape = _obstacle_geometry(obstacle.points_m)
+        shape = obstacle_geometry(obstacle.points_m)
         if shape is None:
             notes.append(f"obstacle {k} ignored: no finite point")
             continue

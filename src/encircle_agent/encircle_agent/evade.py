@@ -186,9 +186,7 @@ def check_command(
     buffer = float(params.slack_buffer_m)
     if nominal_slack >= buffer or cell.is_empty:
         return EvadeResult(nominal_lin, float(angular_radps), False, nominal_slack)
-    lin, ang = _candidates(params)
-    lin = np.vstack([nominal_lin, lin])
-    ang = np.concatenate([[angular_radps], ang])
+    lin, ang = _with_nominal(params, nominal_lin, angular_radps)
     paths = _paths(x, heading_rad, lin, ang, params)  # (K, H, 2)
     margin = slack(paths)
     ok = _first_step_in_cell(cell, x, paths[:, 0, :])
@@ -201,12 +199,24 @@ def check_command(
             outside = np.minimum(_escape_scores(x, paths, lambda p: slack(p, which), escape()), buffer)
             if outside.max() > inside.max() + 1e-9:
                 score, margin = outside, np.minimum(margin, outside)
-    best = np.flatnonzero(score >= score.max() - 1e-9)
-    # Among the equally good, the one nearest the nominal command (speed and turn in units of their maxima).
-    change = (np.linalg.norm(lin[best] - nominal_lin, axis=1) / params.max_speed_mps
-              + np.abs(ang[best] - angular_radps) / max(params.max_turn_rate_radps, 1e-9))
-    pick = int(best[np.argmin(change)])
+    pick = _best_nearest_nominal(score, lin, ang, params)
     return EvadeResult(lin[pick].copy(), float(ang[pick]), pick != 0, float(margin[pick]), not bool(ok[pick]))
+
+
+def _with_nominal(params: EvadeParams, nominal_lin: np.ndarray, angular_radps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return the candidate commands with the nominal one first (index 0) and standing second."""
+    lin, ang = _candidates(params)
+    return np.vstack([nominal_lin, lin]), np.concatenate([[angular_radps], ang])
+
+
+def _best_nearest_nominal(score: np.ndarray, lin: np.ndarray, ang: np.ndarray, params: EvadeParams) -> int:
+    """Return the index of the best score; among the equally good, the one nearest the nominal command (index 0).
+
+    Speed and turn are measured in units of their maxima."""
+    best = np.flatnonzero(score >= score.max() - 1e-9)
+    change = (np.linalg.norm(lin[best] - lin[0], axis=1) / params.max_speed_mps
+              + np.abs(ang[best] - ang[0]) / max(params.max_turn_rate_radps, 1e-9))
+    return int(best[np.argmin(change)])
 
 
 def _escape_scores(x: np.ndarray, paths: np.ndarray, slack: Callable[[np.ndarray], np.ndarray],
@@ -287,9 +297,7 @@ def step_out(
     """
     x = np.asarray(position_m, float).reshape(2)
     nominal_lin = np.asarray(linear_mps, float).reshape(2)
-    lin, ang = _candidates(params)
-    lin = np.vstack([nominal_lin, lin])
-    ang = np.concatenate([[angular_radps], ang])
+    lin, ang = _with_nominal(params, nominal_lin, angular_radps)
     one = _paths(x, heading_rad, lin, ang, dataclasses.replace(params, horizon_steps=1))  # (K, 1, 2)
     ends = one[:, 0, :]
     depth = shapely.distance(margin.boundary, shapely.points(ends))
@@ -299,8 +307,5 @@ def step_out(
     score = np.where(admissible, score, -np.inf)
     if score[0] >= score.max() - 1e-9:
         return EvadeResult(nominal_lin, float(angular_radps), False, float(score[0]))
-    best = np.flatnonzero(score >= score.max() - 1e-9)
-    change = (np.linalg.norm(lin[best] - nominal_lin, axis=1) / params.max_speed_mps
-              + np.abs(ang[best] - angular_radps) / max(params.max_turn_rate_radps, 1e-9))
-    pick = int(best[np.argmin(change)])
+    pick = _best_nearest_nominal(score, lin, ang, params)
     return EvadeResult(lin[pick].copy(), float(ang[pick]), True, float(score[pick]), True)
