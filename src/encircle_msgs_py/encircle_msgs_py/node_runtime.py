@@ -9,8 +9,11 @@ package so that ``encircle_agent`` and ``encircle_world`` share it without impor
 
 from __future__ import annotations
 
+import faulthandler
+import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 
@@ -137,6 +140,30 @@ def dropped(rejections: RejectionLog, record: object, what: str) -> bool:
     return False
 
 
+TEARDOWN_TIMEOUT_S = 5.0  # destroying the nodes and rclpy's context; it takes well under a second
+
+
+def _guard_teardown(code: Callable[[], int], timeout_s: float = TEARDOWN_TIMEOUT_S) -> threading.Timer:
+    """Exit with ``code()`` if the teardown is not done within ``timeout_s``, after dumping every thread's stack.
+
+    Everything a node writes is written before the teardown, which only destroys rclpy and DDS
+    objects; a middleware call that never returns there (rarely, under heavy load) would
+    otherwise hold the process past its launcher's grace periods until a SIGKILL, which reads
+    as a failed node.
+    """
+    def expire() -> None:
+        print(f"node teardown took over {timeout_s:g} s; the threads' stacks follow, then the process exits "
+              f"with {code()}", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        sys.stderr.flush()
+        os._exit(code())
+
+    timer = threading.Timer(timeout_s, expire)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
 def run_nodes(args: Sequence[str], make_nodes: Callable[[], Sequence[Node]], prog: str,
               errors: tuple[type[Exception], ...], on_interrupt: Callable[[Sequence[Node]], None] | None = None,
               on_exit: Callable[[Sequence[Node]], None] | None = None) -> int:
@@ -147,6 +174,9 @@ def run_nodes(args: Sequence[str], make_nodes: Callable[[], Sequence[Node]], pro
     are destroyed, whatever happened.
     """
     stop = StopRequest().install()
+    # A process stuck inside a C call never runs a Python signal handler: SIGTERM (the
+    # launcher's second request) then at least writes every thread's stack to the log.
+    faulthandler.register(signal.SIGTERM, file=sys.stderr, all_threads=True, chain=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes: Sequence[Node] = []
     executor = None
@@ -169,10 +199,14 @@ def run_nodes(args: Sequence[str], make_nodes: Callable[[], Sequence[Node]], pro
         code = 2
     finally:
         if executor is not None:
+            guard = _guard_teardown(lambda: code)
             executor.shutdown()
+            guard.cancel()
         if on_exit is not None:
-            on_exit(nodes)
+            on_exit(nodes)  # unguarded: it writes files
+        guard = _guard_teardown(lambda: code)
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        guard.cancel()
     return code

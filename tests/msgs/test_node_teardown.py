@@ -1,0 +1,70 @@
+"""A node process whose teardown hangs still ends, with the run's exit code and its stacks in the log."""
+
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+HUNG = textwrap.dedent("""
+    import time
+    from encircle_msgs_py.node_runtime import _guard_teardown
+
+    def stuck_inside_the_middleware():
+        time.sleep(30.0)  # a C call that never returns (the GIL released, as rclpy's waits do)
+
+    _guard_teardown(lambda: {code}, timeout_s=0.5)
+    stuck_inside_the_middleware()
+""")
+
+
+@pytest.mark.parametrize("code", [0, 3])
+def test_a_hung_teardown_exits_with_the_runs_code_and_dumps_the_stacks(code):
+    start = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", HUNG.format(code=code)], capture_output=True, text=True,
+                          timeout=20.0)
+    assert time.monotonic() - start < 10.0
+    assert done.returncode == code, done.stderr
+    assert f"node teardown took over 0.5 s; the threads' stacks follow, then the process exits with {code}" \
+        in done.stderr
+    assert "stuck_inside_the_middleware" in done.stderr  # the main thread's stack, where it hung
+
+
+def test_a_teardown_that_ends_in_time_is_left_alone():
+    script = ("from encircle_msgs_py.node_runtime import _guard_teardown\n"
+              "g = _guard_teardown(lambda: 5, timeout_s=0.5)\n"
+              "g.cancel()\nimport time; time.sleep(1.0)\nprint('done')\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=20.0)
+    assert done.returncode == 0 and done.stdout.strip() == "done" and "teardown took" not in done.stderr
+
+
+def test_sigterm_writes_a_node_processs_stacks_to_its_log():
+    # The launcher's SIGTERM comes after a SIGINT went unanswered: a process stuck somewhere.
+    # Its log then says where, and the signal still stops it.
+    script = textwrap.dedent("""
+        import sys, time
+        from encircle_msgs_py.node_runtime import run_nodes
+
+        def making_the_nodes_forever():
+            print("up", flush=True)
+            time.sleep(60.0)
+            return []
+
+        sys.exit(run_nodes([], making_the_nodes_forever, "test_node", ()))
+    """)
+    import signal
+    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    try:
+        assert process.stdout.readline().strip() == "up"
+        process.send_signal(signal.SIGINT)
+        time.sleep(0.3)
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=20.0)
+    finally:
+        process.kill()
+    assert "making_the_nodes_forever" in stderr and "Current thread" in stderr, stderr
+    assert process.returncode == 0  # the second signal: an interrupt, and a clean teardown
