@@ -66,12 +66,36 @@ def spacing_errors(positions_m: np.ndarray, center_m: np.ndarray, radius_m: floa
     return on, err
 
 
-def _mean(values: list[float]) -> float:
-    return float(np.mean(values)) if values else math.nan
+class RunningMoments:
+    """Count, mean and sample standard deviation of a stream, in constant memory (Welford's update).
 
+    A run of any length keeps three numbers per statistic, not one sample per step (the soak's
+    flat memory). Hand-written because numpy has no streaming moments; the figures agree with
+    ``np.mean`` / ``np.std(ddof=1)`` of the same samples to rounding (tests/world/test_bounded_memory.py).
+    """
 
-def _std(values: list[float]) -> float:
-    return float(np.std(values, ddof=1)) if len(values) >= 2 else math.nan
+    __slots__ = ("count", "_mean", "_m2")
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._mean = 0.0
+        self._m2 = 0.0
+
+    def add(self, value: float) -> None:
+        self.count += 1
+        delta = value - self._mean
+        self._mean += delta / self.count
+        self._m2 += delta * (value - self._mean)
+
+    @property
+    def mean(self) -> float:
+        """The mean; NaN without samples."""
+        return self._mean if self.count else math.nan
+
+    @property
+    def std(self) -> float:
+        """The sample standard deviation (ddof = 1); NaN with fewer than two samples."""
+        return math.sqrt(max(self._m2, 0.0) / (self.count - 1)) if self.count >= 2 else math.nan
 
 
 def json_ready(obj):
@@ -102,8 +126,8 @@ class MetricsRecorder:
         self._filter = scenario.metrics.distance_filter
         self._specs = {i: scenario.robot(i) for i in self.robot_ids}
         self._prev_target = None if initial_target_m is None else np.asarray(initial_target_m, float).copy()
-        self._dist = {i: [] for i in self.robot_ids}
-        self._angle = {i: [] for i in self.robot_ids}
+        self._dist = {i: RunningMoments() for i in self.robot_ids}
+        self._angle = {i: RunningMoments() for i in self.robot_ids}
         self._in_range = dict.fromkeys(self.robot_ids, 0)
         self._on_circle = dict.fromkeys(self.robot_ids, 0)
         self._steps = 0
@@ -154,11 +178,11 @@ class MetricsRecorder:
             in_range = d[k] <= self._specs[i].comm_range_m  # paper §V-E: target within R_c
             self._in_range[i] += int(in_range)
             if in_range or self._filter == "all":
-                self._dist[i].append(float(d[k] - self._radius))
+                self._dist[i].add(float(d[k] - self._radius))
             if on[k]:
                 self._on_circle[i] += 1
             if not math.isnan(err_angle[k]):
-                self._angle[i].append(float(err_angle[k]))
+                self._angle[i].add(float(err_angle[k]))
         if self._time_to_encircle is None and on.all():
             if on.sum() < 2 or float(np.max(np.abs(err_angle))) < self._threshold:
                 self._time_to_encircle = t_s
@@ -180,10 +204,10 @@ class MetricsRecorder:
         robots = {
             str(i): {
                 "dynamics": self._specs[i].dynamics,
-                "mu_distance": _mean(self._dist[i]),
-                "sigma_distance": _std(self._dist[i]),
-                "mu_angle": _mean(self._angle[i]),
-                "sigma_angle": _std(self._angle[i]),
+                "mu_distance": self._dist[i].mean,
+                "sigma_distance": self._dist[i].std,
+                "mu_angle": self._angle[i].mean,
+                "sigma_angle": self._angle[i].std,
                 "steps_in_range": self._in_range[i],
                 "steps_on_circle": self._on_circle[i],
             }

@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import tempfile
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -73,17 +75,71 @@ def ros_type_name(msg: Any) -> str:
 WATCH_TYPES = {name: ros_type_name(kind()) for name, kind in codecs.WATCH_OUTPUTS.items()}
 
 
+class _SpilledChunkIndexes:
+    """The MCAP chunk index records of a file being written, kept in an unlinked temporary file.
+
+    The MCAP summary lists one chunk index per chunk, and rosbags' writer keeps them all in
+    memory (``McapWriter.chunks``) until it closes the file. With a chunk every step that is
+    about 0.5 KB a step for as long as the run lasts; on disk the writer's memory stays flat.
+    The writer only appends, counts and (at ``close``) iterates them in order.
+    """
+
+    def __init__(self) -> None:
+        self._file = tempfile.TemporaryFile()  # noqa: SIM115 — closed by close(); gone on a crash
+        self._count = 0
+
+    def append(self, record: BytesIO) -> None:
+        data = record.getvalue()
+        self._file.write(len(data).to_bytes(8, "little"))
+        self._file.write(data)
+        self._count += 1
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self) -> Iterator[BytesIO]:
+        self._file.flush()
+        self._file.seek(0)
+        try:
+            for _ in range(self._count):
+                record = BytesIO()
+                record.write(self._file.read(int.from_bytes(self._file.read(8), "little")))
+                yield record  # write_record reads tell() and getbuffer()
+        finally:
+            self._file.seek(0, 2)
+
+    def close(self) -> None:
+        self._file.close()
+
+
 class _StepChunkedMcap(McapWriter):
     """rosbags' MCAP storage, whose chunk can also be closed on demand (``flush``), not only at 1 MiB.
 
     A chunk is written to the file only when it closes; held in memory until 1 MiB, a killed
     writer lost up to its last few hundred steps. Closed at every step, a crash costs one step.
+    The chunk indexes wait for the summary on disk (``_SpilledChunkIndexes``), not in memory.
     """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.chunks = _SpilledChunkIndexes()  # type: ignore[assignment]
 
     def flush(self) -> None:
         if self.chunk.msgs:
             self.close_chunk()
         self.bio.flush()
+
+    def close(self, version: int, metadata: str) -> None:
+        try:
+            super().close(version, metadata)
+        finally:
+            self.chunks.close()
+
+    def abort(self) -> None:
+        try:
+            super().abort()
+        finally:
+            self.chunks.close()
 
 
 class _MetadataOnly:

@@ -16,7 +16,8 @@ import math
 import os
 import tempfile
 import time
-from collections.abc import Callable
+import zipfile
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
@@ -102,6 +103,36 @@ def write_trajectories(run_dir: Path, compressed: bool = True, **arrays: np.ndar
     """Write ``trajectories.npz`` atomically (``compressed`` False: faster, for checkpoints)."""
     save = np.savez_compressed if compressed else np.savez
     replace_atomically(run_dir / "trajectories.npz", lambda f: save(f, **arrays))
+
+
+def write_trajectories_in_blocks(run_dir: Path, parts: Sequence[Path], held: Mapping[str, np.ndarray]) -> None:
+    """Write an uncompressed ``trajectories.npz`` atomically: each array the part files' blocks, then ``held``'s.
+
+    The same file as ``write_trajectories(compressed=False, **concatenated)`` (``np.savez``'s
+    layout: one ``<name>.npy`` per array in a zip), written one block at a time, so that a
+    checkpoint late in a long run needs the memory of one part, not of the whole run.
+    ``parts``: ``.npz`` files holding every array of ``held`` with the same trailing shape.
+    """
+    def rows(path: Path, name: str) -> int:
+        with zipfile.ZipFile(path) as archive, archive.open(f"{name}.npy") as f:
+            version = np.lib.format.read_magic(f)
+            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            return int(read(f)[0][0])
+
+    def write(f: IO[bytes]) -> None:
+        with zipfile.ZipFile(f, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as archive:
+            for name, last in held.items():
+                total = sum(rows(p, name) for p in parts) + len(last)
+                header = {"descr": np.lib.format.dtype_to_descr(last.dtype), "fortran_order": False,
+                          "shape": (total, *last.shape[1:])}
+                with archive.open(f"{name}.npy", mode="w", force_zip64=True) as out:
+                    np.lib.format.write_array_header_1_0(out, header)
+                    for p in parts:
+                        with np.load(p) as part:
+                            out.write(np.ascontiguousarray(part[name], dtype=last.dtype).tobytes())
+                    out.write(np.ascontiguousarray(last).tobytes())
+
+    replace_atomically(run_dir / "trajectories.npz", write)
 
 
 def metrics_table(metrics: dict) -> str:

@@ -8,8 +8,8 @@ that fails (a full disk) sets ``write_error``: the world node then ends the run 
 
 Memory stays bounded on a long run: at each checkpoint the steps older than one checkpoint
 interval leave the trajectory log for ``trajectories.parts/steps_<first step>.npz``; the whole
-``trajectories.npz`` (checkpoints and the end) is assembled from the parts and the steps in
-memory. Once the final ``trajectories.npz`` is written the parts are removed, so a finished run
+``trajectories.npz`` (checkpoints and the end) is made from the parts and the steps in
+memory, a checkpoint's one block at a time (``write_trajectories_in_blocks``). Once the final ``trajectories.npz`` is written the parts are removed, so a finished run
 folder holds what it always held; a killed run's folder may keep them beside its last whole
 checkpoint, which readers use as before.
 """
@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from .checkpoint import CheckpointSchedule
-from .run_files import replace_atomically, write_metrics, write_trajectories
+from .run_files import replace_atomically, write_metrics, write_trajectories, write_trajectories_in_blocks
 from .trajectory_log import TrajectoryLog
 from .world import World
 
@@ -84,7 +84,7 @@ class RunOnDisk:
         summary.update({"interrupted": True, "last_completed_step": self.world.step})
         write_metrics(self.run_dir, summary)
         self._stream_out()
-        write_trajectories(self.run_dir, compressed=False, **self.trajectories())
+        write_trajectories_in_blocks(self.run_dir, self._parts(), self.trajectory.arrays())
 
     def _stream_out(self) -> None:
         """Write the steps older than one checkpoint interval to a part file and drop them from memory.
@@ -101,12 +101,15 @@ class RunOnDisk:
         replace_atomically(path, lambda f: np.savez(f, **rows))
         self.trajectory.forget_before(before)
 
+    def _parts(self) -> list[Path]:
+        return sorted((self.run_dir / PARTS_DIR).glob("steps_*.npz"))
+
     def trajectories(self) -> dict[str, np.ndarray]:
         """Return the whole run so far: the parts on disk, then the steps in memory."""
         if self._final is not None:
             return self._final
         parts = []
-        for path in sorted((self.run_dir / PARTS_DIR).glob("steps_*.npz")):
+        for path in self._parts():
             with np.load(path) as part:
                 parts.append({name: part[name] for name in part.files})
         return self.trajectory.arrays(parts)

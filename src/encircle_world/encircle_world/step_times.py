@@ -3,7 +3,8 @@
 The world node marks the moment each step's inputs go out (wall clock and the process's CPU
 time) with the messages its subscriptions were handed so far; at the end of a run, when the
 profile folder is set, ``write`` adds the end as a last mark and writes the world's
-``StepProfile``. No ROS here.
+``StepProfile``. With profiling off (no folder) it keeps nothing: a long run's memory stays
+flat. No ROS here.
 """
 
 from __future__ import annotations
@@ -18,12 +19,15 @@ class StepTimes:
     """The start of every step: wall time (``perf_counter``), CPU time and deliveries so far."""
 
     def __init__(self) -> None:
+        self.on = profile_dir() is not None
         self.wall_s: list[float] = []
         self.cpu_s: list[float] = []
         self.deliveries: list[dict[str, int]] = []
 
     def mark(self, deliveries: Mapping[str, int]) -> None:
         """Note that a step begins now, with ``deliveries`` handed to the subscriptions so far."""
+        if not self.on:
+            return
         self.wall_s.append(time.perf_counter())
         self.cpu_s.append(cpu_s())
         self.deliveries.append(dict(deliveries))
@@ -31,7 +35,7 @@ class StepTimes:
     def write(self, deliveries: Mapping[str, int], clock_subscribers: int, steps: int) -> None:
         """Mark the end and write the world's step profile, when a profile folder is set."""
         folder = profile_dir()
-        if folder is None:
+        if folder is None or not self.on:
             return
         self.mark(deliveries)
         StepProfile("world").write(folder, step_start_s=self.wall_s, step_start_cpu_s=self.cpu_s,
