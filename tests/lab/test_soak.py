@@ -28,8 +28,11 @@ def test_a_soak_fails_on_memory_growth_or_a_falling_step_rate_after_the_warm_up(
     assert any("world grew" in p for p in judge(leaking, warmup_s=300))  # 125 → 150 MB
     early_growth_only = [sample(60 * m, 200.0 if m >= 5 else 100.0, 5.0) for m in range(1, 11)]
     assert judge(early_growth_only, warmup_s=300) == []  # the warm-up is not judged
-    slowing = [sample(60 * m, 100.0, 5.0 if m < 10 else 4.0) for m in range(1, 11)]
-    assert any("step rate fell" in p for p in judge(slowing, warmup_s=300))
+    slowing = [sample(60 * m, 100.0, 5.0 if m < 8 else 4.0) for m in range(1, 11)]  # the last three minutes
+    assert any("step rate fell from 5.00 to 4.00" in p for p in judge(slowing, warmup_s=300))
+    # One slow period at the end is the lockstep's noise, not a slowing run: the ends are means.
+    noisy_end = [sample(60 * m, 100.0, 5.0 if m < 10 else 4.4) for m in range(1, 11)]
+    assert judge(noisy_end, warmup_s=300) == []
     assert judge(steady[:1], warmup_s=300)  # one sample judges nothing: a failure, not a pass
 
 

@@ -9,7 +9,8 @@ on the recorded topics). That rate leaves out what the recording does not hold (
 readings, link table, clock and the robots' consensus packets), which scale with the steps.
 After M minutes it stops the run (SIGINT, as Ctrl-C) and judges it: it fails (exit 1) if a
 process's RSS grew by more than ``RSS_GROWTH_LIMIT`` between the sample at ``warmup_min``
-minutes and the last one, or the step rate fell by more than ``RATE_DROP_LIMIT``.
+minutes and the last one, or the step rate (the mean of the first and of the last
+``RATE_WINDOW_SAMPLES`` judged samples) fell by more than ``RATE_DROP_LIMIT``.
 """
 
 from __future__ import annotations
@@ -38,6 +39,12 @@ from .provenance import provenance
 
 RSS_GROWTH_LIMIT = 0.10
 RATE_DROP_LIMIT = 0.10
+RATE_WINDOW_SAMPLES = 3
+"""The step rate is judged on the mean of up to this many samples at each end of the judged span.
+
+One period's rate swings by ±10 % from the next on an idle machine (the lockstep's pace
+follows the scheduling of 2 cores among 7 processes): a single sample at each end would judge that noise.
+"""
 WARMUP_MIN = 5.0
 STOP_TIMEOUT_S = 60.0
 LOOP_DURATION_S = 1e7  # "no end": the soak stops the run itself
@@ -140,9 +147,13 @@ def judge(samples: list[Sample], warmup_s: float) -> list[str]:
         if after is not None and before > 0 and (after - before) / before > RSS_GROWTH_LIMIT:
             problems.append(f"{name} grew from {before:.1f} to {after:.1f} MB RSS "
                             f"(+{100 * (after - before) / before:.0f} %, limit {100 * RSS_GROWTH_LIMIT:.0f} %)")
-    if base.steps_per_s > 0 and (base.steps_per_s - last.steps_per_s) / base.steps_per_s > RATE_DROP_LIMIT:
-        problems.append(f"the step rate fell from {base.steps_per_s:.2f} to {last.steps_per_s:.2f} steps/s "
-                        f"(limit {100 * RATE_DROP_LIMIT:.0f} %)")
+    judged = samples[samples.index(base):]
+    window = max(1, min(RATE_WINDOW_SAMPLES, len(judged) // 3))
+    early = sum(s.steps_per_s for s in judged[:window]) / window
+    late = sum(s.steps_per_s for s in judged[-window:]) / window
+    if early > 0 and (early - late) / early > RATE_DROP_LIMIT:
+        problems.append(f"the step rate fell from {early:.2f} to {late:.2f} steps/s (the mean of the first and "
+                        f"of the last {window} judged samples; limit {100 * RATE_DROP_LIMIT:.0f} %)")
     return problems
 
 
