@@ -122,3 +122,24 @@ def test_a_tiny_benchmark_writes_the_scoreboard_with_every_column(tmp_path):
     assert len(data["runs"]) == 4 and all(r["steps"] == 10 for r in data["runs"])
     robot = next(iter(data["runs"][0]["robots_metrics"].values()))
     assert "lost_share" in robot and "reacquire_s" in robot
+
+
+def test_a_loss_the_run_ended_too_soon_after_is_left_out_of_the_reacquisition_share():
+    from encircle_lab.scene_benchmark import scoreboard
+
+    def run(events, duration_s=60.0):
+        robot = {"dynamics": "linear", "reacquire_s": [e[1] for e in events],
+                 "loss_events": [{"t_s": t, "reacquire_s": r} for t, r in events]}
+        return {"collisions": 0, "classes": {c: {"min_m": 1.0} for c in ("robot_robot", "robot_obstacle",
+                                                                          "robot_target")},
+                "time_to_encircle_s": None, "encircled_share": None, "end_within_2r": False,
+                "duration_s": duration_s, "robots_metrics": {"1": robot}}
+
+    # found in 2 s; open for 30 s at the end (a failure); open for 5 s at the end (undecided)
+    board = scoreboard([run([(10.0, 2.0), (30.0, None), (55.0, None)])])
+    assert board["loss_events"] == 3 and board["never_reacquired"] == 2 and board["undecided_losses"] == 1
+    assert board["reacquired_15s"] == pytest.approx(1 / 2)
+    older = run([(10.0, 2.0), (55.0, None)])
+    del older["duration_s"]  # a record from before onsets were kept: every open loss counts against
+    assert scoreboard([older])["reacquired_15s"] == pytest.approx(1 / 2)
+    assert scoreboard([run([(55.0, None)])])["reacquired_15s"] is None  # nothing decided

@@ -71,8 +71,9 @@ def run_scene(task: tuple[int, str, str, bool]) -> dict:
         "time_to_encircle_s": m["time_to_encircle_s"], "encircled_share": share,
         "end_within_2r": bool((final[final_live] <= END_WITHIN_RADII * radius).all()),
         "final_distance_max_m": float(final[final_live].max()) if final_live.any() else None,
+        "duration_s": float(m["steps"]) * scenario.dt_s,
         "robots_metrics": {i: {k: r.get(k) for k in ("dynamics", "mu_distance", "sigma_angle", "lost_share",
-                                                        "reacquire_s", *CHATTER_KEYS) if k in r}
+                                                        "reacquire_s", "loss_events", *CHATTER_KEYS) if k in r}
                            for i, r in robots.items()},
     }
 
@@ -104,7 +105,9 @@ SCOREBOARD = (  # key, label, format
     ("sigma_angle_rad", "mean σ_angle [rad]", "{:.3f}"),
     ("lost_share", "lost share (mean over robots)", "{:.1%}"),
     ("loss_events", "loss events", "{:d}"),
-    ("reacquired_15s", f"loss events reacquired within {REACQUIRE_GOAL_S:g} s", "{:.0%}"),
+    ("reacquired_15s", f"loss events reacquired within {REACQUIRE_GOAL_S:g} s (of those decided)", "{:.0%}"),
+    ("undecided_losses", f"loss events still open at a run's end less than {REACQUIRE_GOAL_S:g} s after they began "
+                         "(not counted above)", "{:d}"),
     ("reacquire_median_s", "reacquisition time, median [s] (events reacquired)", "{:.1f}"),
     ("never_reacquired", "loss events never reacquired", "{:d}"),
     ("end_within_2r", "runs with every robot ending within 2R", "{:.0%}"),
@@ -112,11 +115,26 @@ SCOREBOARD = (  # key, label, format
 )
 
 
+def _undecided(run: dict) -> int:
+    """Return a run's loss events that were open at its end and began less than ``REACQUIRE_GOAL_S`` before it.
+
+    Whether such a robot would have found the target within the goal's time is unknown (the
+    run ended first: a right-censored event), so the reacquisition share leaves them out rather
+    than count them as failures. A record without onsets (an older one) has none.
+    """
+    end_s = run.get("duration_s")
+    if end_s is None:
+        return 0
+    return sum(1 for r in run["robots_metrics"].values() for e in (r.get("loss_events") or [])
+               if e["reacquire_s"] is None and end_s - e["t_s"] < REACQUIRE_GOAL_S)
+
+
 def scoreboard(runs: list[dict]) -> dict:
     """Return the scoreboard of one convention's runs (keys of ``SCOREBOARD``; None when nothing to count)."""
     robot_rows = [r for run in runs for r in run["robots_metrics"].values()]
     events = [e for r in robot_rows for e in (r.get("reacquire_s") or [])]
     found = [e for e in events if e is not None]
+    undecided = sum(_undecided(run) for run in runs)
 
     def class_min(cls: str) -> float | None:
         v = [run["classes"][cls]["min_m"] for run in runs if run["classes"][cls]["min_m"] is not None]
@@ -136,7 +154,9 @@ def scoreboard(runs: list[dict]) -> dict:
         "sigma_angle_rad": _mean([r.get("sigma_angle") for r in robot_rows]),
         "lost_share": _mean([r.get("lost_share") for r in robot_rows]),
         "loss_events": len(events),
-        "reacquired_15s": (sum(e <= REACQUIRE_GOAL_S for e in found) / len(events)) if events else None,
+        "reacquired_15s": (sum(e <= REACQUIRE_GOAL_S for e in found) / (len(events) - undecided))
+        if len(events) > undecided else None,
+        "undecided_losses": undecided,
         "reacquire_median_s": float(np.median(found)) if found else None,
         "never_reacquired": len(events) - len(found),
         "end_within_2r": _mean([r["end_within_2r"] for r in runs]),
