@@ -68,3 +68,33 @@ def test_sigterm_writes_a_node_processs_stacks_to_its_log():
         process.kill()
     assert "making_the_nodes_forever" in stderr and "Current thread" in stderr, stderr
     assert process.returncode == 0  # the second signal: an interrupt, and a clean teardown
+
+
+def test_a_robot_process_that_does_not_stop_after_a_signal_exits_by_itself():
+    # The main thread never looks at the stop flag again (as one stuck inside a C call would not):
+    # the watchdog, woken by the C-level handler through the wakeup fd, ends the process.
+    script = textwrap.dedent("""
+        import sys, time
+        from encircle_msgs_py.node_runtime import StopRequest
+
+        def stuck_after_the_signal():
+            while True:
+                time.sleep(0.05)
+
+        StopRequest().install(exit_after_s=0.5)
+        print("up", flush=True)
+        stuck_after_the_signal()
+    """)
+    import signal
+    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    try:
+        assert process.stdout.readline().strip() == "up"
+        started = time.monotonic()
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=20.0)
+    finally:
+        process.kill()
+    assert process.returncode == 0, stderr
+    assert 0.4 < time.monotonic() - started < 10.0
+    assert "exit after a stop signal took over 0.5 s" in stderr and "stuck_after_the_signal" in stderr

@@ -39,6 +39,9 @@ from . import robot_lockstep as protocol
 from .hosted_robots import parse_options, read_configs
 from .radio_layer import RadioLayer
 
+EXIT_AFTER_SIGNAL_S = 4.0
+"""A robot process still there this long after SIGINT or SIGTERM exits by itself (``StopRequest``): the
+launcher sends SIGTERM 5 s after SIGINT and SIGKILL 3 s later, which reads as a failed robot."""
 TICK_S = 0.1  # deadlines only (round timeout 2 s, ready every 0.5 s): the inputs drive the steps
 
 
@@ -304,7 +307,8 @@ def main(args: list[str] | None = None) -> int:
                                    clock_subscribed=bool(node.get_parameter("use_sim_time").value))
 
     return run_nodes(argv, lambda: _make_nodes(options.all, options.ids, options.team_namespace), "robot_node",
-                     (ScenarioError, RobotConfigError, ValueError), on_exit=write_profiles)
+                     (ScenarioError, RobotConfigError, ValueError), on_exit=write_profiles,
+                     exit_after_signal_s=EXIT_AFTER_SIGNAL_S)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from __future__ import annotations
 import faulthandler
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -77,9 +78,31 @@ class StopRequest:
     def __init__(self) -> None:
         self.signal: int | None = None
 
-    def install(self) -> StopRequest:
+    def install(self, exit_after_s: float | None = None) -> StopRequest:
+        """Install the handlers; with ``exit_after_s``, also end the process that long after a signal.
+
+        A Python handler runs only when the main thread runs Python: a process stuck inside a C
+        call never sees the flag. The C-level handler still writes the signal to the wakeup fd,
+        and a watchdog thread reading it exits the process (status 0, as an interrupt) with
+        every thread's stack in its log if it is still there ``exit_after_s`` later. Only for a
+        process with nothing to write on the way out (a robot): the world writes its run folder.
+        """
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
+        if exit_after_s is not None:
+            reader, writer = socket.socketpair()
+            writer.setblocking(False)
+            signal.set_wakeup_fd(writer.fileno(), warn_on_full_buffer=False)
+            self._wakeup = (reader, writer)  # kept open for the process's life
+
+            def watch() -> None:
+                try:
+                    reader.recv(1)
+                except OSError:
+                    return
+                _guard_teardown(lambda: 0, exit_after_s, what="exit after a stop signal")
+
+            threading.Thread(target=watch, name="stop-watchdog", daemon=True).start()
         return self
 
     def _on_signal(self, signum: int, frame: object) -> None:
@@ -143,7 +166,8 @@ def dropped(rejections: RejectionLog, record: object, what: str) -> bool:
 TEARDOWN_TIMEOUT_S = 5.0  # destroying the nodes and rclpy's context; it takes well under a second
 
 
-def _guard_teardown(code: Callable[[], int], timeout_s: float = TEARDOWN_TIMEOUT_S) -> threading.Timer:
+def _guard_teardown(code: Callable[[], int], timeout_s: float = TEARDOWN_TIMEOUT_S,
+                    what: str = "node teardown") -> threading.Timer:
     """Exit with ``code()`` if the teardown is not done within ``timeout_s``, after dumping every thread's stack.
 
     Everything a node writes is written before the teardown, which only destroys rclpy and DDS
@@ -152,7 +176,7 @@ def _guard_teardown(code: Callable[[], int], timeout_s: float = TEARDOWN_TIMEOUT
     as a failed node.
     """
     def expire() -> None:
-        print(f"node teardown took over {timeout_s:g} s; the threads' stacks follow, then the process exits "
+        print(f"{what} took over {timeout_s:g} s; the threads' stacks follow, then the process exits "
               f"with {code()}", file=sys.stderr, flush=True)
         faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
         sys.stderr.flush()
@@ -166,14 +190,15 @@ def _guard_teardown(code: Callable[[], int], timeout_s: float = TEARDOWN_TIMEOUT
 
 def run_nodes(args: Sequence[str], make_nodes: Callable[[], Sequence[Node]], prog: str,
               errors: tuple[type[Exception], ...], on_interrupt: Callable[[Sequence[Node]], None] | None = None,
-              on_exit: Callable[[Sequence[Node]], None] | None = None) -> int:
+              on_exit: Callable[[Sequence[Node]], None] | None = None,
+              exit_after_signal_s: float | None = None) -> int:
     """Run a node process: init rclpy, make the nodes, spin until all are ``finished`` or a signal came.
 
     Return the nodes' largest ``exit_code``; 0 after a signal (``on_interrupt`` runs first), 2
     after one of ``errors`` (printed as ``<prog>: <error>``). ``on_exit`` runs before the nodes
-    are destroyed, whatever happened.
+    are destroyed, whatever happened. ``exit_after_signal_s``: ``StopRequest.install``'s watchdog.
     """
-    stop = StopRequest().install()
+    stop = StopRequest().install(exit_after_signal_s)
     # A process stuck inside a C call never runs a Python signal handler: SIGTERM (the
     # launcher's second request) then at least writes every thread's stack to the log.
     faulthandler.register(signal.SIGTERM, file=sys.stderr, all_threads=True, chain=True)
