@@ -11,13 +11,13 @@ pytest.importorskip("rclpy")
 
 HUNG = textwrap.dedent("""
     import time
-    from encircle_msgs_py.node_runtime import _guard_teardown
+    from encircle_msgs_py.node_runtime import _within
 
     def stuck_inside_the_middleware():
         time.sleep(30.0)  # a C call that never returns (the GIL released, as rclpy's waits do)
 
-    _guard_teardown(lambda: {code}, timeout_s=0.5)
-    stuck_inside_the_middleware()
+    with _within("node teardown", 0.5, lambda: {code}):
+        stuck_inside_the_middleware()
 """)
 
 
@@ -34,9 +34,9 @@ def test_a_hung_teardown_exits_with_the_runs_code_and_dumps_the_stacks(code):
 
 
 def test_a_teardown_that_ends_in_time_is_left_alone():
-    script = ("from encircle_msgs_py.node_runtime import _guard_teardown\n"
-              "g = _guard_teardown(lambda: 5, timeout_s=0.5)\n"
-              "g.cancel()\nimport time; time.sleep(1.0)\nprint('done')\n")
+    script = ("from encircle_msgs_py.node_runtime import _within\n"
+              "with _within('node teardown', 0.5, lambda: 5):\n    pass\n"
+              "import time; time.sleep(1.0)\nprint('done')\n")
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=20.0)
     assert done.returncode == 0 and done.stdout.strip() == "done" and "teardown took" not in done.stderr
 

@@ -16,7 +16,8 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -100,7 +101,7 @@ class StopRequest:
                     reader.recv(1)
                 except OSError:
                     return
-                _guard_teardown(lambda: 0, exit_after_s, what="exit after a stop signal")
+                _exit_unless_done("exit after a stop signal", exit_after_s, lambda: 0)
 
             threading.Thread(target=watch, name="stop-watchdog", daemon=True).start()
         return self
@@ -166,14 +167,13 @@ def dropped(rejections: RejectionLog, record: object, what: str) -> bool:
 TEARDOWN_TIMEOUT_S = 5.0  # destroying the nodes and rclpy's context; it takes well under a second
 
 
-def _guard_teardown(code: Callable[[], int], timeout_s: float = TEARDOWN_TIMEOUT_S,
-                    what: str = "node teardown") -> threading.Timer:
-    """Exit with ``code()`` if the teardown is not done within ``timeout_s``, after dumping every thread's stack.
+def _exit_unless_done(what: str, timeout_s: float, code: Callable[[], int]) -> threading.Timer:
+    """Start a timer that exits with ``code()`` after ``timeout_s``, dumping every thread's stack; cancel it when done.
 
-    Everything a node writes is written before the teardown, which only destroys rclpy and DDS
-    objects; a middleware call that never returns there (rarely, under heavy load) would
-    otherwise hold the process past its launcher's grace periods until a SIGKILL, which reads
-    as a failed node.
+    For the steps of a process's way out that write nothing (destroying rclpy and DDS objects,
+    or the whole exit after a stop signal): a middleware call that never returns there (rarely,
+    under heavy load) would otherwise hold the process past its launcher's grace periods until
+    a SIGKILL, which reads as a failed node.
     """
     def expire() -> None:
         print(f"{what} took over {timeout_s:g} s; the threads' stacks follow, then the process exits "
@@ -186,6 +186,16 @@ def _guard_teardown(code: Callable[[], int], timeout_s: float = TEARDOWN_TIMEOUT
     timer.daemon = True
     timer.start()
     return timer
+
+
+@contextmanager
+def _within(what: str, timeout_s: float, code: Callable[[], int]) -> Iterator[None]:
+    """Run the block under ``_exit_unless_done``."""
+    timer = _exit_unless_done(what, timeout_s, code)
+    try:
+        yield
+    finally:
+        timer.cancel()
 
 
 def run_nodes(args: Sequence[str], make_nodes: Callable[[], Sequence[Node]], prog: str,
@@ -223,15 +233,13 @@ def run_nodes(args: Sequence[str], make_nodes: Callable[[], Sequence[Node]], pro
         print(f"{prog}: {err}", file=sys.stderr)
         code = 2
     finally:
-        if executor is not None:
-            guard = _guard_teardown(lambda: code)
-            executor.shutdown()
-            guard.cancel()
+        with _within("node teardown", TEARDOWN_TIMEOUT_S, lambda: code):
+            if executor is not None:
+                executor.shutdown()
         if on_exit is not None:
-            on_exit(nodes)  # unguarded: it writes files
-        guard = _guard_teardown(lambda: code)
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        guard.cancel()
+            on_exit(nodes)  # no deadline: it writes files
+        with _within("node teardown", TEARDOWN_TIMEOUT_S, lambda: code):
+            for node in nodes:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return code

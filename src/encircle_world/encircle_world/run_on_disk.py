@@ -9,8 +9,9 @@ that fails (a full disk) sets ``write_error``: the world node then ends the run 
 Memory stays bounded on a long run: at each checkpoint the steps older than one checkpoint
 interval leave the trajectory log for ``trajectories.parts/steps_<first step>.npz``; the whole
 ``trajectories.npz`` (checkpoints and the end) is made from the parts and the steps in
-memory, a checkpoint's one block at a time (``write_trajectories_in_blocks``). Once the final ``trajectories.npz`` is written the parts are removed, so a finished run
-folder holds what it always held; a killed run's folder may keep them beside its last whole
+memory, a checkpoint's one block at a time (``write_trajectories_in_blocks``). Once the final
+``trajectories.npz`` is written the parts are removed, so a finished run folder holds what it
+always held; a killed run's folder may keep them beside its last whole
 checkpoint, which readers use as before.
 """
 

@@ -19,14 +19,14 @@ class StepTimes:
     """The start of every step: wall time (``perf_counter``), CPU time and deliveries so far."""
 
     def __init__(self) -> None:
-        self.on = profile_dir() is not None
+        self.folder = profile_dir()  # None: profiling off, nothing kept
         self.wall_s: list[float] = []
         self.cpu_s: list[float] = []
         self.deliveries: list[dict[str, int]] = []
 
     def mark(self, deliveries: Mapping[str, int]) -> None:
         """Note that a step begins now, with ``deliveries`` handed to the subscriptions so far."""
-        if not self.on:
+        if self.folder is None:
             return
         self.wall_s.append(time.perf_counter())
         self.cpu_s.append(cpu_s())
@@ -34,10 +34,9 @@ class StepTimes:
 
     def write(self, deliveries: Mapping[str, int], clock_subscribers: int, steps: int) -> None:
         """Mark the end and write the world's step profile, when a profile folder is set."""
-        folder = profile_dir()
-        if folder is None or not self.on:
+        if self.folder is None:
             return
         self.mark(deliveries)
-        StepProfile("world").write(folder, step_start_s=self.wall_s, step_start_cpu_s=self.cpu_s,
+        StepProfile("world").write(self.folder, step_start_s=self.wall_s, step_start_cpu_s=self.cpu_s,
                                    step_deliveries=self.deliveries, clock_subscribers=clock_subscribers,
                                    steps=steps)
