@@ -98,3 +98,29 @@ def test_a_robot_process_that_does_not_stop_after_a_signal_exits_by_itself():
     assert process.returncode == 0, stderr
     assert 0.4 < time.monotonic() - started < 10.0
     assert "exit after a stop signal took over 0.5 s" in stderr and "stuck_after_the_signal" in stderr
+
+
+def test_run_nodes_puts_its_teardown_under_the_deadline():
+    # The real wiring: a node whose destruction never returns still ends the process, with the
+    # run's exit code, TEARDOWN_TIMEOUT_S after the spin loop ended.
+    script = textwrap.dedent("""
+        import sys, time
+        from rclpy.node import Node
+        from encircle_msgs_py.node_runtime import run_nodes
+
+        class Done(Node):
+            finished = True
+            exit_code = 3
+
+            def destroy_node(self):
+                time.sleep(60.0)  # stuck in the middleware
+
+        sys.exit(run_nodes([], lambda: [Done("teardown_test")], "test_node", ()))
+    """)
+    from encircle_msgs_py.node_runtime import TEARDOWN_TIMEOUT_S
+
+    start = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60.0)
+    assert done.returncode == 3, done.stderr
+    assert TEARDOWN_TIMEOUT_S <= time.monotonic() - start < TEARDOWN_TIMEOUT_S + 20.0
+    assert "node teardown took over 5 s" in done.stderr and "destroy_node" in done.stderr
