@@ -37,6 +37,7 @@ from encircle_msgs_py.scenario.model import CellSpec, MapSpec, RobotSpec
 from shapely.geometry import LineString, MultiPolygon, Point, Polygon, box
 from shapely.geometry.base import BaseGeometry
 
+from .convex_clip import clip_ring
 from .spectrum import largest_eigenvalue, largest_eigenvalues
 
 GeneratorKind = Literal["robot", "target", "obstacle"]
@@ -397,10 +398,9 @@ def _construct(
         radius -= delta  # eq. 13b, once
     if not radius > 0.0:
         raise _Degenerate(f"closing radius {radius:.3g} m ≤ 0 after compensation")
-    robot = Point(x)  # x̂ as a geometry, built once for the disc and the distance tests below
-    cell = _clip_half_planes(robot.buffer(radius, quad_segs=DISC_QUAD_SEGS), x, z, radius)
-    if params.map_bounds is not None:
-        cell = cell.intersection(_shrunk_bounds(x, params.map_bounds, delta + lam_p))
+    robot = Point(x)  # x̂ as a geometry, built once for the distance tests below
+    bounds = None if params.map_bounds is None else _shrunk_bounds(x, params.map_bounds, delta + lam_p)
+    cell = _closed_cell(x, z, radius, bounds)
     notes: list[str] = []
     teammate_margins = len(margins)
     if obstacles and not cell.is_empty:
@@ -454,19 +454,48 @@ def _retreat_region(cell: Polygon, x: np.ndarray, margins: list, robot: Point | 
     return min(pieces, key=lambda q: q.distance(robot))
 
 
-def _clip_half_planes(disc: Polygon, x: np.ndarray, z: np.ndarray, radius: float) -> Polygon:
-    """Intersect the disc with {q : (q − (x̂ + z)/2)·(z − x̂) ≤ 0} for every z (eq. 6)."""
+def _closed_cell(x: np.ndarray, z: np.ndarray, radius: float,
+                 bounds: tuple[float, float, float, float] | None) -> Polygon:
+    """Return the closing disc (eq. 12) ∩ {q : (q − (x̂ + z)/2)·(z − x̂) ≤ 0} for every z (eq. 6) ∩ the box ``bounds``.
+
+    Every piece is a half-plane of a convex ring, cut by ``convex_clip``; GEOS decides only
+    where rounding leaves a cut ambiguous.
+    """
+    disc = x + radius * _UNIT_DISC
+    m, n = _bisectors(x, z, radius)
+    if bounds is not None:
+        m, n = np.concatenate([m, _box_points(bounds)]), np.concatenate([n, _BOX_NORMALS])
+    ring = clip_ring(disc, m, n) if len(n) else disc
+    if ring is not None:
+        return Polygon(ring) if len(ring) else Polygon()
+    cell = Polygon(disc)
+    k = len(n) - (0 if bounds is None else len(_BOX_NORMALS))
+    if k:
+        depth = (np.einsum("kj,kj->k", m[:k] - x, n[:k]) + radius + 1.0)[:, None]  # ‖z − x̂‖/2 + r + 1
+        cell = shapely.intersection_all(np.concatenate([[cell], _boxes_behind(m[:k], n[:k], radius + 1.0, depth)]))
+    return cell if bounds is None else cell.intersection(box(*bounds))
+
+
+def _bisectors(x: np.ndarray, z: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return the midpoints (K, 2) and unit normals (K, 2) toward z of the bisectors of [x̂, z] that cross the disc."""
     if len(z) == 0:
-        return disc
+        return np.empty((0, 2)), np.empty((0, 2))
     d = z - x
     s = np.linalg.norm(d, axis=1)
     cuts = 0.5 * s < radius  # bisectors beyond the disc do not cut it
-    if not cuts.any():
-        return disc
-    n = d[cuts] / s[cuts, None]
-    m = 0.5 * (x + z[cuts])
-    depth = (0.5 * s[cuts] + radius + 1.0)[:, None]
-    return shapely.intersection_all(np.concatenate([[disc], _boxes_behind(m, n, radius + 1.0, depth)]))
+    return 0.5 * (x + z[cuts]), d[cuts] / s[cuts, None]
+
+
+_UNIT_DISC = np.stack([np.cos(-2.0 * np.pi * np.arange(4 * DISC_QUAD_SEGS) / (4 * DISC_QUAD_SEGS)),
+                       np.sin(-2.0 * np.pi * np.arange(4 * DISC_QUAD_SEGS) / (4 * DISC_QUAD_SEGS))], axis=1)
+"""The closing disc's vertices on the unit circle, clockwise from angle 0 (as GEOS buffers a point)."""
+_BOX_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+
+
+def _box_points(bounds: tuple[float, float, float, float]) -> np.ndarray:
+    """Return a point on each side of the box, in the order of ``_BOX_NORMALS``."""
+    x_min, y_min, x_max, y_max = bounds
+    return np.array([[x_max, y_min], [x_min, y_max], [x_min, y_min], [x_min, y_min]])
 
 
 def _boxes_behind(edge: np.ndarray, n: np.ndarray, width, depth) -> np.ndarray:
@@ -490,11 +519,11 @@ def _boxes_behind(edge: np.ndarray, n: np.ndarray, width, depth) -> np.ndarray:
     return shapely.polygons(shapely.linearrings(rings))
 
 
-def _shrunk_bounds(x: np.ndarray, bounds: tuple[float, float, float, float], margin: float) -> Polygon:
+def _shrunk_bounds(x: np.ndarray, bounds: tuple[float, float, float, float], margin: float) -> tuple[float, float, float, float]:
     """Return the map box shrunk by ``margin``; a side x̂ already crossed is kept just behind x̂."""
     x_min, y_min, x_max, y_max = bounds
     half_guard = 0.5 * GUARD_M
-    return shapely.box(  # the corners of shapely.geometry.box, in its order (ccw from (x_max, y_min))
+    return (
         min(x_min + margin, x[0] - half_guard),
         min(y_min + margin, x[1] - half_guard),
         max(x_max - margin, x[0] + half_guard),
