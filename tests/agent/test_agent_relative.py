@@ -132,3 +132,27 @@ def test_one_pose_projection_gives_the_free_functions_bits(frame):
             np.testing.assert_array_equal(C, C0)
             np.testing.assert_array_equal(proj.relative_covariance(det), relative_covariance(det, x, theta, P))
             np.testing.assert_array_equal(proj.camera_in_map(cam, frame), camera_in_map(cam, frame, theta))
+
+
+@pytest.mark.parametrize("frame", ["map", "body"])
+def test_stacked_detections_are_one_at_a_time_bits(frame):
+    """``Projection.detections`` (a step's detections at once) is ``detection`` and ``relative_covariance`` of each."""
+    from encircle_agent.relative import Projection
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        x = rng.normal(size=2) * 50
+        a = rng.normal(size=(3, 3)) if frame == "body" else rng.normal(size=(2, 2))
+        P = a @ a.T * rng.uniform(1e-4, 1.0)
+        theta = float(rng.uniform(-math.pi, math.pi)) if frame == "body" else None
+        proj = Projection(x, theta, P)
+        dets = []
+        for _ in range(int(rng.integers(1, 16))):
+            b = rng.normal(size=(2, 2))
+            dets.append(_detection(rng.normal(size=2) * 8, b @ b.T * rng.uniform(1e-4, 0.1), frame))
+        zs, cs, rels = proj.detections(dets)
+        for det, z, c, r in zip(dets, zs, cs, rels, strict=True):
+            z0, c0 = proj.detection(det)
+            np.testing.assert_array_equal(z, z0)
+            np.testing.assert_array_equal(c, c0)
+            np.testing.assert_array_equal(r, proj.relative_covariance(det))

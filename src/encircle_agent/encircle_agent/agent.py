@@ -214,24 +214,28 @@ class Agent:
         self.dropped = [] if detections is None else [f"stretch dropped by the decoder: {r}" for r in detections.dropped]
         lost = bool(self._fault) and not self.estimator.is_finite()
         own_frame = "body" if self.unicycle else "map"
-        obstacles: list[Detection] = []
+        obstacles: list[tuple[Detection, np.ndarray, np.ndarray]] = []
         proj = Projection(position, heading, cov)  # this step's detections, all seen from (x̂, θ̂, P)
+        items = []
         for det in detections.items if detections is not None and not lost else ():
             if det.frame != own_frame:
                 self.dropped.append(f"{det.kind} detection in frame {det.frame!r}, not this robot's {own_frame!r}")
-                continue
-            z, c = proj.detection(det)
-            if not (np.isfinite(z).all() and np.isfinite(c).all()):
+            else:
+                items.append(det)
+        zs, cs, rels = proj.detections(items) if items else ((), (), ())
+        finite = (np.isfinite(zs).all(axis=1) & np.isfinite(cs).all(axis=(1, 2))).tolist() if items else ()
+        for det, z, c, c_rel, ok in zip(items, zs, cs, rels, finite):
+            if not ok:
                 self.dropped.append(f"{det.kind} detection not a number")
                 continue
             if det.kind == "obstacle":
-                obstacles.append(det)
+                obstacles.append((det, z, c))
             elif det.kind == "robot" and det.entity_id in self.roster and det.entity_id != self.robot_id:
                 self._measured[det.entity_id] = (z, c)
-                self._seen[det.entity_id] = (z, proj.relative_covariance(det))
+                self._seen[det.entity_id] = (z, c_rel)
             elif det.kind == "target":
                 self._measured[TARGET_ID] = (z, c)
-                self._seen[TARGET_ID] = (z, proj.relative_covariance(det))
+                self._seen[TARGET_ID] = (z, c_rel)
                 # The robot's own drift is the cell's to keep (CellParams.drift_margin_m), not the covariance's.
                 self._seen_target_camera = proj.camera_in_map(det.covariance_m2, det.frame)
             else:
@@ -286,9 +290,11 @@ class Agent:
             return True
         return False
 
-    def _add_obstacles(self, detections: Sequence[Detection], position: np.ndarray, heading: float | None,
-                       cov: np.ndarray, proj: Projection | None = None) -> None:
+    def _add_obstacles(self, detections: Sequence[tuple[Detection, np.ndarray, np.ndarray]],
+                       position: np.ndarray, heading: float | None, cov: np.ndarray, proj: Projection) -> None:
         """Track this step's point-obstacle detections (tracking.py) and make them the cell's generators.
+
+        ``detections``: each with its projection (z, C) from ``proj``.
 
         Each detection's generator is compensated by the step of the speed its track cannot rule
         out (the design bound v_max,obs for a mover or a new track, §11.8); one it has seen move
@@ -297,13 +303,11 @@ class Agent:
         if not detections:
             self._tracker.update(np.zeros((0, 2)), np.eye(2))
             return
-        rel = np.array([np.asarray(d.relative_position_m, dtype=float) for d in detections])
+        rel = np.array([np.asarray(d.relative_position_m, dtype=float) for d, _, _ in detections])
         # One camera: every detection carries the same covariance; the tracker takes the largest.
-        R = max((np.asarray(d.covariance_m2, dtype=float) for d in detections), key=lambda c: float(np.trace(c)))
+        R = max((np.asarray(d.covariance_m2, dtype=float) for d, _, _ in detections), key=lambda c: float(np.trace(c)))
         tracked = self._tracker.update(rel, R)
-        proj = Projection(position, heading, cov) if proj is None else proj
-        for det, info in zip(detections, tracked, strict=True):
-            z, c = proj.detection(det)
+        for (det, z, c), info in zip(detections, tracked, strict=True):
             relative = self._cell_params.obstacle_uncertainty_m is not None
             if relative:  # cell.obstacle_margin: relative, as the outlines (see CellBounds.seen_from_here)
                 c = self._bounds.seen_from_here(det.covariance_m2, det.frame, heading, proj)

@@ -19,6 +19,8 @@ MAX_GRID_POINTS = 40_000
 """Cap on grid points over the bounding box; the spacing is coarsened to respect it."""
 MIN_POINTS_PER_SIDE = 32
 """Small cells get a finer grid than ``resolution_m``, at least this many points across."""
+MAX_CROSSING_TESTS = 400_000
+"""Above this many row-edge pairs, ``shapely.contains_xy`` tests the grid instead."""
 
 LogWeight = Callable[[np.ndarray], np.ndarray]
 """log φ: (M, 2) points → (M,) log-weights (−inf allowed)."""
@@ -44,10 +46,41 @@ def cell_grid(polygon: Polygon, resolution_m: float) -> np.ndarray:
     # Centre the grid on the box so that the residual margin is split evenly on both sides.
     xs = 0.5 * (bounds[0] + bounds[2]) + (np.arange(nx) - 0.5 * (nx - 1)) * spacing
     ys = 0.5 * (bounds[1] + bounds[3]) + (np.arange(ny) - 0.5 * (ny - 1)) * spacing
-    gx, gy = np.meshgrid(xs, ys)
-    gx, gy = gx.ravel(), gy.ravel()
-    inside = shapely.contains_xy(polygon, gx, gy)
-    return np.stack([gx[inside], gy[inside]], axis=1)
+    inside = _inside_rows(polygon, xs, ys)
+    if inside is None:
+        gx, gy = np.meshgrid(xs, ys)
+        inside = shapely.contains_xy(polygon, gx.ravel(), gy.ravel()).reshape(gx.shape)
+    row, col = np.nonzero(inside)  # row by row, as the raveled grid
+    return np.stack([xs[col], ys[row]], axis=1)
+
+
+def _inside_rows(polygon: Polygon, xs: np.ndarray, ys: np.ndarray) -> np.ndarray | None:
+    """Return which grid points (rows ys × columns xs) lie inside, by crossings; None if too many edges.
+
+    Why not ``shapely.contains_xy``: it tests each of the ~1,500 points on its own (~0.1 ms a
+    cell). Along a grid row, the polygon's edges cross once each or not at all, and a point is
+    inside where an odd number of crossings lie to its left (the even-odd rule, holes
+    included): between the first and second crossing, the third and fourth, and so on, so a
+    row's answer is one comparison of its points per pair of crossings. A point
+    exactly on an edge may come out either way, where ``contains_xy`` says outside; grid points
+    are centres of grid cells and meet an edge with probability zero.
+    """
+    rings = [polygon.exterior, *polygon.interiors]
+    coords = [np.asarray(r.coords) for r in rings]
+    a = np.concatenate([c[:-1] for c in coords])
+    b = np.concatenate([c[1:] for c in coords])
+    if len(ys) * len(a) > MAX_CROSSING_TESTS:
+        return None
+    y = ys[:, None]
+    crosses = (a[:, 1] <= y) != (b[:, 1] <= y)  # (rows, edges): one end on or below the row, one above
+    dy = np.where(a[:, 1] != b[:, 1], b[:, 1] - a[:, 1], 1.0)
+    at = np.where(crosses, a[:, 0] + (y - a[:, 1]) * ((b[:, 0] - a[:, 0]) / dy), np.inf)
+    at.sort(axis=1)  # each row's crossings from the left, the rows' missing ones (inf) last
+    pieces = int(np.isfinite(at).sum(axis=1).max()) // 2  # a convex cell: one piece per row
+    inside = np.zeros((len(ys), len(xs)), bool)
+    for j in range(pieces):  # inside between the (2j)th and (2j + 1)th crossing
+        inside |= (xs > at[:, 2 * j, None]) & (xs < at[:, 2 * j + 1, None])
+    return inside
 
 
 def weighted_centroid(

@@ -35,13 +35,12 @@ def clip_ring(ring: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.n
     p = np.asarray(ring, dtype=float)
     offsets = np.einsum("kj,kj->k", points, normals)
     depth = p @ normals.T - offsets  # (V, K): each vertex's signed distance beyond each line
-    worst = depth.max(axis=0)
-    done = np.zeros(len(offsets), bool)
+    planes = len(offsets)
     while True:
-        k = int(np.argmax(worst))
-        if not worst[k] > 0.0:
+        deepest = int(np.argmax(depth))
+        k = deepest % planes
+        if not depth.flat[deepest] > 0.0:
             return p
-        done[k] = True
         d = depth[:, k]
         inside = np.flatnonzero(d <= 0.0)
         if len(inside) == 0:
@@ -79,5 +78,7 @@ def clip_ring(ring: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.n
             depth = np.concatenate([depth, new @ normals.T - offsets])
         if len(p) < 3:
             return np.empty((0, 2))
-        worst = depth.max(axis=0)
-        worst[done] = 0.0  # the points a cut added lie on its line: rounding beyond it is no new cut
+        # The points a cut added lie on its line, and rounding beyond it is no new cut: a line
+        # done is moved to infinity, for the points kept and for those later cuts add.
+        depth[:, k] = -np.inf
+        offsets[k] = np.inf

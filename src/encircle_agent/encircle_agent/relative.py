@@ -9,6 +9,8 @@ through the Jacobian. A linear robot gets C = P_xy + C_cam (docs/original_implem
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from encircle_msgs_py.records import Detection, DetectionFrame
 
@@ -128,6 +130,30 @@ class Projection:
         J[:, :, 2] = rel @ self.drot_t  # ∂z/∂θ = dR/dθ·m
         covs = J @ self.covariance @ J.transpose(0, 2, 1) + self._turned(cam)
         return points[0], (0.5 * (covs + covs.transpose(0, 2, 1)))[0]
+
+    def detections(self, dets: Sequence[Detection]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``detection`` and ``relative_covariance`` of one frame's point detections at once: z (K, 2), C and C_rel (K, 2, 2).
+
+        A step brings one detection per teammate in sight; one at a time, each paid a dozen
+        numpy calls for a few additions. Stacked, they are the same operations on (K, ...)
+        arrays (tests/agent/test_agent_relative.py compares the bits).
+        """
+        rel = np.array([d.relative_position_m for d in dets], dtype=float).reshape(-1, 2)
+        cams = np.array([d.covariance_m2 for d in dets], dtype=float).reshape(-1, 2, 2)
+        if not self._body or dets[0].frame != "body":  # map frame: z = x̂ + m, C = P_xy + C_cam
+            return self.position + rel, self.covariance[:2, :2] + cams, np.zeros((2, 2)) + cams
+        # Products as stacks of single ones: numpy sums a (K, 2) @ (2, 2) product otherwise than K
+        # products (1, 2) @ (2, 2), and the bits would differ.
+        row = rel[:, None, :]
+        turned = self.rot @ cams @ self.rot_t
+        points = self.position + (row @ self.rot_t)[:, 0, :]
+        J = np.zeros((len(rel), 2, 3))
+        J[:, :, :2] = np.eye(2)
+        J[:, :, 2] = (row @ self.drot_t)[:, 0, :]
+        covs = J @ self.covariance @ J.transpose(0, 2, 1) + turned
+        j = (self.drot @ rel[:, :, None])[:, :, 0]  # (K, 2): dR/dθ·m
+        own = (j * self.covariance[2, 2])[:, :, None] * j[:, None, :] + turned
+        return points, 0.5 * (covs + covs.transpose(0, 2, 1)), 0.5 * (own + own.transpose(0, 2, 1))
 
     def relative_covariance(self, det: Detection) -> np.ndarray:
         """Return ``relative_covariance(det, x̂, θ̂, P)``: R C_cam Rᵀ plus the heading's part."""
