@@ -352,3 +352,33 @@ def test_a_seen_teammate_inside_the_margin_gives_a_retreat_away_from_it_and_a_fu
     # Without the retreat option the cell is the same and gives no retreat.
     off = CellParams(closing_radius_m=6.0, body_radius_m=0.3, drift_margin_m=0.1, retreat_from_margin=False)
     assert build_cell(x, 0.01 * np.eye(2), [near], [], off, with_diagnostics=False).retreat is None
+
+
+@pytest.mark.parametrize("params", [LINEAR, UNICYCLE], ids=["linear", "unicycle"])
+def test_a_mover_clear_by_far_keeps_the_command_with_a_lower_bound_of_its_slack(params):
+    """The shortcut for movers out of reach decides as the predicted paths would, and reports no more slack than they give."""
+    from encircle_agent import evade
+
+    params = dataclasses.replace(params, slack_buffer_m=0.5)
+    rng = np.random.default_rng(2)
+    shortcuts = 0
+    for _ in range(300):
+        x = rng.uniform(-5, 5, 2)
+        heading = float(rng.uniform(-math.pi, math.pi)) if params.unicycle else None
+        speed = rng.uniform(-1, 1) * params.max_speed_mps
+        lin = np.array([speed, 0.0]) if params.unicycle else rng.normal(size=2) * params.max_speed_mps / 2
+        ang = float(rng.uniform(-1, 1) * params.max_turn_rate_radps) if params.unicycle else 0.0
+        movers = x + rng.uniform(-40, 40, (2, 2))
+        vel = rng.normal(size=(2, 2)) * TARGET_SPEED / 2
+        safe = rng.uniform(0.5, 3.0, 2)
+        result = check_command(x, heading, lin, ang, movers, vel, safe, OPEN, params)
+        path = evade._paths(x, heading, lin[None, :], np.array([ang]), params)[0]  # (H, 2)
+        k = np.arange(0, params.horizon_steps + 1)[:, None] * params.dt_s
+        rel = np.concatenate([x[None], path])[None] - (movers[:, None, :] + vel[:, None, :] * k[None])
+        exact = float((evade._closest_per_step(rel) - safe[:, None]).min())
+        if exact >= params.slack_buffer_m:
+            assert not result.evading and np.array_equal(result.linear_mps, lin)
+        if not result.evading:  # an escape reports its own slack
+            assert result.predicted_slack_m <= exact + 1e-12
+            shortcuts += result.predicted_slack_m < exact - 1e-9
+    assert shortcuts > 50  # the bound was taken, not only the prediction

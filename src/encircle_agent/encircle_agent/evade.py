@@ -70,7 +70,7 @@ class EvadeResult:
     linear_mps: np.ndarray  # (2,): map frame for linear robots, (v, 0) for unicycles
     angular_radps: float
     evading: bool
-    predicted_slack_m: float  # worst predicted (distance − safe distance) over movers and horizon
+    predicted_slack_m: float  # worst predicted (distance − safe distance) over movers and horizon (a lower bound if clear by far)
     left_cell: bool = False  # the least-bad escape: its first step leaves the cell
 
 
@@ -160,7 +160,8 @@ def check_command(
 
     ``movers_m`` (M, 2), ``velocities_mps`` (M, 2), ``safe_distances_m`` (M,): the target and
     the moving obstacles, each predicted straight on. A candidate's score is its worst slack,
-    min over movers and steps of (distance − safe distance), capped at ``slack_buffer_m``.
+    min over movers and steps of (distance − safe distance), capped at ``slack_buffer_m``; a
+    nominal command clear of every mover by far reports a lower bound of its slack instead.
     ``escape``: returns where to look when no in-cell candidate keeps its slack ≥ 0 (module docstring);
     ``escape_from`` (M,) bool: the movers that may send the robot out of its cell (all if None),
     the others count in the cell only.
@@ -170,6 +171,16 @@ def check_command(
     vel = np.asarray(velocities_mps, float).reshape(-1, 2)
     safe = np.asarray(safe_distances_m, float).reshape(-1)
     nominal_lin = np.asarray(linear_mps, float).reshape(2)
+    buffer = float(params.slack_buffer_m)
+    if len(movers):
+        # Whatever path either takes at its speed, the distance over the horizon shrinks by at
+        # most (|v_robot| + |v_mover|)·H·Δt (eq. 1 and 2 move the robot |v|·Δt a step): a mover
+        # beyond its safe distance and the buffer by more than that leaves the nominal command
+        # as it is, with this lower bound of its slack, and no path need be predicted.
+        reach = (float(np.linalg.norm(nominal_lin)) + np.linalg.norm(vel, axis=1)) * (params.horizon_steps * params.dt_s)
+        bound = float((np.linalg.norm(movers - x, axis=1) - safe - reach).min())
+        if bound >= buffer:
+            return EvadeResult(nominal_lin, float(angular_radps), False, bound)
     k = np.arange(1, params.horizon_steps + 1)
     paths_m = movers[:, None, :] + vel[:, None, :] * (k[None, :, None] * params.dt_s)  # (M, H, 2)
 
@@ -183,7 +194,6 @@ def check_command(
 
     nominal = _paths(x, heading_rad, nominal_lin[None, :], np.array([angular_radps]), params)
     nominal_slack = float(slack(nominal)[0]) if len(movers) else math.inf
-    buffer = float(params.slack_buffer_m)
     if nominal_slack >= buffer or cell.is_empty:
         return EvadeResult(nominal_lin, float(angular_radps), False, nominal_slack)
     lin, ang = _with_nominal(params, nominal_lin, angular_radps)

@@ -116,11 +116,17 @@ def clip_to_cell(cell: Polygon, origin: np.ndarray, point: np.ndarray) -> np.nda
     """Return ``point`` if the segment origin→point lies in the cell, else the last point inside along it."""
     origin = np.asarray(origin, dtype=float)
     point = np.asarray(point, dtype=float)
-    tolerant = tolerant_cell(cell)
     # covers(Point(p)) is intersects_xy(p): a point has no interior to leave outside.
+    # The buffered cell contains the cell: what the cell covers, it covers, and the common case
+    # (a goal inside the cell) needs no buffer, which costs a third of the plan.
     if allclose(origin, point):
-        return point.copy() if shapely.intersects_xy(tolerant, point[0], point[1]) else origin.copy()
+        if shapely.intersects_xy(cell, point[0], point[1]):
+            return point.copy()
+        return point.copy() if shapely.intersects_xy(tolerant_cell(cell), point[0], point[1]) else origin.copy()
     segment = LineString([origin, point])
+    if cell.covers(segment):
+        return point.copy()
+    tolerant = tolerant_cell(cell)
     if tolerant.covers(segment):
         return point.copy() if shapely.intersects_xy(tolerant, point[0], point[1]) else origin.copy()
     if not shapely.intersects_xy(tolerant, origin[0], origin[1]):
