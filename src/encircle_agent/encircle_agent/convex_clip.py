@@ -42,18 +42,18 @@ def clip_ring(ring: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.n
         if not depth.flat[deepest] > 0.0:
             return p
         d = depth[:, k]
-        inside = np.flatnonzero(d <= 0.0)
-        if len(inside) == 0:
-            return np.empty((0, 2))
+        out = d > 0.0
+        flips = np.flatnonzero(out[1:] != out[:-1])  # i: vertex i and i + 1 on different sides
         size = len(p)
-        first_in, last_in = int(inside[0]), int(inside[-1])
-        if last_in - first_in + 1 != len(inside):  # the inside run wraps past vertex 0
-            outside = np.flatnonzero(d > 0.0)
-            if outside[-1] - outside[0] + 1 != len(outside):
-                return None  # two runs outside: rounding, or a ring that is not convex
-            first_in, last_in = int(outside[-1]) + 1, int(outside[0]) - 1
-        elif first_in == 0 and last_in == size - 1:
-            return None  # every vertex in, yet one out: not a convex ring's pattern
+        if len(flips) == 0:
+            return np.empty((0, 2))  # every vertex beyond the line
+        if len(flips) == 1:  # one run each, one of them starting at vertex 0
+            first_in, last_in = (int(flips[0]) + 1, size - 1) if out[0] else (0, int(flips[0]))
+        elif len(flips) == 2:
+            i, j = int(flips[0]), int(flips[1])
+            first_in, last_in = (i + 1, j) if out[0] else (j + 1, i)  # else: the inside run wraps past 0
+        else:
+            return None  # two runs outside: rounding, or a ring that is not convex
         a, b = last_in, (last_in + 1) % size  # the edge that leaves the half-plane
         c, e = (first_in - 1) % size, first_in  # the edge that comes back into it
         # Each crossing from its inside end, so that a vertex on the line is kept exactly once.
@@ -66,16 +66,14 @@ def clip_ring(ring: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.n
         if de < 0.0:
             t = de / (de - dc)
             added.append((ex + t * (cx - ex), ey + t * (cy - ey)))
+        new = np.array(added).reshape(-1, 2)
+        new_depth = new @ normals.T - offsets
         if first_in <= last_in:
-            keep = slice(first_in, last_in + 1)
-            p, depth = p[keep], depth[keep]
+            p = np.concatenate([p[first_in:last_in + 1], new])
+            depth = np.concatenate([depth[first_in:last_in + 1], new_depth])
         else:
-            p = np.concatenate([p[first_in:], p[:last_in + 1]])
-            depth = np.concatenate([depth[first_in:], depth[:last_in + 1]])
-        if added:
-            new = np.array(added)
-            p = np.concatenate([p, new])
-            depth = np.concatenate([depth, new @ normals.T - offsets])
+            p = np.concatenate([p[first_in:], p[:last_in + 1], new])
+            depth = np.concatenate([depth[first_in:], depth[:last_in + 1], new_depth])
         if len(p) < 3:
             return np.empty((0, 2))
         # The points a cut added lie on its line, and rounding beyond it is no new cut: a line
