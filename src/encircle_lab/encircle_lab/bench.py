@@ -33,6 +33,7 @@ import argparse
 import json
 import os
 import platform
+import signal
 import statistics
 import subprocess
 import sys
@@ -240,15 +241,19 @@ def run_ros_case(robots: int, method: str, steps: int | None, layout: str, folde
     groups = _groups(scenario.robot_ids, layout)
     configs = run_dir / CONFIG_FOLDER
     write_robot_configs(scenario, configs)
-    children = [_spawn(f"robots_{k}", _robot_command(configs, g, layout), env, logs) for k, g in enumerate(groups)]
-    world = _spawn("world", world_command(path, run_dir), env, logs)
     expected = steps if steps is not None else scenario_steps(scenario)
+    spawned: list[Child] = []  # stopped whatever ends the case, an interrupt while spawning included
     try:
+        for k, g in enumerate(groups):
+            spawned.append(_spawn(f"robots_{k}", _robot_command(configs, g, layout), env, logs))
+        children = list(spawned)
+        world = _spawn("world", world_command(path, run_dir), env, logs)
+        spawned.append(world)
         finished = _wait_all([world], START_GRACE_S + step_budget_s * expected)
         finished = _wait_all(children, 15.0) and finished
     finally:
-        stop([world, *children])
-        for c in [world, *children]:
+        stop(spawned)
+        for c in spawned:
             c.log.close()
     out: dict = {"layout": layout, "method": method, "robots": len(scenario.robot_ids), "processes": len(groups),
                  "finished": finished, "run_dir": str(run_dir)}
@@ -347,13 +352,13 @@ def run_floor(robots: int, layout: str, doubles: int, folder: Path, rounds: int 
     run_dir.mkdir(parents=True, exist_ok=True)
     env = ros_environment()
     env.setdefault("ROS_LOG_DIR", str(run_dir / "ros"))
-    children = []
-    for k, g in enumerate(groups):
-        command = [sys.executable, "-m", "encircle_lab.round_floor_node", "--team", str(robots),
-                   "--ids", ",".join(map(str, g)), "--rounds", str(rounds), "--doubles", str(doubles),
-                   "--out", str(run_dir / f"floor_{k}.json"), *(["--raw"] if raw else [])]
-        children.append(_spawn(f"floor_{k}", command, env, run_dir))
+    children: list[Child] = []
     try:
+        for k, g in enumerate(groups):
+            command = [sys.executable, "-m", "encircle_lab.round_floor_node", "--team", str(robots),
+                       "--ids", ",".join(map(str, g)), "--rounds", str(rounds), "--doubles", str(doubles),
+                       "--out", str(run_dir / f"floor_{k}.json"), *(["--raw"] if raw else [])]
+            children.append(_spawn(f"floor_{k}", command, env, run_dir))
         finished = _wait_all(children, START_GRACE_S + rounds)
     finally:
         stop(children)
@@ -521,6 +526,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "slows the world: profile in a run of its own, not beside timed cases)")
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main_from_args(args: argparse.Namespace) -> int:
     robots = [int(x) for x in args.robots.split(",") if x]
     layouts = [x for x in args.layouts.split(",") if x]
@@ -535,10 +544,19 @@ def main_from_args(args: argparse.Namespace) -> int:
         print(line, file=sys.stderr, flush=True)
 
     started, started_utc = time.perf_counter(), datetime.now(UTC).isoformat(timespec="seconds")
-    with tempfile.TemporaryDirectory(prefix="encircle-bench-") as tmp:
-        folder = args.keep if args.keep is not None else Path(tmp)
-        results = run_bench(robots, layouts, methods, args.steps, ros_steps, args.scale, not args.no_floor,
-                            folder, log, args.scale_ros_steps, args.cprofile_world)
+    # SIGTERM takes Ctrl-C's way out: every ROS case stops its processes (they run in sessions of
+    # their own, which a signal to this process alone does not reach) and the temporary folder goes.
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        with tempfile.TemporaryDirectory(prefix="encircle-bench-") as tmp:
+            folder = args.keep if args.keep is not None else Path(tmp)
+            results = run_bench(robots, layouts, methods, args.steps, ros_steps, args.scale, not args.no_floor,
+                                folder, log, args.scale_ros_steps, args.cprofile_world)
+    except KeyboardInterrupt:
+        print("\nencircle bench: interrupted; every process it started is stopped", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     m = results["machine"]
     print(f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gb']} GiB, Python {m['python']}, "
           f"executor {m['executor']}")
