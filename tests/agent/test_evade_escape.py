@@ -188,8 +188,9 @@ def test_the_cell_says_when_it_leaves_no_way_out_of_an_obstacles_margin():
 
 
 def test_the_agents_escape_space_is_its_own_view_with_the_manifests_bodies():
-    # A teammate seen this step enters by its detection, one only heard by its fused block plus
-    # λ_P; both at the two radii of the manifest plus that coverage, bounded by their bisectors.
+    # A teammate seen this step enters by its detection plus the robot's own drift, one only
+    # heard by its fused block plus λ_P; both at the two radii of the manifest plus that
+    # coverage, bounded by their bisectors. The walls keep the cell's obstacle margin too.
     from encircle_agent.agent import Agent
     from encircle_agent.cell import ObstacleShape
     from encircle_agent.consensus import Fused
@@ -209,8 +210,10 @@ def test_the_agents_escape_space_is_its_own_view_with_the_manifests_bodies():
     space = agent._escape_space(np.zeros(2), pos_cov, fused, {e: k for k, e in enumerate(ids)}, {2, 3})
     np.testing.assert_array_equal(space.bodies_m, [[2.1, 0.0], [0.0, 3.0]])
     pull = agent._bounds.pull
-    np.testing.assert_allclose(space.contact_m, [radius[1] + radius[2] + pull(0.01 * np.eye(2)),
+    drift, wall_margin = agent._cell_params.drift_margin_m, agent._cell_params.obstacle_uncertainty_m
+    assert drift > 0.0 and wall_margin >= drift  # the truth's drift, which the escape keeps off as the cell does
+    np.testing.assert_allclose(space.contact_m, [radius[1] + radius[2] + pull(0.01 * np.eye(2)) + drift,
                                                  radius[1] + radius[3] + pull(0.04 * np.eye(2)) + pull(pos_cov)])
     assert list(space.teammate) == [True, True] and list(space.reach_m) == [0.0, 0.0]
     assert space.obstacles.distance(Point(0.0, 0.0)) == 1.0
-    assert space.obstacle_contact_m == radius[1] + pull(0.01 * np.eye(2))
+    assert space.obstacle_contact_m == radius[1] + wall_margin + pull(0.01 * np.eye(2))

@@ -602,14 +602,20 @@ class Agent:
                       visible_robots) -> EscapeSpace:
         """Return what the least-bad escape may use beyond the cell (evade.py): this robot's own view.
 
-        Teammates it sees or hears: this step's detection (λ of the camera, relative to x̂) or else
-        the fused block (λ_j + λ_P), at the two radii (the manifest) plus that coverage, kept to
-        this side of the bisector (a teammate stays in its own cell); point obstacles at δ + λ plus
-        their step bound;
-        the obstacle stretches its camera measured, at δ + their coverage.
+        Teammates it sees or hears: this step's detection (λ of the camera, relative to x̂, plus
+        the robot's own drift, as the cell keeps it: ``CellParams.drift_margin_m``) or else the
+        fused block (λ_j + λ_P), at the two radii (the manifest) plus that coverage, kept to this
+        side of the bisector (a teammate stays in its own cell); point obstacles at δ + λ plus
+        their step bound; the obstacle stretches its camera measured, at δ + their coverage plus
+        the cell's obstacle margin (the truth's drift, or λ_P under ``obstacle_margin: paper``).
+        Without the drift an escape may end at contact distance exactly, and the drift the robot
+        cannot see carries it into the wall while it stands there.
         """
         radius = self.spec.radius_m
         lam_p = self._bounds.pull(pos_cov)
+        drift = self._cell_params.drift_margin_m
+        wall_margin = self._cell_params.obstacle_uncertainty_m
+        wall_margin = lam_p if wall_margin is None else wall_margin
         bodies, contact, reach = [], [], []
         for j in sorted(visible_robots):
             mate = self._teammates.get(j)
@@ -617,7 +623,7 @@ class Agent:
                 continue
             seen = self._seen.get(j)
             if seen is not None:
-                z, lam = seen[0], self._bounds.pull(seen[1])
+                z, lam = seen[0], self._bounds.pull(seen[1]) + drift
             else:
                 k = index[j]
                 z, lam = fused.positions[k], self._bounds.pull(fused.covariances[k]) + lam_p
@@ -632,12 +638,12 @@ class Agent:
             bodies.append(np.asarray(g.position_m, float))
             contact.append(radius + lam)
             reach.append(g.max_step_m)
-        walls, wall_contact, lines = None, radius, []
+        walls, wall_contact, lines = None, radius + wall_margin, []
         for shape in self._obstacle_shapes:
             line = obstacle_geometry(shape.points_m)  # the cell's own geometry of a stretch
             if line is not None:
                 lines.append(line)
-                wall_contact = max(wall_contact, radius + self._bounds.pull(shape.point_covariance_m2))
+                wall_contact = max(wall_contact, radius + wall_margin + self._bounds.pull(shape.point_covariance_m2))
         if lines:
             walls = shapely.union_all(lines)
         teammate = np.arange(len(bodies)) < mates

@@ -1,18 +1,18 @@
 """Clip a convex polygon by half-planes: the closing disc ∩ the bisector half-planes of eq. 6.
 
-Why by hand: GEOS's overlay is general (any polygons, holes, robust noding) and costs about
-40 µs per intersection with the 128-gon disc, so a cell with 15 bisectors spent ~0.6 ms in
-``shapely.intersection_all``, a quarter of a robot's step. A convex ring cut by a line stays
-one convex ring whose outside vertices form one run, so each cut is a few vectorised numpy
-operations (Sutherland–Hodgman for a convex subject), and a half-plane the ring already lies
-in costs one dot product.
+Why by hand: GEOS's overlay is general (any polygons, holes, robust noding), and
+``shapely.intersection_all`` of the 128-gon disc with a box per bisector took 0.4–0.7 ms a cell
+in ``crowded`` (about 26 bisectors cross the disc), a quarter of a robot's step. A convex ring
+cut by a line stays one convex ring whose outside vertices form one run, so each cut is a few
+vectorised numpy operations (Sutherland–Hodgman for a convex subject), and a half-plane the
+ring already lies in costs one column of a depth matrix.
 
-The ring is the same region as GEOS's intersection: the vertices left are the disc's own
-(bit for bit), the new ones are where the edges cross the bisector, computed from the line
-(q − m)·n = 0 rather than from the corners of a box standing for it, so they agree with
-GEOS's to rounding (tests/agent/test_convex_clip.py holds GEOS as the reference).
-Where rounding makes the outside vertices of a cut not one run (a vertex within an ulp of
-the line beside another), ``clip_ring`` returns None and the caller uses GEOS for that cell.
+The ring is the same region as GEOS's intersection: the vertices left are the ring's own,
+the new ones are where the edges cross a line (q − m)·n = 0, computed from the line rather
+than from the corners of a box standing for it, so they agree with GEOS's to rounding
+(tests/agent/test_convex_clip.py holds GEOS as the reference). Where rounding makes the
+outside vertices of a cut not one run (a vertex within an ulp of the line beside another),
+``clip_ring`` returns None and the caller uses GEOS for that cell.
 """
 
 from __future__ import annotations

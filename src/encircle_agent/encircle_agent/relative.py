@@ -138,9 +138,14 @@ class Projection:
         numpy calls for a few additions. Stacked, they are the same operations on (K, ...)
         arrays (tests/agent/test_agent_relative.py compares the bits).
         """
+        frames = {d.frame for d in dets}
+        if len(frames) != 1 or (frames != {"map"} and not self._body):  # what the single projection would refuse
+            pairs = [self.detection(d) for d in dets]
+            return (np.array([z for z, _ in pairs]), np.array([c for _, c in pairs]),
+                    np.array([self.relative_covariance(d) for d in dets]))
         rel = np.array([d.relative_position_m for d in dets], dtype=float).reshape(-1, 2)
         cams = np.array([d.covariance_m2 for d in dets], dtype=float).reshape(-1, 2, 2)
-        if not self._body or dets[0].frame != "body":  # map frame: z = x̂ + m, C = P_xy + C_cam
+        if frames == {"map"}:  # z = x̂ + m, C = P_xy + C_cam
             return self.position + rel, self.covariance[:2, :2] + cams, np.zeros((2, 2)) + cams
         # Products as stacks of single ones: numpy sums a (K, 2) @ (2, 2) product otherwise than K
         # products (1, 2) @ (2, 2), and the bits would differ.
