@@ -99,9 +99,11 @@ def block_glance(results: Path) -> str:
 
 def block_safety_headline(results: Path) -> str:
     s = load(results, "safety")["summary"]
-    found = "no collision" if s["collisions_total"] == 0 else f"{s['collisions_total']} collisions"
+    total = s["collisions_total"]
+    found = "no collision" if total == 0 else ("1 collision" if total == 1 else f"{total} collisions")
     return (f"The committed safety sweep ([docs/safety.md](docs/safety.md)) had {found} in {s['runs']} runs of the "
-            "shipped scenarios under both noise conventions; that is evidence over those runs, not a proof.")
+            "shipped scenarios and generated scenes under both noise conventions; that is evidence over those runs, "
+            "not a proof.")
 
 
 FIG5_COLUMNS = (1, 2, 4, 7, 10, 15)
@@ -249,7 +251,8 @@ def block_safety(results: Path) -> str:
         runs, hit = groups[conv]
         rows.append(f"| `{conv}` | **{k['collisions']}** ({hit} of {runs}) | " + " | ".join(cells) + " |")
     total = s["collisions_total"]
-    headline = (f"**Zero collisions in {s['runs']} runs**" if total == 0 else f"**{total} collisions in {s['runs']} runs**")
+    headline = (f"**Zero collisions in {s['runs']} runs**" if total == 0 else
+                f"**{total} collision{'' if total == 1 else 's'} in {s['runs']} runs**")
     pc = s["per_convention"]
 
     def smallest(cls: str) -> str:
