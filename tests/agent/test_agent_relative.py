@@ -156,3 +156,24 @@ def test_stacked_detections_are_one_at_a_time_bits(frame):
             np.testing.assert_array_equal(z, z0)
             np.testing.assert_array_equal(c, c0)
             np.testing.assert_array_equal(r, proj.relative_covariance(det))
+
+
+def test_stacked_detections_refuse_what_one_at_a_time_refuses():
+    """A body-frame detection with no heading is refused by the stack as by the single projection; mixed frames are projected one by one."""
+    from encircle_agent.relative import Projection
+
+    cam = 0.01 * np.eye(2)
+    flat = Projection(np.array([1.0, 2.0]), None, 0.04 * np.eye(2))
+    with pytest.raises(ValueError):
+        flat.detection(_detection(np.array([1.0, 0.0]), cam, "body"))
+    with pytest.raises(ValueError):
+        flat.detections([_detection(np.array([1.0, 0.0]), cam, "body")])
+    P = 0.04 * np.eye(3)
+    turned = Projection(np.array([1.0, 2.0]), 0.3, P)
+    dets = [_detection(np.array([1.0, 0.5]), cam, "body"), _detection(np.array([2.0, -1.0]), cam, "map")]
+    zs, cs, rels = turned.detections(dets)
+    for det, z, c, r in zip(dets, zs, cs, rels, strict=True):
+        z0, c0 = turned.detection(det)
+        np.testing.assert_array_equal(z, z0)
+        np.testing.assert_array_equal(c, c0)
+        np.testing.assert_array_equal(r, turned.relative_covariance(det))
