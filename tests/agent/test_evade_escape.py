@@ -35,17 +35,40 @@ def test_with_no_way_out_in_the_cell_the_robot_leaves_it_sideways():
     assert abs(out.linear_mps[0]) > abs(out.linear_mps[1])  # off the path, not along it
 
 
-def test_the_escape_is_not_sought_while_the_cell_has_a_safe_command():
+def test_the_escape_does_not_leave_the_cell_while_the_cell_has_a_safe_command():
     cell = box(-3.0, -0.05, 0.05, 3.0)
+    result = check_command(np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, cell, LINEAR, _space())
+    assert result.evading and not result.left_cell and result.predicted_slack_m >= 0.0
+
+
+def test_the_escape_space_is_not_built_for_a_mover_out_of_reach():
     calls = []
 
     def space():
         calls.append(1)
         return _space()()
 
-    result = check_command(np.zeros(2), None, np.zeros(2), 0.0, TARGET, VELOCITY, SAFE, cell, LINEAR, space)
-    assert result.evading and not result.left_cell and result.predicted_slack_m >= 0.0
-    assert not calls
+    far = np.array([[0.0, -30.0]])
+    result = check_command(np.zeros(2), None, np.zeros(2), 0.0, far, VELOCITY, SAFE, SLIVER, LINEAR, space)
+    assert not result.evading and not calls
+
+
+def test_a_command_into_a_wall_is_predicted_standing_at_it_while_the_target_comes_on():
+    # Running ahead of the target at its own speed, 2 m in front of it, keeps the margin on an
+    # open floor. With a wall 1.5 m ahead the robot will stand at the wall after a few steps (the
+    # cell stops it there) and the target comes on: the command is no longer kept, and the robot
+    # turns off the target's path while it still has the room.
+    x, nominal = np.zeros(2), np.array([0.0, TARGET_SPEED])
+    target = np.array([[0.0, -2.0]])
+    wall = LineString([(-5.0, 1.5), (5.0, 1.5)])
+    cell = box(-3.0, -0.5, 3.0, 1.2)
+    open_floor = check_command(x, None, nominal, 0.0, target, VELOCITY, SAFE, cell, LINEAR, _space())
+    assert not open_floor.evading and open_floor.predicted_slack_m >= LINEAR.slack_buffer_m
+    walled = check_command(x, None, nominal, 0.0, target, VELOCITY, SAFE, cell, LINEAR,
+                           _space(walls=wall, wall_contact=0.3))
+    assert walled.evading and not walled.left_cell
+    assert abs(walled.linear_mps[0]) > abs(walled.linear_mps[1])  # sideways, off the target's path
+    assert walled.predicted_slack_m >= 0.0
 
 
 def test_the_escape_keeps_a_movers_reach_off():

@@ -9,9 +9,11 @@ target's path while the target came on (after a corner, or from behind).
 
 Each step, after the nominal command (eq. 20–22), the robot predicts the target and every
 moving obstacle it sees straight on at their estimated velocities over a horizon of H steps,
-and itself under a constant command. If the nominal command comes within a mover's safe
-distance plus a buffer (one step of the target), it picks among a small set of commands the
-one with the largest worst slack (capped at the buffer, so that among the safe ones it takes
+and itself under a constant command, held where it would first touch a body or an obstacle
+stretch it knows (``EscapeSpace``, below): the cell will stop it there, and a command that runs
+ahead of the target into a wall is a robot standing at the wall while the target comes on. If
+the nominal command comes within a mover's safe distance plus a buffer (one step of the target),
+it picks among a small set of commands the one with the largest worst slack (capped at the buffer, so that among the safe ones it takes
 the one nearest the nominal command), among those whose first step stays in its cell: the
 cell still bounds every other robot and obstacle.
 
@@ -24,9 +26,8 @@ knows besides the cell: its teammates and point obstacles as it estimates them (
 contact distance; a point obstacle one step of its speed bound further off; a teammate, which
 stays in its own cell, by half of it short of the bisector) and the obstacle stretches its camera
 sees. A candidate is admissible if its first step keeps those distances (or those of now, if
-the robot already is nearer); its path is held only until it would touch
-one of them (then the robot stands there), and its score is the mover slack of that path. The
-best of them replaces the in-cell pick only if its score is higher.
+the robot already is nearer); its score is the mover slack of its held path. The best of them
+replaces the in-cell pick only if its score is higher.
 
 Written by hand: it is a dozen array operations over ~60–75 candidate commands (no library
 does this "dynamic window" step for two robot models in a shapely cell).
@@ -192,21 +193,30 @@ def check_command(
         rel = robot_then[:, None, :, :] - then[None, :, :, :]  # (K, M, H + 1, 2)
         return (_closest_per_step(rel) - margin[None, :, None]).min(axis=(1, 2))
 
-    nominal = _paths(x, heading_rad, nominal_lin[None, :], np.array([angular_radps]), params)
+    space = escape() if escape is not None else None  # what the robot knows besides the cell
+
+    def held(robot_paths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # → admissible (K,), held paths
+        if space is None:
+            return np.ones(len(robot_paths), dtype=bool), robot_paths
+        admissible, free = _clear_of_what_it_knows(x, robot_paths, space)
+        return admissible, _held_paths(x, robot_paths, free)
+
+    nominal = held(_paths(x, heading_rad, nominal_lin[None, :], np.array([angular_radps]), params))[1]
     nominal_slack = float(slack(nominal)[0]) if len(movers) else math.inf
     if nominal_slack >= buffer or cell.is_empty:
         return EvadeResult(nominal_lin, float(angular_radps), False, nominal_slack)
     lin, ang = _with_nominal(params, nominal_lin, angular_radps)
-    paths = _paths(x, heading_rad, lin, ang, params)  # (K, H, 2)
+    admissible, paths = held(_paths(x, heading_rad, lin, ang, params))  # (K,), (K, H, 2)
     margin = slack(paths)
     ok = _first_step_in_cell(cell, x, paths[:, 0, :])
     ok[:2] = True  # the nominal command was checked against the cell by the controller; standing still moves nothing
     score = np.where(ok, np.minimum(margin, buffer), -np.inf)
     which = np.ones(len(movers), dtype=bool) if escape_from is None else np.asarray(escape_from, bool).reshape(-1)
-    if escape is not None and score.max() < 0.0 and which.any():
-        inside = np.where(ok, slack(paths, which), -np.inf)  # the in-cell best against those movers alone
+    if space is not None and score.max() < 0.0 and which.any():
+        against = slack(paths, which)
+        inside = np.where(ok, against, -np.inf)  # the in-cell best against those movers alone
         if inside.max() < 0.0:
-            outside = np.minimum(_escape_scores(x, paths, lambda p: slack(p, which), escape()), buffer)
+            outside = np.minimum(np.where(admissible, against, -np.inf), buffer)
             if outside.max() > inside.max() + 1e-9:
                 score, margin = outside, np.minimum(margin, outside)
     pick = _best_nearest_nominal(score, lin, ang, params)
@@ -229,22 +239,18 @@ def _best_nearest_nominal(score: np.ndarray, lin: np.ndarray, ang: np.ndarray, p
     return int(best[np.argmin(change)])
 
 
-def _escape_scores(x: np.ndarray, paths: np.ndarray, slack: Callable[[np.ndarray], np.ndarray],
-                   escape: EscapeSpace) -> np.ndarray:
-    """Return each candidate's least-bad-escape score, −inf where its first step is not admissible.
+def _held_paths(x: np.ndarray, paths: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Return the paths (K, H, 2) held at their last free position: the robot stands where it would touch what it knows.
 
-    ``paths`` (K, H, 2). A path is held only until it would touch a body (standing where it is
-    estimated) or a stretch: from there on the robot is taken to stand at its last free
-    position, and the score is the mover slack of that stopped path. A full reverse into a wall
-    one metre behind is then scored as standing at the wall while the target comes on, not as the
-    long run away the unobstructed path promises.
+    ``free`` (K, H): whether each step keeps off the bodies and stretches (``_clear_of_what_it_knows``).
+    A full reverse into a wall one metre behind is then predicted as standing at the wall while
+    the target comes on, not as the long run away the unobstructed path promises; and a nominal
+    command straight at a wall, which the cell will stop at its margin, as standing there.
     """
     k, h, _ = paths.shape
-    admissible, free = _clear_of_what_it_knows(x, paths, escape)
     blocked = np.where(free.all(axis=1), h, np.argmin(free, axis=1))  # first step not free, H if none
     held = np.minimum(np.arange(h)[None, :], (blocked - 1)[:, None])  # (K, H): the step whose position is kept
-    stopped = np.where((held >= 0)[:, :, None], paths[np.arange(k)[:, None], np.clip(held, 0, None)], x[None, None, :])
-    return np.where(admissible, slack(stopped), -np.inf)
+    return np.where((held >= 0)[:, :, None], paths[np.arange(k)[:, None], np.clip(held, 0, None)], x[None, None, :])
 
 
 def _clear_of_what_it_knows(x: np.ndarray, paths: np.ndarray, escape: EscapeSpace) -> tuple[np.ndarray, np.ndarray]:
