@@ -240,3 +240,20 @@ def test_the_agents_escape_space_is_its_own_view_with_the_manifests_bodies():
     assert list(space.teammate) == [True, True] and list(space.reach_m) == [0.0, 0.0]
     assert space.obstacles.distance(Point(0.0, 0.0)) == 1.0
     assert space.obstacle_contact_m == radius[1] + wall_margin + pull(0.01 * np.eye(2))
+
+
+def test_an_in_cell_evasion_comes_no_nearer_a_wall_than_its_contact_distance():
+    # x̂ inside a wall's full margin: the cell's inflation is scaled down and the cell reaches to
+    # 0.1 m of the wall. The target comes down from above; the nominal command runs along the
+    # wall with too little slack. The in-cell candidate nearest it among those with slack to
+    # spare dips toward the wall and ends 0.45 m from it, short of the contact distance (0.5 m)
+    # and of the 0.55 m of now: it is not taken.
+    x = np.zeros(2)
+    wall = LineString([(-10.0, -0.55), (10.0, -0.55)])
+    cell = box(-3.0, -0.45, 3.0, 3.0)
+    target, velocity = np.array([[0.37, 2.94]]), np.array([[3.58, -4.25]])
+    nominal = np.array([3.37, -0.06])
+    result = check_command(x, None, nominal, 0.0, target, velocity, SAFE, cell, LINEAR,
+                           _space(walls=wall, wall_contact=0.5))
+    assert result.evading and not result.left_cell and result.predicted_slack_m >= LINEAR.slack_buffer_m
+    assert wall.distance(Point(_end(result))) >= 0.5 - 1e-9

@@ -14,8 +14,10 @@ stretch it knows (``EscapeSpace``, below): the cell will stop it there, and a co
 ahead of the target into a wall is a robot standing at the wall while the target comes on. If
 the nominal command comes within a mover's safe distance plus a buffer (one step of the target),
 it picks among a small set of commands the one with the largest worst slack (capped at the buffer, so that among the safe ones it takes
-the one nearest the nominal command), among those whose first step stays in its cell: the
-cell still bounds every other robot and obstacle.
+the one nearest the nominal command), among those whose first step stays in its cell (the
+cell still bounds every other robot and obstacle) and comes no nearer what it knows besides the
+cell than its contact distance, or than now (a cell whose inflation is scaled down because x̂
+lies inside an obstacle's full margin reaches nearer the wall than that).
 
 The least-bad escape (``EscapeSpace``). When every in-cell candidate is predicted to come within
 a mover's safe distance (a unicycle whose cell is a sliver between a wall, its teammates and the
@@ -208,7 +210,10 @@ def check_command(
     lin, ang = _with_nominal(params, nominal_lin, angular_radps)
     admissible, paths = held(_paths(x, heading_rad, lin, ang, params))  # (K,), (K, H, 2)
     margin = slack(paths)
-    ok = _first_step_in_cell(cell, x, paths[:, 0, :])
+    # In the cell, and no nearer what the robot knows than its contact distance (or than now): a cell
+    # whose obstacle inflation is scaled down (x̂ inside the full margin) lets a fast step run along
+    # the wall into it.
+    ok = _first_step_in_cell(cell, x, paths[:, 0, :]) & admissible
     ok[:2] = True  # the nominal command was checked against the cell by the controller; standing still moves nothing
     score = np.where(ok, np.minimum(margin, buffer), -np.inf)
     which = np.ones(len(movers), dtype=bool) if escape_from is None else np.asarray(escape_from, bool).reshape(-1)
