@@ -627,7 +627,7 @@ class Agent:
             else:
                 k = index[j]
                 z, lam = fused.positions[k], self._bounds.pull(fused.covariances[k]) + lam_p
-            if not (np.all(np.isfinite(z)) and math.isfinite(lam)):
+            if not (math.isfinite(z[0]) and math.isfinite(z[1]) and math.isfinite(lam)):  # z: a 2-vector
                 continue
             bodies.append(np.asarray(z, float))
             contact.append(radius + mate.radius_m + lam)

@@ -123,11 +123,19 @@ def _first_step_in_cell(cell: Polygon, x: np.ndarray, first: np.ndarray) -> np.n
     """Return, per candidate, whether its first step (a straight segment) lies in the cell."""
     tolerant = tolerant_cell(cell)  # cell.buffer(CELL_TOLERANCE_M), shared with the planner's clips
     shapely.prepare(tolerant)  # one polygon, tens of segments: the same answers, indexed
-    ok = np.zeros(len(first), dtype=bool)
-    for n, end in enumerate(first):
-        seg = Point(x) if allclose(end, x) else LineString([x, end])
-        ok[n] = tolerant.covers(seg)
-    return ok
+    ends = np.asarray(first, float).reshape(-1, 2)
+    if not (np.all(np.isfinite(ends)) and np.all(np.isfinite(x))):
+        ok = np.zeros(len(ends), dtype=bool)
+        for n, end in enumerate(ends):
+            seg = Point(x) if allclose(end, x) else LineString([x, end])
+            ok[n] = tolerant.covers(seg)
+        return ok
+    # The same test for every candidate at once: a step that does not move (``allclose``, rtol
+    # 1e-5, atol 1e-8) is the point x, any other the segment x→end.
+    still = (np.abs(ends - x) <= 1e-8 + 1e-5 * np.abs(x)).all(axis=1)
+    steps = shapely.linestrings(np.stack([np.broadcast_to(x, ends.shape), ends], axis=1))
+    steps[still] = Point(x)
+    return shapely.covers(tolerant, steps)
 
 
 def _closest_per_step(rel: np.ndarray) -> np.ndarray:
@@ -252,6 +260,8 @@ def _held_paths(x: np.ndarray, paths: np.ndarray, free: np.ndarray) -> np.ndarra
     the target comes on, not as the long run away the unobstructed path promises; and a nominal
     command straight at a wall, which the cell will stop at its margin, as standing there.
     """
+    if free.all():
+        return paths  # nothing to hold: the same positions
     k, h, _ = paths.shape
     blocked = np.where(free.all(axis=1), h, np.argmin(free, axis=1))  # first step not free, H if none
     held = np.minimum(np.arange(h)[None, :], (blocked - 1)[:, None])  # (K, H): the step whose position is kept
@@ -289,10 +299,19 @@ def _clear_of_what_it_knows(x: np.ndarray, paths: np.ndarray, escape: EscapeSpac
         free &= (along >= np.minimum(contact, now)[None, None, :] - 1e-9).all(axis=2)
     if escape.obstacles is not None and not escape.obstacles.is_empty:
         walls, contact = escape.obstacles, float(escape.obstacle_contact_m)
-        least = min(contact, float(walls.distance(Point(x))))
-        starts = np.concatenate([np.broadcast_to(x, (k, 1, 2)), paths[:, :-1, :]], axis=1)
-        segments = shapely.linestrings(np.stack([starts, paths], axis=2).reshape(-1, 2, 2))  # each step's stretch
-        clear = (shapely.distance(walls, segments) >= least - 1e-9).reshape(k, h)
+        here = float(walls.distance(Point(x)))
+        least = min(contact, here)
+        # A step that stays within r of x stays at least here − r off the stretches (the triangle
+        # inequality): only the steps that may come nearer than ``least`` need GEOS, and the
+        # micrometre spares the answer any rounding of the two distances.
+        reach = np.linalg.norm(paths - x, axis=2)  # (K, H): each step's end from x
+        reach = np.maximum(reach, np.concatenate([np.zeros((k, 1)), reach[:, :-1]], axis=1))  # and its start
+        clear = np.ones((k, h), dtype=bool)
+        near = ~(here - reach >= least + 1e-6)  # NaN: near, GEOS decides
+        if near.any():
+            starts = np.concatenate([np.broadcast_to(x, (k, 1, 2)), paths[:, :-1, :]], axis=1)
+            segments = shapely.linestrings(np.stack([starts[near], paths[near]], axis=1))  # each step's stretch
+            clear[near] = shapely.distance(walls, segments) >= least - 1e-9
         admissible &= clear[:, 0]
         free &= clear
     return admissible, free
