@@ -178,8 +178,9 @@ class FloodingConsensus:
             origins = np.asarray(p.origin_ids, dtype=np.int64)
             if not len(origins):
                 continue
-            starts = np.flatnonzero(np.r_[True, origins[1:] != origins[:-1]])
-            ends = np.r_[starts[1:], len(origins)]
+            # Each origin's block: where the id changes (np.r_ would cost as much as the rest of the round).
+            starts = np.flatnonzero(np.concatenate(([True], origins[1:] != origins[:-1])))
+            ends = np.append(starts[1:], len(origins))
             for b, e in zip(starts.tolist(), ends.tolist(), strict=True):
                 o = int(origins[b])
                 if o in self._known or o not in self._roster:
