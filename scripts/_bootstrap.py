@@ -41,6 +41,9 @@ def _requirement_files(dev: bool, system_ros: bool) -> list[Path]:
 
 def _stamp(files: list[Path]) -> str:
     digest = hashlib.sha256()
+    # The checkout too: the packages are installed editable, pointing at this tree, so a venv
+    # filled from another checkout (a copy, a worktree sharing it) must be filled again.
+    digest.update(str(ROOT).encode())
     for path in files + [REQ / "constraints.txt"] + [ROOT / "src" / p / "setup.py" for p in PACKAGES]:
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
