@@ -150,12 +150,7 @@ def test_stacked_detections_are_one_at_a_time_bits(frame):
         for _ in range(int(rng.integers(1, 16))):
             b = rng.normal(size=(2, 2))
             dets.append(_detection(rng.normal(size=2) * 8, b @ b.T * rng.uniform(1e-4, 0.1), frame))
-        zs, cs, rels = proj.detections(dets)
-        for det, z, c, r in zip(dets, zs, cs, rels, strict=True):
-            z0, c0 = proj.detection(det)
-            np.testing.assert_array_equal(z, z0)
-            np.testing.assert_array_equal(c, c0)
-            np.testing.assert_array_equal(r, proj.relative_covariance(det))
+        _assert_stack_is_one_at_a_time(proj, dets)
 
 
 def test_stacked_detections_refuse_what_one_at_a_time_refuses():
@@ -171,9 +166,14 @@ def test_stacked_detections_refuse_what_one_at_a_time_refuses():
     P = 0.04 * np.eye(3)
     turned = Projection(np.array([1.0, 2.0]), 0.3, P)
     dets = [_detection(np.array([1.0, 0.5]), cam, "body"), _detection(np.array([2.0, -1.0]), cam, "map")]
-    zs, cs, rels = turned.detections(dets)
+    _assert_stack_is_one_at_a_time(turned, dets)
+
+
+def _assert_stack_is_one_at_a_time(proj, dets):
+    """The stacked projection of ``dets`` gives each detection's bits as its own projection does."""
+    zs, cs, rels = proj.detections(dets)
     for det, z, c, r in zip(dets, zs, cs, rels, strict=True):
-        z0, c0 = turned.detection(det)
+        z0, c0 = proj.detection(det)
         np.testing.assert_array_equal(z, z0)
         np.testing.assert_array_equal(c, c0)
-        np.testing.assert_array_equal(r, turned.relative_covariance(det))
+        np.testing.assert_array_equal(r, proj.relative_covariance(det))

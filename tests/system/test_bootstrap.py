@@ -21,7 +21,6 @@ def test_the_stamp_names_the_checkout_its_editable_packages_point_at(monkeypatch
     here = boot._stamp(files)
     assert boot._stamp(files) == here  # the same checkout: the venv is reused
     monkeypatch.setattr(boot, "ROOT", ROOT / "elsewhere")
-    monkeypatch.setattr(boot, "REQ", ROOT / "requirements")
     monkeypatch.setattr(boot, "PACKAGES", ())
     other = boot._stamp(files)
     monkeypatch.setattr(boot, "ROOT", ROOT)

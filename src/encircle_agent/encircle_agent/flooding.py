@@ -178,7 +178,7 @@ class FloodingConsensus:
             origins = np.asarray(p.origin_ids, dtype=np.int64)
             if not len(origins):
                 continue
-            # Each origin's block: where the id changes (np.r_ would cost as much as the rest of the round).
+            # Each origin's block: where the id changes (np.r_'s index machinery cost a third of absorb).
             starts = np.flatnonzero(np.concatenate(([True], origins[1:] != origins[:-1])))
             ends = np.append(starts[1:], len(origins))
             for b, e in zip(starts.tolist(), ends.tolist(), strict=True):

@@ -97,10 +97,14 @@ def block_glance(results: Path) -> str:
     return "\n".join(rows)
 
 
+def _collisions(n: int, none: str) -> str:
+    """Return "1 collision", "n collisions", or ``none`` for 0."""
+    return none if n == 0 else f"{n} collision{'' if n == 1 else 's'}"
+
+
 def block_safety_headline(results: Path) -> str:
     s = load(results, "safety")["summary"]
-    total = s["collisions_total"]
-    found = "no collision" if total == 0 else ("1 collision" if total == 1 else f"{total} collisions")
+    found = _collisions(s["collisions_total"], "no collision")
     return (f"The committed safety sweep ([docs/safety.md](docs/safety.md)) had {found} in {s['runs']} runs of the "
             "shipped scenarios and generated scenes under both noise conventions; that is evidence over those runs, "
             "not a proof.")
@@ -251,8 +255,7 @@ def block_safety(results: Path) -> str:
         runs, hit = groups[conv]
         rows.append(f"| `{conv}` | **{k['collisions']}** ({hit} of {runs}) | " + " | ".join(cells) + " |")
     total = s["collisions_total"]
-    headline = (f"**Zero collisions in {s['runs']} runs**" if total == 0 else
-                f"**{total} collision{'' if total == 1 else 's'} in {s['runs']} runs**")
+    headline = f"**{_collisions(total, 'Zero collisions')} in {s['runs']} runs**"
     pc = s["per_convention"]
 
     def smallest(cls: str) -> str:
