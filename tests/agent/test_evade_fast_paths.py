@@ -59,24 +59,40 @@ def test_the_vectorised_cell_test_answers_as_one_step_at_a_time():
     assert answers.any() and not answers.all()  # the cases test both answers
 
 
-def test_a_non_finite_step_is_tested_one_at_a_time():
+def test_a_non_finite_step_is_not_in_the_cell_and_the_others_answer_as_one_at_a_time():
+    # GEOS's own answer for a NaN segment depends on whether the polygon is prepared, so the
+    # check gives one: not in the cell.
     x = np.zeros(2)
-    first = np.array([[0.1, 0.0], [np.nan, 0.0], [0.0, 0.0], [3.0, 0.0]])
+    first = np.array([[0.1, 0.0], [np.nan, 0.0], [0.0, 0.0], [3.0, 0.0], [np.inf, 0.0]])
+    finite = np.isfinite(first).all(axis=1)
     cell = box(-1, -1, 1, 1)
-    np.testing.assert_array_equal(_first_step_in_cell(cell, x, first), _first_step_one_by_one(cell, x, first))
+    ok = _first_step_in_cell(cell, x, first)
+    np.testing.assert_array_equal(ok[finite], _first_step_one_by_one(cell, x, first[finite]))
+    assert not ok[~finite].any()
+    assert not _first_step_in_cell(cell, np.array([np.nan, 0.0]), first).any()
 
 
-def test_the_wall_test_by_the_triangle_inequality_answers_as_every_segment_would():
+def test_the_wall_test_by_the_triangle_inequality_answers_as_every_segment_would(monkeypatch):
     rng = np.random.default_rng(11)
-    blocked = []
+    blocked, asked, steps = [], [], 0
+    distance = shapely.distance
+
+    def counted(a, b):
+        asked.append(np.size(b))
+        return distance(a, b)
+
     for x, _, _, _, paths in _robots(rng, 80):
         contact = float(rng.uniform(0.3, 1.4))
         space = EscapeSpace(np.zeros((0, 2)), np.zeros(0), np.zeros(0), WALLS, contact)
-        _, free = _clear_of_what_it_knows(x, paths, space)
+        with monkeypatch.context() as m:
+            m.setattr(evade.shapely, "distance", counted)
+            _, free = _clear_of_what_it_knows(x, paths, space)
         np.testing.assert_array_equal(free, _walls_every_segment(x, paths, WALLS, contact))
         blocked.append(~free)
+        steps += free.size
     blocked = np.concatenate(blocked)
     assert blocked.any() and not blocked.all()
+    assert 0 < sum(asked) < steps  # the bound cleared some steps, GEOS answered the others
 
 
 def test_a_path_held_nowhere_is_the_path_itself():

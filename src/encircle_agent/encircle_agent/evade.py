@@ -44,10 +44,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry import Point, Polygon
 from shapely.geometry.base import BaseGeometry
 
-from .planner import allclose, tolerant_cell
+from .planner import tolerant_cell
 
 
 @dataclass(frozen=True)
@@ -124,18 +124,18 @@ def _first_step_in_cell(cell: Polygon, x: np.ndarray, first: np.ndarray) -> np.n
     tolerant = tolerant_cell(cell)  # cell.buffer(CELL_TOLERANCE_M), shared with the planner's clips
     shapely.prepare(tolerant)  # one polygon, tens of segments: the same answers, indexed
     ends = np.asarray(first, float).reshape(-1, 2)
-    if not (np.all(np.isfinite(ends)) and np.all(np.isfinite(x))):
-        ok = np.zeros(len(ends), dtype=bool)
-        for n, end in enumerate(ends):
-            seg = Point(x) if allclose(end, x) else LineString([x, end])
-            ok[n] = tolerant.covers(seg)
-        return ok
-    # The same test for every candidate at once: a step that does not move (``allclose``, rtol
-    # 1e-5, atol 1e-8) is the point x, any other the segment x→end.
-    still = (np.abs(ends - x) <= 1e-8 + 1e-5 * np.abs(x)).all(axis=1)
-    steps = shapely.linestrings(np.stack([np.broadcast_to(x, ends.shape), ends], axis=1))
-    steps[still] = Point(x)
-    return shapely.covers(tolerant, steps)
+    # A step to or from a non-finite point is not in the cell (GEOS's answer for NaN coordinates
+    # depends on whether the polygon is prepared). The others in one call: a step that does not
+    # move (``allclose``, rtol 1e-5, atol 1e-8) is the point x, any other the segment x→end.
+    finite = np.isfinite(ends).all(axis=1) & bool(np.isfinite(x).all())
+    ok = np.zeros(len(ends), dtype=bool)
+    if finite.any():
+        moved = ends[finite]
+        still = (np.abs(moved - x) <= 1e-8 + 1e-5 * np.abs(x)).all(axis=1)
+        steps = shapely.linestrings(np.stack([np.broadcast_to(x, moved.shape), moved], axis=1))
+        steps[still] = Point(x)
+        ok[finite] = shapely.covers(tolerant, steps)
+    return ok
 
 
 def _closest_per_step(rel: np.ndarray) -> np.ndarray:
