@@ -15,7 +15,8 @@ DT = 0.1
 
 
 def guide() -> SearchGuide:
-    return SearchGuide(DT, usable_variance_m2=4.0, design_speed_mps=5.0, comm_range_m=12.0, camera_range_m=12.0)
+    return SearchGuide(DT, usable_variance_m2=4.0, design_speed_mps=5.0, comm_range_m=12.0, camera_range_m=12.0,
+                       unseen_inflation=10.0)
 
 
 def test_without_a_usable_sighting_there_is_no_search_point():
@@ -24,6 +25,24 @@ def test_without_a_usable_sighting_there_is_no_search_point():
     g.observe(0, np.array([1.0, 1.0]), 50.0 * np.eye(2), None)  # too uncertain to remember
     g.observe(1, np.array([np.nan, 1.0]), 0.1 * np.eye(2), None)
     assert g.last is None and g.search_point(2, np.zeros(2), []) is None
+
+
+def test_a_coasting_estimate_is_not_a_sighting_and_a_measured_one_is():
+    g = guide()
+    g.observe(10, np.array([0.0, 0.0]), 0.001 * np.eye(2), np.array([4.0, 0.0]))
+    # Nobody sees it: the consensus carries the same position on, λmax ×10 a step, and the fit decays.
+    g.observe(11, np.array([0.0, 0.0]), 0.01 * np.eye(2), np.array([2.0, 0.0]))
+    g.observe(12, np.array([0.0, 0.0]), 0.1 * np.eye(2), np.array([1.0, 0.0]))
+    assert g.last.step == 10 and g.last.velocity_mps == pytest.approx([4.0, 0.0])
+    # Seen again: λmax falls, the sighting is this one (its λmax may grow a little, as a measured one does).
+    g.observe(13, np.array([1.0, 0.0]), 0.002 * np.eye(2), np.array([3.0, 0.0]))
+    g.observe(14, np.array([1.3, 0.0]), 0.003 * np.eye(2), np.array([3.0, 0.0]))
+    assert g.last.step == 14 and g.last.position_m == pytest.approx([1.3, 0.0])
+    # Without inflation the consensus cannot tell coasting, so every usable estimate counts.
+    plain = SearchGuide(DT, 4.0, 5.0, 12.0, 12.0, unseen_inflation=1.0)
+    plain.observe(1, np.zeros(2), 0.001 * np.eye(2), None)
+    plain.observe(2, np.ones(2), 1.0 * np.eye(2), None)
+    assert plain.last.step == 2
 
 
 def test_the_last_estimate_moves_on_with_its_velocity_up_to_the_horizon_and_the_design_speed():

@@ -128,7 +128,8 @@ class Agent:
             self.config.random_streams.planner.generator(),
         )
         self._search = (SearchGuide(self.dt_s, mission.planner.found_threshold_m2, self._target_speed_mps,
-                                    self.spec.comm_range_m, self.spec.camera_range_m)
+                                    self.spec.comm_range_m, self.spec.camera_range_m,
+                                    mission.consensus.unseen_target_inflation)
                         if mission.planner.search_method == "predicted" else None)
         # One per goal that can hide behind an obstacle: each keeps the side it chose (detour.py).
         self._detours = (Detour(), Detour()) if mission.planner.detour else None

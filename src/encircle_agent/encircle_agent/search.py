@@ -6,7 +6,17 @@ This guide (beyond the paper, the default ``planner.search_method: predicted``) 
 last usable fused target estimate (one the planner would act on: λmax below
 ``planner.found_threshold_m2``) — its own detections and what its teammates fused into the
 packets its radio delivered, nothing else — and, while the robot is lost, returns a point to
-search at:
+search at.
+
+Only an estimate that a measurement informed counts as a sighting. Once nobody in the robot's
+component sees the target, the consensus carries it on as the stale block, inflated
+(``consensus.unseen_target_inflation``, ×10 a step by default): the same position, λmax ×10. Such
+an estimate stays usable for a few steps, and taking it would stamp the frozen position with a
+later step and fit the velocity to the frozen samples (four coasting steps leave about a third
+of a target's speed, and the prediction two seconds on several metres behind it). So an estimate whose λmax grew by more than √inflation since the step before is coasting
+and leaves the last sighting as it is; one a measurement informed shrinks or keeps its λmax.
+
+The search point:
 
 1. the last estimate p moved on by its fitted velocity v (capped at the design bound) for the
    time since, up to ``PREDICT_HORIZON_S`` (the target's path turns; beyond a few seconds a
@@ -54,21 +64,30 @@ class SearchGuide:
     """Remember the last usable target estimate; while lost, return the point to search at (module docstring)."""
 
     def __init__(self, dt_s: float, usable_variance_m2: float, design_speed_mps: float, comm_range_m: float,
-                 camera_range_m: float) -> None:
+                 camera_range_m: float, unseen_inflation: float) -> None:
+        """``unseen_inflation``: the consensus's growth of an unseen target's covariance a step (1: none, no coasting test)."""
         self.dt_s = float(dt_s)
         self.usable_variance_m2 = float(usable_variance_m2)
         self.design_speed_mps = float(design_speed_mps)
         self.comm_range_m = float(comm_range_m)
         self.camera_range_m = float(camera_range_m)
+        inflation = float(unseen_inflation)
+        self.coast_growth = math.sqrt(inflation) if inflation > 1.0 else math.inf
+        """λmax growing by more than this factor in one step: nobody measured the target (module docstring)."""
         self.last: LastSighting | None = None
+        self._previous_variance_m2 = math.inf
 
     def observe(self, step: int, target_m: np.ndarray, target_cov: np.ndarray, velocity_mps: np.ndarray | None) -> None:
-        """Keep this step's fused target estimate if it is usable (λmax ≤ ``usable_variance_m2``).
+        """Keep this step's fused target estimate if it is usable (λmax ≤ ``usable_variance_m2``) and not coasting.
 
         The agent passes ``planner.found_threshold_m2``: an estimate the planner itself would act on.
+        Coasting: λmax grew by more than ``coast_growth`` since the previous call (module docstring).
         """
         p = np.asarray(target_m, dtype=float).reshape(2)
-        if not np.isfinite(p).all() or not largest_eigenvalue(target_cov) <= self.usable_variance_m2:
+        variance = largest_eigenvalue(target_cov)
+        coasting = variance > self._previous_variance_m2 * self.coast_growth
+        self._previous_variance_m2 = variance if math.isfinite(variance) else math.inf
+        if coasting or not np.isfinite(p).all() or not variance <= self.usable_variance_m2:
             return
         v = np.zeros(2) if velocity_mps is None else np.asarray(velocity_mps, dtype=float).reshape(2)
         if not np.isfinite(v).all():
