@@ -80,6 +80,21 @@ def test_the_planner_heads_for_the_waypoint_in_reach_mode_and_the_ring_without_o
     assert cell.buffer(1e-9).contains(Point(round_.goal_m))
 
 
+def test_a_robot_pressed_against_a_slanted_face_slides_along_it_toward_the_waypoint():
+    """The straight way to the waypoint leaves the cell at x̂ itself: the goal follows the face instead of standing."""
+    spec = PlannerSpec()
+    # The cell's lower right side is an obstacle's margin slanting up to the right; the robot stands on it.
+    cell = Polygon([(-5.0, -4.0), (-5.0, 5.0), (5.0, 5.0), (5.0, 4.0)])
+    x = np.array([0.0, 0.0])  # on the face y = 0.8·x (from (−5, −4) to (5, 4))
+    target, known = np.array([8.0, -6.0]), 0.01 * np.eye(2)
+    via = np.array([6.0, 0.0])  # round the wall's end, due east: straight there leaves the cell at once
+    plan = Planner(spec, FormationSpec(), 12.0, np.random.default_rng(0)).plan(x, cell, target, known, {},
+                                                                              target_via=via)
+    assert plan.mode == "reach"
+    assert plan.goal_m[0] > 1.0 and plan.goal_m[1] > 0.5  # up the face toward its end, not standing at x̂
+    assert cell.buffer(1e-9).contains(Point(plan.goal_m))
+
+
 def test_a_robot_behind_a_wall_goes_round_it_to_the_target_in_the_harness():
     """A robot whose target waits behind a wall reaches the circle with the detour and not without."""
     from encircle_lab.harness import run_harness

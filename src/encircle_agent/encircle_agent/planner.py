@@ -308,9 +308,22 @@ def _gaussian(centre: np.ndarray, sigma_m: float):
 
 
 def _toward(cell: Polygon, x: np.ndarray, point: np.ndarray) -> np.ndarray:
-    """Return the cell's last point on the segment from x̂ to ``point`` (``point`` itself if the cell holds the way)."""
+    """Return where in the cell to head for ``point``: ``point`` itself if the cell holds the way, else the cell's point nearest it.
+
+    Not the cell's last point on the straight way: for a robot pressed against an obstacle's
+    margin (or a teammate's bisector) that lies across the way, that point is x̂ itself, and
+    the robot stands at the wall's face while its detour's waypoint lies along it. The point
+    of the cell nearest ``point`` slides along that face instead, as a Bug planner follows the
+    boundary (detour.py); where the way is open the two are the same point.
+    """
     gap = float(np.linalg.norm(point - x))
-    return ray_exit(cell, x, (point - x) / gap, gap) if gap > 1e-9 else x.copy()
+    if not gap > 1e-9:
+        return x.copy()
+    exit_ = ray_exit(cell, x, (point - x) / gap, gap)
+    if cell.is_empty or allclose(exit_, point):
+        return exit_
+    nearest = np.asarray(shapely.shortest_line(cell, Point(point)).coords[0], dtype=float)
+    return nearest if np.isfinite(nearest).all() else exit_
 
 
 def _extent(cell: Polygon, x: np.ndarray) -> float:
