@@ -203,11 +203,11 @@ class Planner:
         by ``neighbour_max_variance_m2``.
 
         ``search_point`` (``search.py``): where to search while lost; the search centre is then the
-        cell's last point on the way there. None: the paper's far-corner search.
+        cell's point nearest it (``_toward``). None: the paper's far-corner search.
 
         ``target_via`` (``detour.py``): in reach mode, where to head instead while an obstacle
-        hides the target; the Gaussian of the search is put on the cell's last point on the way
-        there instead of the ring (eq. 16). None: the target is in the open (the paper).
+        hides the target; the Gaussian of the search is put on the cell's point nearest it
+        (``_toward``) instead of the ring (eq. 16). None: the target is in the open (the paper).
         """
         x = np.asarray(position_m, dtype=float).reshape(2)
         target = np.asarray(target_position, dtype=float).reshape(2)
@@ -250,7 +250,7 @@ class Planner:
         return Plan(mode, goal, centre, alpha_new, ids)
 
     def _heading_for(self, cell: Polygon, x: np.ndarray, point: np.ndarray):
-        """Return (c, log φ, p*) of heading for ``point``: the search's Gaussian on the cell's last point on the way."""
+        """Return (c, log φ, p*) of heading for ``point``: the search's Gaussian where ``_toward`` heads."""
         centre = _toward(cell, x, np.asarray(point, dtype=float).reshape(2))
         return centre, _gaussian(centre, self.spec.search_sigma_m), centre
 
