@@ -257,3 +257,29 @@ def test_an_in_cell_evasion_comes_no_nearer_a_wall_than_its_contact_distance():
                            _space(walls=wall, wall_contact=0.5))
     assert result.evading and not result.left_cell and result.predicted_slack_m >= LINEAR.slack_buffer_m
     assert wall.distance(Point(_end(result))) >= 0.5 - 1e-9
+
+
+def test_a_loose_teammate_estimate_does_not_hold_a_robot_in_a_movers_way():
+    # Three teammates some 9–10 m off, each known only to ±11 m (a fused block under the paper's
+    # noise): every first step that comes nearer one of them is inadmissible, and the escape
+    # with those contact distances stands while a point obstacle a metre off comes on. With the
+    # bare radii as the last resort the robot steps off its path.
+    mates = [[9.0, 0.0], [-4.5, 8.5], [-4.5, -8.5]]
+    obstacle, velocity = np.array([[0.0, -1.0]]), np.array([[0.0, 2.0]])
+    safe = np.array([1.4])
+    cell = box(-0.01, -0.01, 0.01, 0.01)  # squeezed to x̂ by the same loose bisectors
+    bodies = mates + [[0.0, -1.0]]
+    contact, reach, teammate = [11.9, 11.9, 11.9, 1.1], [0.0, 0.0, 0.0, 0.2], [True, True, True, False]
+
+    def space(bare):
+        return lambda: EscapeSpace(np.array(bodies, float), np.array(contact, float), np.array(reach, float), None,
+                                   0.3, np.array(teammate, bool), None if bare is None else np.array(bare, float))
+
+    held = check_command(np.zeros(2), None, np.zeros(2), 0.0, obstacle, velocity, safe, cell, LINEAR, space(None))
+    assert held.predicted_slack_m < 0.0
+    out = check_command(np.zeros(2), None, np.zeros(2), 0.0, obstacle, velocity, safe, cell, LINEAR,
+                        space([0.6, 0.6, 0.6, 1.1]))
+    assert out.evading and out.left_cell
+    assert out.predicted_slack_m > held.predicted_slack_m
+    end = _end(out)
+    assert min(np.linalg.norm(np.array(mates) - end, axis=1)) >= 0.6  # the bare contact kept

@@ -610,14 +610,15 @@ class Agent:
         their step bound; the obstacle stretches its camera measured, at δ + their coverage plus
         the cell's obstacle margin (the truth's drift, or λ_P under ``obstacle_margin: paper``).
         Without the drift an escape may end at contact distance exactly, and the drift the robot
-        cannot see carries it into the wall while it stands there.
+        cannot see carries it into the wall while it stands there. The last resort's bare contact
+        distances: the teammates' radii alone, the point obstacles' as above.
         """
         radius = self.spec.radius_m
         lam_p = self._bounds.pull(pos_cov)
         drift = self._cell_params.drift_margin_m
         wall_margin = self._cell_params.obstacle_uncertainty_m
         wall_margin = lam_p if wall_margin is None else wall_margin
-        bodies, contact, reach = [], [], []
+        bodies, contact, reach, bare = [], [], [], []
         for j in sorted(visible_robots):
             mate = self._teammates.get(j)
             if mate is None:
@@ -632,12 +633,14 @@ class Agent:
                 continue
             bodies.append(np.asarray(z, float))
             contact.append(radius + mate.radius_m + lam)
+            bare.append(radius + mate.radius_m)
             reach.append(0.0)
         mates = len(bodies)
         for g in self._obstacle_generators:
             lam = self._bounds.pull(g.covariance_m2) + (0.0 if g.relative else lam_p)
             bodies.append(np.asarray(g.position_m, float))
             contact.append(radius + lam)
+            bare.append(radius + lam)  # seen this step: what the camera says of it, not a fused guess
             reach.append(g.max_step_m)
         walls, wall_contact, lines = None, radius + wall_margin, []
         for shape in self._obstacle_shapes:
@@ -649,7 +652,7 @@ class Agent:
             walls = shapely.union_all(lines)
         teammate = np.arange(len(bodies)) < mates
         return EscapeSpace(np.array(bodies).reshape(-1, 2), np.array(contact), np.array(reach), walls, wall_contact,
-                           teammate)
+                           teammate, np.array(bare))
 
     def _stop(self, fused: Fused, reason: str, t1: float) -> tuple[Command, AgentReport]:
         """Return a zero command and a ``stopped`` report: this step's estimate is not finite.

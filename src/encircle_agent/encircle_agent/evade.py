@@ -31,6 +31,14 @@ sees. A candidate is admissible if its first step keeps those distances (or thos
 the robot already is nearer); its score is the mover slack of its held path. The best of them
 replaces the in-cell pick only if its score is higher.
 
+The last resort. A teammate known only through a loose fused estimate carries its coverage in
+its contact distance: under the paper's noise a teammate 10 m away can be owed 12 m, so every
+first step that comes nearer any of three such teammates is inadmissible, and a robot with a
+point obstacle a metre off stood while it came on. When every admissible candidate still
+meets a mover it sees, the candidates are scored once more with the bodies' bare contact
+distances (``bare_contact_m``: the radii, the teammates' bisector rule on half of them) and
+the same stretches: the mover's contact is predicted, a teammate's is only not ruled out.
+
 Written by hand: it is a dozen array operations over ~60–75 candidate commands (no library
 does this "dynamic window" step for two robot models in a shapely cell).
 """
@@ -87,6 +95,8 @@ class EscapeSpace:
     obstacles: BaseGeometry | None  # the obstacle stretches seen, None if none
     obstacle_contact_m: float  # the robot's radius plus the stretches' coverage
     teammate: np.ndarray | None = None  # (B,) bool: a robot that stays in its own cell (None: none is)
+    bare_contact_m: np.ndarray | None = None
+    """(B,) the contact distances without the estimates' coverage (the radii): the last resort's (module docstring)."""
 
 
 def _candidates(p: EvadeParams) -> tuple[np.ndarray, np.ndarray]:
@@ -232,6 +242,14 @@ def check_command(
             outside = np.minimum(np.where(admissible, against, -np.inf), buffer)
             if outside.max() > inside.max() + 1e-9:
                 score, margin = outside, np.minimum(margin, outside)
+            best = max(inside.max(), outside.max())
+            if best < 0.0 and space.bare_contact_m is not None:
+                bare = dataclasses.replace(space, contact_m=np.asarray(space.bare_contact_m, float))
+                raw = _paths(x, heading_rad, lin, ang, params)
+                loose, free = _clear_of_what_it_knows(x, raw, bare)
+                last = np.minimum(np.where(loose, slack(_held_paths(x, raw, free), which), -np.inf), buffer)
+                if last.max() > best + 1e-9:
+                    score, margin = last, np.minimum(slack(_held_paths(x, raw, free)), last)
     pick = _best_nearest_nominal(score, lin, ang, params)
     return EvadeResult(lin[pick].copy(), float(ang[pick]), pick != 0, float(margin[pick]), not bool(ok[pick]))
 
